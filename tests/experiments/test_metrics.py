@@ -54,3 +54,31 @@ def test_accuracy_curve_learns_a_separable_feature():
     # a label independent of the features cannot be learnt
     noise = accuracy_curve(X, rng.integers(0, 2, 80), Xt, rng.integers(0, 2, 40), [80], 3, dcfg)
     assert noise[0]["accuracy"] < 0.75
+
+
+def test_every_classifier_draws_a_curve_even_from_tiny_training_sets():
+    """The SVM's calibration needs 2 samples of each outcome: a draw with fewer predicts its
+    majority instead of failing; gbdt and svm learn the separable feature too."""
+    rng = np.random.default_rng(2)
+    X = rng.uniform(0, 10, size=(60, 3))
+    y = (X[:, 0] > 8).astype(int)  # rare successes: small draws hold 0 or 1 of them
+    Xt = rng.uniform(0, 10, size=(40, 3))
+    yt = (Xt[:, 0] > 8).astype(int)
+    dcfg = DiscriminatorConfig(n_estimators=10)
+    for kind in ("gbdt", "svm"):
+        curve = accuracy_curve(X, y, Xt, yt, [4, 60], draws=4, dcfg=dcfg, seed=0, kind=kind)
+        assert [c["kind"] for c in curve] == [kind, kind]
+        assert curve[-1]["accuracy"] > majority_accuracy(y, yt)
+
+
+def test_curve_points_run_in_any_order_on_a_process_pool():
+    from binpick.experiments.runner import JobRunner
+
+    rng = np.random.default_rng(3)
+    X = rng.uniform(0, 10, size=(50, 3))
+    y = (X[:, 1] > 5).astype(int)
+    dcfg = DiscriminatorConfig(n_estimators=5)
+    serial = accuracy_curve(X, y, X, y, [10, 30, 50], draws=2, dcfg=dcfg, seed=4)
+    with JobRunner("local", 2) as runner:
+        pooled = accuracy_curve(X, y, X, y, [10, 30, 50], draws=2, dcfg=dcfg, seed=4, map_fn=runner.map)
+    assert pooled == serial

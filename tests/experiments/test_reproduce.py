@@ -153,6 +153,9 @@ def test_tiny_reproduce_writes_summary_report_and_figures(tmp_path):
         assert k["tp"] + k["fp"] >= 2  # ran until 2 predicted successes (or the bin cap)
         assert set(r["ablations"]) == {"full", "oracle", "cross_other"}
         assert [v["views"] for v in r["views_curve"]] == [1, 2, 3]
+        assert set(r["accuracy_curves"]) == {"rf", "gbdt", "svm"}  # the other learners beside the forest
+        assert [c["n"] for c in r["accuracy_curves"]["svm"]] == [5, 10]
+        assert r["accuracy_curves"]["rf"][-1]["accuracy"] == r["accuracy_curve"][-1]["accuracy"]
     assert s["parts"]["rect"]["ablations"]["cross_other"]["trained_on"] == ["cyl"]
     assert s["pose_timing"]["objects"] == [1] and s["pose_timing"]["workers"] == [1]
     report = (tmp_path / "report.md").read_text()

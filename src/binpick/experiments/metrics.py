@@ -9,7 +9,7 @@ denominator gives 0.0 (nothing predicted, nothing to be right about).
 from __future__ import annotations
 
 import warnings
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -67,6 +67,72 @@ class Confusion:
                 "f_value": round(self.f_value, 4)}
 
 
+@dataclass(frozen=True)
+class CurveJob:
+    """One point of an accuracy curve: ``draws`` random draws of ``n`` training rows of ``X (m, F)``
+    / ``y (m,)``, each scored on ``X_test (k, F)`` / ``y_test (k,)`` by a classifier of ``kind``.
+    Picklable, so the points of every curve run on the reproduction's backend (any process)."""
+
+    X: np.ndarray
+    y: np.ndarray
+    X_test: np.ndarray
+    y_test: np.ndarray
+    n: int
+    draws: int
+    dcfg: DiscriminatorConfig
+    seed: int = 0
+    kind: str | None = None
+
+
+def curve_point(job: CurveJob) -> dict[str, Any]:
+    """``{"n", "kind", "accuracy" (mean), "std", "draws"}`` of one :class:`CurveJob`.
+
+    The draws derive from ``(seed, n)`` only, so a point is the same in any process. A draw that
+    cannot train the classifier (one outcome only; for the SVM, whose probability calibration
+    takes 2 folds, a single sample of one outcome) predicts its majority outcome, as any learner
+    would."""
+    from binpick.grasping.discriminator import fit_estimator
+
+    X = np.asarray(job.X, dtype=np.float64)
+    y = np.asarray(job.y).astype(np.int64)
+    X_test = np.asarray(job.X_test, dtype=np.float64)
+    y_test = np.asarray(job.y_test).astype(np.int64)
+    rng = np.random.default_rng([int(job.seed), int(job.n)])
+    accs = []
+    for d in range(job.draws):
+        idx = rng.choice(len(y), size=int(job.n), replace=False)
+        yi = y[idx]
+        with warnings.catch_warnings():  # "few bootstrap samples" at small n: that is the point
+            warnings.simplefilter("ignore", UserWarning)
+            est = fit_estimator(job.dcfg, X[idx], yi, seed=int(job.seed) * 1000 + d, kind=job.kind)
+        if est is None:
+            pred = np.full(len(y_test), int(np.mean(yi) >= 0.5))
+        else:
+            pred = est.predict(X_test)
+        accs.append(float(np.mean(pred == y_test)))
+    return {"n": int(job.n), "kind": job.kind or job.dcfg.classifier,
+            "accuracy": round(float(np.mean(accs)), 4), "std": round(float(np.std(accs)), 4),
+            "draws": job.draws}
+
+
+MapFn = Callable[[Callable[[CurveJob], dict[str, Any]], Sequence[CurveJob]], Iterable[dict[str, Any]]]
+
+
+def curve_jobs(
+    X: np.ndarray, y: np.ndarray, X_test: np.ndarray, y_test: np.ndarray, sizes: Sequence[int], draws: int,
+    dcfg: DiscriminatorConfig, seed: int = 0, kind: str | None = None,
+) -> list[CurveJob]:
+    """The :class:`CurveJob` of each ``n`` in ``sizes`` (``2 <= n <= len(y)``)."""
+    if len(y_test) == 0:
+        raise DataError("the accuracy curve needs held-out trials")
+    if draws < 1:
+        raise DataError(f"draws must be >= 1 (got {draws})")
+    X, X_test = np.asarray(X, dtype=np.float64), np.asarray(X_test, dtype=np.float64)
+    y, y_test = np.asarray(y).astype(np.int64), np.asarray(y_test).astype(np.int64)
+    return [CurveJob(X, y, X_test, y_test, int(n), draws, dcfg, int(seed), kind)
+            for n in sizes if 2 <= n <= len(y)]
+
+
 def accuracy_curve(
     X: np.ndarray,
     y: np.ndarray,
@@ -77,46 +143,19 @@ def accuracy_curve(
     dcfg: DiscriminatorConfig,
     seed: int = 0,
     kind: str | None = None,
+    map_fn: MapFn | None = None,
 ) -> list[dict[str, Any]]:
     """The paper's "test sample estimation": held-out accuracy against training-set size.
 
     For each ``n`` in ``sizes`` (at most ``len(y)``), ``draws`` random subsets of ``n`` rows of
-    ``X (m, F)`` / ``y (m,)`` are drawn without replacement; a classifier is trained on each and
-    scored on ``X_test (k, F)`` / ``y_test (k,)``. A draw holding one outcome only cannot train a
-    classifier and predicts that outcome (what any learner would). Returns
-    ``[{"n", "accuracy" (mean), "std", "draws"}]``; the draws derive from ``seed`` only.
+    ``X (m, F)`` / ``y (m,)`` are drawn without replacement; a classifier of ``kind`` is trained on
+    each and scored on ``X_test (k, F)`` / ``y_test (k,)`` (:func:`curve_point`). ``map_fn(fn, jobs)``
+    runs the points (default: here, one after the other; the reproduction passes its backend's
+    map, in any order). Returns ``[{"n", "kind", "accuracy" (mean), "std", "draws"}]`` by ``n``.
     """
-    from binpick.grasping.discriminator import make_estimator
-
-    X = np.asarray(X, dtype=np.float64)
-    y = np.asarray(y).astype(np.int64)
-    X_test = np.asarray(X_test, dtype=np.float64)
-    y_test = np.asarray(y_test).astype(np.int64)
-    if len(y_test) == 0:
-        raise DataError("the accuracy curve needs held-out trials")
-    if draws < 1:
-        raise DataError(f"draws must be >= 1 (got {draws})")
-    out = []
-    for n in sizes:
-        if n < 2 or n > len(y):
-            continue
-        rng = np.random.default_rng([int(seed), int(n)])
-        accs = []
-        for d in range(draws):
-            idx = rng.choice(len(y), size=int(n), replace=False)
-            yi = y[idx]
-            if len(np.unique(yi)) < 2:
-                pred = np.full(len(y_test), yi[0])
-            else:
-                est = make_estimator(dcfg, seed=int(seed) * 1000 + d, kind=kind)
-                with warnings.catch_warnings():  # "few bootstrap samples" at small n: that is the point
-                    warnings.simplefilter("ignore", UserWarning)
-                    est.fit(X[idx], yi)
-                pred = est.predict(X_test)
-            accs.append(float(np.mean(pred == y_test)))
-        out.append({"n": int(n), "accuracy": round(float(np.mean(accs)), 4),
-                    "std": round(float(np.std(accs)), 4), "draws": draws})
-    return out
+    jobs = curve_jobs(X, y, X_test, y_test, sizes, draws, dcfg, seed, kind)
+    run = map_fn if map_fn is not None else map
+    return sorted(run(curve_point, jobs), key=lambda c: c["n"])
 
 
 def saturation_n(curve: Sequence[dict[str, Any]], tolerance: float = 0.02, plateau_points: int = 3) -> int:

@@ -49,10 +49,15 @@ def write_figures(summary: dict[str, Any], out: Path) -> list[Path]:
     parts = summary["parts"]
 
     fig, ax = plt.subplots(figsize=(5, 3.5))
-    for name, res in parts.items():
-        n = [c["n"] for c in res["accuracy_curve"]]
-        a = [c["accuracy"] for c in res["accuracy_curve"]]
-        ax.plot(n, a, marker="o", label=f"{name} (saturation n={res['saturation_n']})")
+    styles = {"rf": "-", "gbdt": "--", "svm": ":"}
+    for i, (name, res) in enumerate(parts.items()):
+        curves = res.get("accuracy_curves") or {"rf": res["accuracy_curve"]}
+        sat = res.get("saturation_by_classifier") or {"rf": res["saturation_n"]}
+        for kind, cv in curves.items():
+            n = [c["n"] for c in cv]
+            a = [c["accuracy"] for c in cv]
+            ax.plot(n, a, marker="o" if kind == "rf" else None, ms=3, color=f"C{i}", ls=styles.get(kind, "-"),
+                    label=f"{name} {kind} (saturation n={sat.get(kind, '-')})")
     ax.axvline(PAPER_SATURATION, color="grey", ls="--", lw=0.8, label="paper: saturates at ~50")
     ax.set_xlabel("training samples")
     ax.set_ylabel("held-out accuracy")
@@ -136,8 +141,9 @@ def render(summary: dict[str, Any]) -> str:
                      f"{g['naive_success_rate']:.0%} | {p_naive} | "
                      f"{g['contact_rate']:.0%} | {g['contact_share_of_successes']:.0%} | {p_share} |")
     lines += ["", "## Accuracy against training-set size", "",
-              "Held-out accuracy of the random forest trained on random draws of n naive trials "
-              "(mean over the draws). Paper: saturates at about 50 samples.", "",
+              "Held-out accuracy of the random forest (the paper's), and beside it gradient boosting "
+              "and an RBF SVM, trained on random draws of n naive trials (mean over the draws). "
+              "Paper: saturates at about 50 samples.", "",
               "| part | " + " | ".join(f"n={c['n']}" for c in next(iter(parts.values()))["accuracy_curve"])
               + " | saturation n | always-majority |",
               "|---|" + "---|" * (len(next(iter(parts.values()))["accuracy_curve"]) + 2)]
@@ -145,6 +151,11 @@ def render(summary: dict[str, Any]) -> str:
         lines.append(f"| {name} | " + " | ".join(f"{c['accuracy']:.3f}" for c in r["accuracy_curve"])
                      + f" | {r['saturation_n']} (paper ~{PAPER_SATURATION}) | "
                      f"{r.get('majority_accuracy', 0):.3f} |")
+        for kind, cv in r.get("accuracy_curves", {}).items():
+            if kind == "rf":
+                continue
+            lines.append(f"| {name}, {kind} | " + " | ".join(f"{c['accuracy']:.3f}" for c in cv)
+                         + f" | {r['saturation_by_classifier'][kind]} | |")
     lines += ["", "![accuracy](figures/accuracy_curve.png)", "", "## Picking experiment (full method)", "",
               "Forest with the occlusion penalty and up to 3 views, one pick per fresh bin, until the "
               "planned number of picks was predicted success; predicted failures were executed too.", ""]

@@ -5,6 +5,7 @@ Steps, per part (``--parts``), each on its own seeds derived from the run seed:
 1. **training data**: ``train_trials`` naive trials (the paper's 150; the same trial function and
    store rows as ``binpick collect``), plus ``test_trials`` held-out naive trials for step 2;
 2. **accuracy vs training-set size**: for n = 10, 20, ..., random draws of n training trials,
+   for the forest and, beside it, gradient boosting and the SVM (points run on the backend),
    accuracy on the held-out trials; ``saturation_n`` (see :func:`~binpick.experiments.metrics.saturation_n`);
 3. **picking experiment**: the full method (forest, penalty, up to 3 views) on fresh bins, one pick
    per bin, until ``picks`` picks were predicted success (predicted failures are executed too and
@@ -37,7 +38,7 @@ import numpy as np
 
 from binpick.config import Config, to_toml
 from binpick.errors import BinPickError, DataError
-from binpick.experiments.metrics import Confusion, accuracy_curve, majority_accuracy, saturation_n
+from binpick.experiments.metrics import Confusion, curve_jobs, curve_point, majority_accuracy, saturation_n
 from binpick.experiments.picking import ABLATIONS, FORCED_VIEWS, FULL, PlannerSpec, TrialJob, run_job
 from binpick.experiments.runner import JobRunner, check_backend, default_workers
 from binpick.experiments.store import TrialRecord, TrialStore, config_hash
@@ -48,6 +49,8 @@ TRAIN_OFFSET, TEST_OFFSET, PICK_OFFSET = 0, 100_000, 200_000
 
 Progress = Callable[[str, int, int], None]
 SINGLE_VIEW = next(a for a in ABLATIONS if a.name == "single_view")
+#: the classifiers whose accuracy curves step 2 draws (the forest's is the paper's)
+CURVE_CLASSIFIERS = ("rf", "gbdt", "svm")
 
 
 @dataclass(frozen=True)
@@ -151,6 +154,23 @@ class _Run:
                 self.progress(stage, done, total)
             want = {int(s) for s in seeds}
             return [r for r in store.records() if r.seed in want]
+
+    def accuracy_curves(self, part: str, X: np.ndarray, y: np.ndarray, Xt: np.ndarray,
+                        yt: np.ndarray) -> dict[str, list[dict[str, Any]]]:
+        """Step 2 for every classifier of :data:`CURVE_CLASSIFIERS`: its points run as jobs on the
+        backend (each a pure function of its draws' seeds, so any order and worker count gives
+        the same curve)."""
+        sz = self.sizes
+        jobs = [j for kind in CURVE_CLASSIFIERS
+                for j in curve_jobs(X, y, Xt, yt, sz.curve_sizes, sz.curve_draws, self.cfg.discriminator,
+                                    self.cfg.seed, kind)]
+        stage = f"{part}: accuracy curves"
+        self.progress(stage, 0, len(jobs))
+        points: dict[str, list[dict[str, Any]]] = {k: [] for k in CURVE_CLASSIFIERS}
+        for i, pt in enumerate(self.runner.map(curve_point, jobs)):
+            points[pt["kind"]].append(pt)
+            self.progress(stage, i + 1, len(jobs))
+        return {k: sorted(v, key=lambda c: c["n"]) for k, v in points.items()}
 
     def naive(self, part: str, offset: int, n: int, stage: str) -> list[TrialRecord]:
         seeds = [self.base + offset + k for k in range(n)]
@@ -324,16 +344,16 @@ def _reproduce(run: _Run, t0: float) -> dict[str, Any]:
         res["regime"] = regime(train[p])
         res["training"] = {"trials": len(train[p]),
                            "successes": int(sum(r.valid and r.success for r in train[p]))}
-        # step 2
-        progress_stage = f"{p}: accuracy curve"
-        run.progress(progress_stage, 0, 1)
-        curve = accuracy_curve(X, y, Xt, yt, sizes.curve_sizes, sizes.curve_draws, cfg.discriminator,
-                               cfg.seed)
-        run.progress(progress_stage, 1, 1)
+        # step 2: the forest's curve (the paper's) and, beside it, the other classifiers'
+        curves = run.accuracy_curves(p, X, y, Xt, yt)
+        curve = curves["rf"]
         res["accuracy_curve"] = [{"n": c["n"], "accuracy": c["accuracy"]} for c in curve]
         res["accuracy_std"] = [c["std"] for c in curve]
         res["majority_accuracy"] = round(majority_accuracy(y, yt), 4)
         res["saturation_n"] = saturation_n(curve)
+        res["accuracy_curves"] = {k: [{"n": c["n"], "accuracy": c["accuracy"], "std": c["std"]} for c in cv]
+                                  for k, cv in curves.items()}
+        res["saturation_by_classifier"] = {k: saturation_n(cv) for k, cv in curves.items()}
         # step 3: the full method until K predicted successes
         models = {"rf": train_model(cfg, train[p], names[p], "rf")}
         full = run.picks_until(p, FULL, models["rf"], tag, f"{p}: picking (full method)")

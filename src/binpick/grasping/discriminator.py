@@ -44,8 +44,16 @@ _ESTIMATORS = {
 }
 
 
-def make_estimator(dcfg: DiscriminatorConfig, seed: int = 0, kind: str | None = None) -> Any:
-    """A fresh, unfitted classifier of ``kind`` (default ``dcfg.classifier``), seeded."""
+#: folds of the SVM's probability calibration (sklearn's CalibratedClassifierCV), at most
+SVM_CALIBRATION_FOLDS = 3
+
+
+def make_estimator(dcfg: DiscriminatorConfig, seed: int = 0, kind: str | None = None,
+                   calibration_folds: int = SVM_CALIBRATION_FOLDS) -> Any:
+    """A fresh, unfitted classifier of ``kind`` (default ``dcfg.classifier``), seeded.
+
+    calibration_folds: the SVM's probability-calibration folds (each needs a sample of each
+    outcome; :func:`fit_estimator` lowers it for small training sets)."""
     kind = kind or dcfg.classifier
     if kind == "rf":
         from sklearn.ensemble import RandomForestClassifier
@@ -73,8 +81,24 @@ def make_estimator(dcfg: DiscriminatorConfig, seed: int = 0, kind: str | None = 
         svc = make_pipeline(
             FunctionTransformer(np.log1p), StandardScaler(), SVC(kernel="rbf", random_state=seed)
         )
-        return CalibratedClassifierCV(svc, ensemble=False, cv=3)
+        return CalibratedClassifierCV(svc, ensemble=False, cv=int(calibration_folds))
     raise ValueError(f"unknown classifier {kind!r}: use rf, gbdt or svm")
+
+
+def fit_estimator(dcfg: DiscriminatorConfig, X: ArrayLike, y: ArrayLike, seed: int = 0,
+                  kind: str | None = None) -> Any | None:
+    """A classifier of ``kind`` fitted on ``X (n, F)`` / ``y (n,)``; None when ``y`` cannot train
+    one: a single outcome, or (SVM) a single sample of one outcome (its calibration folds are
+    lowered to the rarer outcome's count, from 3 down to 2)."""
+    y = np.asarray(y).astype(np.int64)
+    counts = np.bincount(y, minlength=2)
+    rare = int(counts.min())
+    kind = kind or dcfg.classifier
+    if rare == 0 or (kind == "svm" and rare < 2):
+        return None
+    est = make_estimator(dcfg, seed, kind, calibration_folds=min(SVM_CALIBRATION_FOLDS, rare))
+    est.fit(np.asarray(X, dtype=np.float64), y)
+    return est
 
 
 def _check_xy(X: ArrayLike, y: ArrayLike, n_features: int) -> tuple[FloatArray, np.ndarray]:
@@ -111,7 +135,10 @@ def cross_val_accuracy(
             f"(got {int((y == 1).sum())} successes, {int((y == 0).sum())} failures)"
         )
     cv = StratifiedKFold(n_splits=k, shuffle=True, random_state=seed)
-    return float(np.mean(cross_val_score(make_estimator(dcfg, seed, kind), X, y, cv=cv, scoring="accuracy")))
+    # each training fold holds at least (k - 1) / k of the rarer outcome: the SVM calibrates on that
+    rare = int(np.bincount(y).min()) * (k - 1) // k
+    est = make_estimator(dcfg, seed, kind, calibration_folds=max(2, min(SVM_CALIBRATION_FOLDS, rare)))
+    return float(np.mean(cross_val_score(est, X, y, cv=cv, scoring="accuracy")))
 
 
 @dataclass(frozen=True)
@@ -144,8 +171,10 @@ class Discriminator:
 
         X, y = _check_xy(X, y, fp.size)
         kind = kind or dcfg.classifier
-        est = make_estimator(dcfg, seed, kind)
-        est.fit(X, y)
+        est = fit_estimator(dcfg, X, y, seed, kind)
+        if est is None:
+            raise DataError(f"a {kind} discriminator needs both outcomes (the SVM: two of each); got "
+                            f"{int((y == 1).sum())} successes and {int((y == 0).sum())} failures")
         meta = {
             "format": MODEL_FORMAT,
             "kind": kind,
