@@ -340,6 +340,11 @@ class GraspingConfig(_Section):
                                      "z-up on the bin floor; the rest covers all directions) (ours)")
     floor_clearance: float = Field(0.001, ge=0, description="hand must stay this far above the bin "
                                    "floor (candidate pruning), m (ours)")
+    retry_distance: float = Field(0.005, ge=0, description="a grasp that failed is not tried again "
+                                  "in the same bin while a candidate's TCP lies within this distance "
+                                  "and retry_angle_deg of it (the part did not move: the same grasp "
+                                  "would fail the same way); 0 = retry freely, m (ours)")
+    retry_angle_deg: float = Field(10.0, ge=0, le=180, description="see retry_distance, deg (ours)")
 
 
 class DiscriminatorConfig(_Section):

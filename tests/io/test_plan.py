@@ -176,3 +176,16 @@ def test_without_a_grasp_the_next_sensor_pose_is_proposed(tmp_path):
     T = np.asarray(doc["next_sensor_pose"])
     assert T.shape == (4, 4) and np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-9)
     assert (tmp_path / "o" / "grasp_cloud.png").is_file() and (tmp_path / "o" / "plan.json").is_file()
+
+
+def test_the_state_file_keeps_the_grasps_that_failed(tmp_path):
+    from binpick.io.state import load_state, save_state
+
+    cfg, part = Config(), get_part("rect")
+    T = np.eye(4)
+    T[:3, 3] = [0.01, 0.02, 0.03]
+    with Picker.from_config(cfg, part) as a, Picker.from_config(cfg, part) as b:
+        a.failed_grasps = [T]
+        save_state(tmp_path / "s.npz", a, cfg, part)
+        load_state(tmp_path / "s.npz", b, cfg, part)
+        assert len(b.failed_grasps) == 1 and np.allclose(b.failed_grasps[0], T)

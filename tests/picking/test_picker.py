@@ -129,3 +129,51 @@ def test_bad_options_are_refused(scene):
         Picker.from_config(cfg, part, max_views=0)
     with pytest.raises(BinPickError, match="on_failure"):
         Picker.from_config(cfg, part, on_failure="maybe")  # type: ignore[arg-type]
+
+
+class StallingCell(FakeCell):
+    """Every grasp stalls: nothing moves, the pick fails."""
+
+    def execute(self, grasp: GraspCommand) -> PickOutcome:
+        self.executed.append(grasp)
+        return PickOutcome(success=False, finger_contact=True, reason="fake: stalled")
+
+
+def test_a_failed_grasp_is_not_tried_again_on_a_part_that_did_not_move(scene):
+    cfg, part, poses = scene
+    poses = poses[:1]  # one part: the planner's best grasp is the same every time it looks
+    cell = StallingCell(cfg, part, poses)
+    with _picker(cfg, part) as picker:
+        for _ in range(3):
+            picker.pick_once(cell, cell)
+        assert len(picker.failed_grasps) == 3
+        picker.reset()  # a new bin forgets them
+        assert picker.failed_grasps == []
+    T = np.array([g.T_world_tcp for g in cell.executed])
+    for i in range(3):
+        for j in range(i):
+            moved = np.linalg.norm(T[i, :3, 3] - T[j, :3, 3])
+            turned = np.degrees(np.arccos(np.clip((np.trace(T[i, :3, :3].T @ T[j, :3, :3]) - 1) / 2, -1, 1)))
+            assert moved > cfg.grasping.retry_distance or turned > cfg.grasping.retry_angle_deg
+    # with retries allowed, the planner sees the same bin and chooses the same grasp again
+    free = replace(cfg, **{"grasping.retry_distance": 0.0})
+    again = StallingCell(free, part, poses)
+    with _picker(free, part) as picker:
+        for _ in range(2):
+            picker.pick_once(again, again)
+    a, b = again.executed
+    assert np.linalg.norm(a.T_world_tcp[:3, 3] - b.T_world_tcp[:3, 3]) < 0.003
+
+
+def test_near_failed_matches_position_and_orientation():
+    from binpick.grasping.policy import near_failed
+
+    F = np.eye(4)[None]
+    T = np.repeat(np.eye(4)[None], 4, axis=0)
+    T[1, :3, 3] = [0.004, 0, 0]  # 4 mm away: near
+    T[2, :3, 3] = [0.006, 0, 0]  # 6 mm: not
+    c, s = np.cos(np.radians(20)), np.sin(np.radians(20))
+    T[3, :3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]  # turned 20 deg: not
+    assert near_failed(T, F, 0.005, 10.0).tolist() == [True, True, False, False]
+    assert not near_failed(T, np.zeros((0, 4, 4)), 0.005, 10.0).any()
+    assert not near_failed(T, F, 0.0, 10.0).any()

@@ -40,14 +40,44 @@ from binpick.types import GraspCommand, ObjectHypothesis, OccupancyGrid
 
 @dataclass(frozen=True)
 class PlanningState:
-    """What the planner sees: pose hypotheses, the merged cloud and the occupancy grid.
+    """What the planner sees: pose hypotheses, the merged cloud and the occupancy grid, and the
+    grasps that already failed in this bin.
 
     points: ``(P, 3)`` merged cloud, world frame, metres. grid: None = no penalty (n_b = 0).
+    failed: ``(K, 4, 4)`` TCP poses of executed grasps that failed; candidates near one of them
+    (``grasping.retry_distance`` / ``retry_angle_deg``) count as infeasible.
     """
 
     hypotheses: tuple[ObjectHypothesis, ...]
     points: FloatArray
     grid: OccupancyGrid | None = None
+    failed: FloatArray = field(default_factory=lambda: np.zeros((0, 4, 4)))
+
+
+def near_failed(T_world_tcp: FloatArray, failed: FloatArray, distance: float, angle_deg: float) -> np.ndarray:
+    """``(N,) bool``: candidates ``T_world_tcp (N, 4, 4)`` whose TCP lies within ``distance`` (m) and
+    ``angle_deg`` of one of the ``failed (K, 4, 4)`` TCP poses (none when K = 0 or distance = 0)."""
+    T = np.asarray(T_world_tcp, dtype=np.float64).reshape(-1, 4, 4)
+    F = np.asarray(failed, dtype=np.float64).reshape(-1, 4, 4)
+    if len(F) == 0 or len(T) == 0 or distance <= 0:
+        return np.zeros(len(T), dtype=bool)
+    close = np.linalg.norm(T[:, None, :3, 3] - F[None, :, :3, 3], axis=2) <= distance  # (N, K)
+    # rotation angle of R_f^T R: trace = 1 + 2 cos(angle)
+    tr = np.einsum("nab,kab->nk", T[:, :3, :3], F[:, :3, :3])
+    turned = np.arccos(np.clip((tr - 1) / 2, -1, 1)) <= np.radians(angle_deg)
+    return np.asarray((close & turned).any(axis=1))
+
+
+def _avoiding(feasible: Feasibility, state: PlanningState, cfg: Config) -> Feasibility:
+    """``feasible`` with the candidates near a failed grasp of ``state`` removed."""
+    if len(state.failed) == 0 or cfg.grasping.retry_distance <= 0:
+        return feasible
+
+    def check(T: FloatArray) -> np.ndarray:
+        ok = np.asarray(feasible(T), dtype=bool)
+        return ok & ~near_failed(T, state.failed, cfg.grasping.retry_distance, cfg.grasping.retry_angle_deg)
+
+    return check
 
 
 @dataclass(frozen=True)
@@ -163,7 +193,7 @@ class LearnedPolicy:
             self.cfg.hand,
             self.cfg.bin,
             self.cfg.grasping,
-            self.feasible,
+            _avoiding(self.feasible, state, self.cfg),
             lambda c: self.scorer.score(feat, pen, c, timings),
         )
         timings.update({k: v for k, v in res.timings.items() if k != "score"})
@@ -195,7 +225,7 @@ class NaivePolicy:
             self.cfg.hand,
             self.cfg.bin,
             self.cfg.grasping,
-            self.feasible,
+            _avoiding(self.feasible, state, self.cfg),
             by_stability,
             stop_at_feasible=True,
         )

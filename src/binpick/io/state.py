@@ -3,7 +3,8 @@
 A real cell can then call ``binpick plan`` once per pick: the merged cloud (Algorithm 1's state,
 downsampled per segment), its segment labels, the pose hypotheses (reused when a segment still
 lies on them), the occupancy grid, and how many captures this bin has had and which view was
-last (the view candidates not to choose again). No pickle: numpy arrays plus one JSON header.
+last (the view candidates not to choose again), and the grasps that failed in this bin (not to be
+tried again). No pickle: numpy arrays plus one JSON header.
 
 A state file is tied to its part (name and mesh fingerprint), its config (hash without the seed)
 and the binpick version and state format; any other is refused with a message that names the
@@ -58,6 +59,7 @@ def save_state(path: str | Path, picker: Any, cfg: Config, part: Part, picks: in
         "hyp_rmse": np.array([h.rmse for h in hyps], dtype=np.float64),
         "hyp_segment": np.array([h.segment for h in hyps], dtype=np.int64),
         "hyp_reused": np.array([h.reused for h in hyps], dtype=bool),
+        "failed_grasps": np.asarray(picker.failed_grasps, dtype=np.float64).reshape(-1, 4, 4),
     }
     p.parent.mkdir(parents=True, exist_ok=True)
     tmp = p.with_name(f"{p.name}.{os.getpid()}.tmp.npz")
@@ -113,6 +115,7 @@ def load_state(path: str | Path, picker: Any, cfg: Config, part: Part) -> dict[s
                                           bool(u))
                          for T, f, r, s, u in zip(z["hyp_T"], z["hyp_fitness"], z["hyp_rmse"],
                                                   z["hyp_segment"], z["hyp_reused"], strict=True))
+            failed = z["failed_grasps"].astype(np.float64) if "failed_grasps" in z else np.zeros((0, 4, 4))
     except (KeyError, ValueError, TypeError) as exc:
         raise DataError(f"state {p} is damaged: {exc}") from None
     per = picker.perceiver
@@ -123,4 +126,5 @@ def load_state(path: str | Path, picker: Any, cfg: Config, part: Part) -> dict[s
     per.grid, per.points, per.labels, per.hypotheses = grid, points, labels, hyps
     picker.captures = int(meta.get("captures", 0))
     picker.used_views = [int(i) for i in meta.get("used_views", [])]  # not to be chosen again
+    picker.failed_grasps = [T for T in failed.reshape(-1, 4, 4)]  # not to be tried again
     return meta

@@ -16,6 +16,9 @@ Follow one pick through :meth:`Picker.pick_once`; every stage is one call:
 6. ``robot.execute(grasp)``; a predicted failure after the last view is executed anyway and
    recorded as such (``views.on_failure = "execute"``, the paper's confusion tables need it) or
    skipped (``"skip"``).
+7. :meth:`Picker.report_outcome`: a grasp that failed is remembered for this bin, and the
+   candidates near it (``grasping.retry_distance`` / ``retry_angle_deg``) are not chosen again:
+   when the part did not move, the same grasp would fail the same way.
 
 The Picker sees the cell only through :class:`binpick.faces.Sensor` and
 :class:`binpick.faces.Robot`; it never imports the simulator, so a real cell runs it unchanged.
@@ -39,7 +42,7 @@ from binpick.geometry import FloatArray
 from binpick.grasping.candidates import robot_feasibility
 from binpick.grasping.database import GraspDatabase, load_or_build
 from binpick.grasping.discriminator import Discriminator
-from binpick.grasping.policy import LearnedPolicy, NaivePolicy, PlanningState, Policy
+from binpick.grasping.policy import LearnedPolicy, NaivePolicy, PlanningState, Policy, ScoredGrasp
 from binpick.parts import Part
 from binpick.perception.pipeline import Perceiver
 from binpick.picking.records import PickRecord, PlanRound, ViewRecord
@@ -95,6 +98,7 @@ class Picker:
         """A new bin: forget the merged cloud, segments, poses and grid, and the views used."""
         self.perceiver.reset()
         self.captures = 0  # captures made in this bin
+        self.failed_grasps: list[FloatArray] = []  # (4, 4) TCP poses of the grasps that failed here
         self._used: list[int] = []  # view candidates not to choose again: this pick's, and the last one
 
     def close(self) -> None:
@@ -111,7 +115,8 @@ class Picker:
         """One planning round on ``frame`` (merged into the kept state; nothing is executed)."""
         t0 = time.perf_counter()
         seen = self.perceiver.observe(frame)
-        result = self.policy.plan(PlanningState(seen.hypotheses, seen.points, seen.grid))
+        failed = np.asarray(self.failed_grasps, dtype=np.float64).reshape(-1, 4, 4)
+        result = self.policy.plan(PlanningState(seen.hypotheses, seen.points, seen.grid, failed))
         t1 = time.perf_counter()
         next_view = None
         if result.best is None or not result.best.predicted_success:
@@ -162,10 +167,19 @@ class Picker:
                               tuple(rounds), timings)
         te = time.perf_counter()
         outcome = robot.execute(best.command(self.cfg.hand.approach_distance))
+        self.report_outcome(best, outcome.success, outcome.valid)
         timings["execute_s"] = time.perf_counter() - te
         timings["total_s"] = time.perf_counter() - t0
         return PickRecord(tuple(views), best, outcome, best.predicted_success, first_failed, "",
                           tuple(rounds), timings)
+
+    def report_outcome(self, grasp: ScoredGrasp, success: bool, valid: bool = True) -> None:
+        """The executed ``grasp``'s outcome (:meth:`pick_once` calls it; a caller driving the cell
+        itself, e.g. ``binpick serve``, calls it after ``robot.execute``): a grasp that failed is
+        not chosen again in this bin (see ``grasping.retry_distance``). An attempt that does not
+        count (``valid`` False: nothing was executed, or the run broke) is not held against it."""
+        if valid and not success:
+            self.failed_grasps.append(np.asarray(grasp.candidate.T_world_tcp, dtype=np.float64).copy())
 
     # ------------------------------------------------- the view rule, for callers driving a cell
     def begin_pick(self) -> None:

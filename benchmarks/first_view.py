@@ -1,0 +1,135 @@
+"""Does iterative recognition rescue picks, and from which first view? (the paper's Sec. 7.4 claim)
+
+    python benchmarks/first_view.py [--quick] [--bins N] [--parts rect,cyl] [--config FILE]
+
+The paper reports that 27 of 50 (object 1) and 25 of 50 (object 2) predicted successes were
+first predicted failure and rescued by merging more views. In this cell the first-view rule
+(fewest bin-floor cells unseen) chooses straight down at 0.45 m, which leaves almost nothing
+of the bin occluded, so the Picker never looks twice (``binpick reproduce``: 0 rescues). This
+benchmark measures the claim from every reachable first view instead of the rule's one:
+
+for each built-in part, ``--bins`` fresh seeded bins (9 parts, ``cfg.scene.layout``), and for each
+sensor-pose candidate that survives the view planner's filters as the *first* capture, one pick
+by the Picker with the demo's forest (40 naive trials, cached), the occlusion penalty, and
+either one view or up to ``views.max_views`` (3). Later views follow the Picker's own rule (the
+most UNKNOWN cells). The pick is executed and judged by MuJoCo physics.
+
+Figures per part and first view: tilt from straight down (deg), poses detected, predicted
+success from that view alone, picks rescued (first predicted failure, then predicted success),
+success rate with one view and with up to three; ``success_ratio`` = up to three / one view
+(the same-run baseline). Prints the table and one JSON object as the last line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from typing import Any
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def _first_view_picker(base: Any, index: int) -> Any:
+    """A Picker class whose first capture of a bin is candidate ``index`` (then its own rule)."""
+    from binpick.views import ViewChoice
+
+    class FirstView(base):  # type: ignore[misc, valid-type]
+        def choose_view(self, last: Any = None) -> Any:
+            if self.captures == 0:
+                T = self.views.candidates.T_reached[index]
+                return ViewChoice(index, T.copy(), 0, "first")
+            return super().choose_view(last)
+
+    return FirstView
+
+
+def run(cfg: Any, parts: list[str], bins: int, progress: Any = None) -> dict[str, Any]:
+    import numpy as np
+
+    from binpick.experiments.demo import demo_model
+    from binpick.grasping.discriminator import Discriminator
+    from binpick.grasping.swept import FeatureParams
+    from binpick.parts import get_part
+    from binpick.picking import Picker
+    from binpick.picking.picker import shared_view_planner
+    from binpick.sim.world import SimWorld
+
+    cands = shared_view_planner(cfg).candidates
+    tilt = [float(np.degrees(np.arccos(np.clip(-T[2, 2], -1, 1)))) for T in cands.T_reached]
+    out: dict[str, Any] = {"tilt_deg": [round(t, 1) for t in tilt],
+                           "distance_m": [round(float(d), 3) for d in cands.distance],
+                           "parts": {}}
+    for name in parts:
+        part = get_part(name)
+        model_path, _ = demo_model(cfg, name, 40)
+        forest = Discriminator.load(model_path, FeatureParams.from_config(cfg.grasping, cfg.hand), part.name)
+        rows = []
+        for i in range(len(cands.T_reached)):
+            cls = _first_view_picker(Picker, i)
+            row: dict[str, Any] = {"view": i, "tilt_deg": round(tilt[i], 1)}
+            for views in (1, cfg.views.max_views):
+                det, first_ok, rescued, ok, executed = [], 0, 0, 0, 0
+                for b in range(bins):
+                    with SimWorld.build(cfg, part, seed=900_000 + b) as world, \
+                            cls.from_config(cfg, part, forest, max_views=views) as picker:
+                        rec = picker.pick_once(world.sensor, world.robot)
+                    det.append(rec.views[0].detected)
+                    first_ok += int(rec.views[0].predicted_success)
+                    rescued += int(rec.rescued)
+                    if rec.outcome is not None:
+                        executed += 1
+                        ok += int(rec.outcome.success)
+                    if progress:
+                        progress()
+                key = "one_view" if views == 1 else "iterative"
+                row[key] = {"success_rate": round(ok / bins, 3), "executed": executed, "rescued": rescued}
+                row["detected_first"] = round(float(np.mean(det)), 2)
+                row["predicted_success_first"] = round(first_ok / bins, 3)
+            one = row["one_view"]["success_rate"]
+            row["success_ratio"] = round(row["iterative"]["success_rate"] / one, 3) if one else None
+            rows.append(row)
+        out["parts"][name] = rows
+    return out
+
+
+def main() -> None:
+    from binpick.config import load_config, replace
+    from binpick.picking.picker import shared_view_planner
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="rect only, 2 bins")
+    ap.add_argument("--bins", type=int, default=None, help="fresh bins per part and first view (default 10)")
+    ap.add_argument("--parts", default=None, help="comma-separated parts (default rect,cyl)")
+    ap.add_argument("--config", default=None, help="TOML config")
+    a = ap.parse_args()
+    cfg = replace(load_config(a.config), **{"scene.count": 9})
+    parts = a.parts.split(",") if a.parts else (["rect"] if a.quick else ["rect", "cyl"])
+    bins = a.bins or (2 if a.quick else 10)
+    n = len(shared_view_planner(cfg).candidates.T_reached)
+    total = len(parts) * n * 2 * bins
+    from rich.progress import Progress
+
+    t0 = time.perf_counter()
+    with Progress(transient=True) as bar:
+        task = bar.add_task("picks", total=total)
+        res = run(cfg, parts, bins, progress=lambda: bar.advance(task))
+    res["bins"] = bins
+    res["wall_s"] = round(time.perf_counter() - t0, 1)
+    for name, rows in res["parts"].items():
+        print(f"\n{name}: {bins} fresh bins per first view, forest + penalty")
+        print("view  tilt  dist  detected  pred.success  1 view  <=3 views  rescued  ratio")
+        for r in rows:
+            it, one = r["iterative"], r["one_view"]
+            print(f"{r['view']:>4}  {r['tilt_deg']:>4.0f}  {res['distance_m'][r['view']]:.2f}  "
+                  f"{r['detected_first']:>8.1f}  "
+                  f"{r['predicted_success_first']:>12.0%}  {one['success_rate']:>6.0%}  "
+                  f"{it['success_rate']:>9.0%}  {it['rescued']:>7}  "
+                  f"{r['success_ratio'] or float('nan'):>5.2f}")
+    print(json.dumps(res))
+
+
+if __name__ == "__main__":
+    main()
