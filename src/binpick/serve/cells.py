@@ -224,7 +224,8 @@ class Cell:
             raise ConflictError("no grasp is waiting for an outcome: POST .../plan until its action is "
                                 "'execute'")
         if self.last_round is not None and self.last_round.best is not None:
-            self.picker.report_outcome(self.last_round.best, bool(success), bool(valid))  # not to be tried again
+            best = self.last_round.best  # not to be tried again when it failed
+            self.picker.report_outcome(best, bool(success), bool(valid))
         self._end_pick({"success": bool(success), "valid": bool(valid), "reason": reason,
                         "finger_contact": finger_contact}, "")
 
