@@ -4,6 +4,7 @@ import importlib.util
 import json
 import sqlite3
 
+import numpy as np
 import pytest
 
 from binpick.config import Config, replace
@@ -46,6 +47,18 @@ def test_ray_backend_gives_the_same_trials(tmp_path):
     local = _naive(tmp_path / "local", 2, workers=1)
     ray = _naive(tmp_path / "ray", 2, workers=2, backend="ray")
     assert _key(ray) == _key(local)
+    # the accuracy curves' points run as Ray tasks too, with the same numbers
+    from binpick.config import DiscriminatorConfig
+    from binpick.experiments.metrics import accuracy_curve
+    from binpick.experiments.runner import JobRunner
+
+    rng = np.random.default_rng(0)
+    X = rng.uniform(0, 10, size=(30, 3))
+    y = (X[:, 0] > 5).astype(int)
+    dcfg = DiscriminatorConfig(n_estimators=5)
+    with JobRunner("ray", 2) as runner:
+        on_ray = accuracy_curve(X, y, X, y, [10, 30], 2, dcfg, seed=1, kind="svm", map_fn=runner.map)
+    assert on_ray == accuracy_curve(X, y, X, y, [10, 30], 2, dcfg, seed=1, kind="svm")
 
 
 def test_killed_run_resumes_without_duplicates_or_gaps(tmp_path):
