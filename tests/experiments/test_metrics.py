@@ -82,3 +82,13 @@ def test_curve_points_run_in_any_order_on_a_process_pool():
     with JobRunner("local", 2) as runner:
         pooled = accuracy_curve(X, y, X, y, [10, 30, 50], draws=2, dcfg=dcfg, seed=4, map_fn=runner.map)
     assert pooled == serial
+
+
+def test_wilson_interval_brackets_the_rate():
+    from binpick.experiments.metrics import wilson_interval
+
+    lo, hi = wilson_interval(50, 50)
+    assert hi == 1.0 and 0.92 < lo < 0.94  # 50 of 50 does not prove 100 %
+    lo, hi = wilson_interval(25, 50)
+    assert lo < 0.5 < hi and hi - lo == pytest.approx(0.27, abs=0.01)
+    assert wilson_interval(0, 0) == (0.0, 1.0)

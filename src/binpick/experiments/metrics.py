@@ -176,6 +176,17 @@ def saturation_n(curve: Sequence[dict[str, Any]], tolerance: float = 0.02, plate
     return int(pts[-1]["n"])  # pragma: no cover - the last point is always within
 
 
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval of a binomial rate (95 % for ``z = 1.96``); ``(0, 1)`` when n = 0."""
+    if n <= 0:
+        return 0.0, 1.0
+    p = successes / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return float(max(0.0, c - h)), float(min(1.0, c + h))
+
+
 def majority_accuracy(y_train: np.ndarray, y_test: np.ndarray) -> float:
     """Accuracy on ``y_test`` of always predicting the majority outcome of ``y_train``."""
     y_train = np.asarray(y_train).astype(np.int64)

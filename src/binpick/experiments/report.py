@@ -9,6 +9,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from binpick.experiments.metrics import wilson_interval
+
 #: the paper's numbers, by our built-in part names
 PAPER: dict[str, dict[str, Any]] = {
     "rect": {"naive": (71, 150), "confusion": {"tp": 40, "fp": 10, "fn": 1, "tn": 5},
@@ -184,13 +186,21 @@ def render(summary: dict[str, Any]) -> str:
     lines += ["## Ablations", "",
               "Each a different planner configuration on the same bins (the first bins of "
               "the picking experiment); every grasp executed. Success rate = picked / picks.", "",
-              "| part | configuration | picks | success rate | precision | recall |",
+              "| part | configuration | picks | success rate [95 % interval] | precision | recall |",
               "|---|---|---|---|---|---|"]
     for name, r in parts.items():
         for a, s in r["ablations"].items():
             extra = f" (trained on {', '.join(s['trained_on'])})" if s.get("trained_on") else ""
-            lines.append(f"| {name} | {a}{extra} | {s.get('picks', '-')} | {s['success_rate']:.2f} | "
-                         f"{s['precision']:.2f} | {s['recall']:.2f} |")
+            n = int(s.get("picks", 0) or 0)
+            lo, hi = wilson_interval(round(s["success_rate"] * n), n)
+            lines.append(f"| {name} | {a}{extra} | {n or '-'} | {s['success_rate']:.2f} "
+                         f"[{lo:.2f}, {hi:.2f}] | {s['precision']:.2f} | {s['recall']:.2f} |")
+    if all(r["picking"]["predicted_success_initially_failure"] == 0
+           and r["picking"]["fn"] + r["picking"]["tn"] == 0 for r in parts.values()):
+        lines += ["", "No pick of the picking experiment was first predicted failure, so no pick took a "
+                  "second view: the single-view ablation chose the same grasps as the full method. Where "
+                  "the first view leaves the bin occluded, more views do rescue picks: "
+                  "`python benchmarks/first_view.py` measures it from every reachable first view."]
     lines += ["", "![ablations](figures/ablations.png)", "", "## Views curve (beyond the paper)", "",
               "Exactly v merged views before each pick, on the same bins: median pose error of the matched "
               "parts (mm), parts "
