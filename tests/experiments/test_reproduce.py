@@ -173,6 +173,7 @@ def test_tiny_reproduce_writes_summary_report_and_figures(tmp_path):
     assert s["pose_timing"]["objects"] == [1] and s["pose_timing"]["workers"] == [1]
     report = (tmp_path / "report.md").read_text()
     assert "paper 40" in report and "0.80" in report  # the paper's numbers beside ours
+    assert "success rate [95 % interval]" in report
     assert {p.name for p in (tmp_path / "figures").glob("*.png")} == {
         "accuracy_curve.png", "views_curve.png", "ablations.png", "pose_timing.png"}
     seeds = json.loads((tmp_path / "seeds.json").read_text())["experiments"]
