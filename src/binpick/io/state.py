@@ -63,7 +63,8 @@ def save_state(path: str | Path, picker: Any, cfg: Config, part: Part, picks: in
     }
     p.parent.mkdir(parents=True, exist_ok=True)
     tmp = p.with_name(f"{p.name}.{os.getpid()}.tmp.npz")
-    np.savez_compressed(tmp, **arrays)  # type: ignore[arg-type]
+    # uncompressed: 2 ms for a 9-part bin against 16-25 ms compressed (the file is 1.4x larger)
+    np.savez(tmp, **arrays)  # type: ignore[arg-type]
     os.replace(tmp, p)
     return p
 
