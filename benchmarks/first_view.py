@@ -12,7 +12,8 @@ for each built-in part, ``--bins`` fresh seeded bins (9 parts, ``cfg.scene.layou
 sensor-pose candidate that survives the view planner's filters as the *first* capture, one pick
 by the Picker with the demo's forest (40 naive trials, cached), the occlusion penalty, and
 either one view or up to ``views.max_views`` (3). Later views follow the Picker's own rule (the
-most UNKNOWN cells). The pick is executed and judged by MuJoCo physics.
+most UNKNOWN cells). The pick is executed and judged by MuJoCo physics. This is step 7 of
+``binpick reproduce`` (the same trial function), on its own and without the 150 training trials.
 
 Figures per part and first view: tilt from straight down (deg), poses detected, predicted
 success from that view alone, picks rescued (first predicted failure, then predicted success),
@@ -32,62 +33,38 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-def _first_view_picker(base: Any, index: int) -> Any:
-    """A Picker class whose first capture of a bin is candidate ``index`` (then its own rule)."""
-    from binpick.views import ViewChoice
-
-    class FirstView(base):  # type: ignore[misc, valid-type]
-        def choose_view(self, last: Any = None) -> Any:
-            if self.captures == 0:
-                T = self.views.candidates.T_reached[index]
-                return ViewChoice(index, T.copy(), 0, "first")
-            return super().choose_view(last)
-
-    return FirstView
-
-
 def run(cfg: Any, parts: list[str], bins: int, progress: Any = None) -> dict[str, Any]:
+    """The reproduction's first-view study (``PlannerSpec.first_view``, ``run_pick_trial``) on
+    ``bins`` fresh bins per part and first view, with the demo's forest instead of 150 trials."""
     import numpy as np
 
     from binpick.experiments.demo import demo_model
+    from binpick.experiments.picking import PlannerSpec, run_pick_trial
+    from binpick.experiments.reproduce import first_view_scores
     from binpick.grasping.discriminator import Discriminator
     from binpick.grasping.swept import FeatureParams
     from binpick.parts import get_part
-    from binpick.picking import Picker
     from binpick.picking.picker import shared_view_planner
-    from binpick.sim.world import SimWorld
 
     cands = shared_view_planner(cfg).candidates
     tilt = [float(np.degrees(np.arccos(np.clip(-T[2, 2], -1, 1)))) for T in cands.T_reached]
     out: dict[str, Any] = {"tilt_deg": [round(t, 1) for t in tilt],
-                           "distance_m": [round(float(d), 3) for d in cands.distance],
-                           "parts": {}}
+                           "distance_m": [round(float(d), 3) for d in cands.distance], "parts": {}}
     for name in parts:
-        part = get_part(name)
         model_path, _ = demo_model(cfg, name, 40)
-        forest = Discriminator.load(model_path, FeatureParams.from_config(cfg.grasping, cfg.hand), part.name)
+        forest = Discriminator.load(model_path, FeatureParams.from_config(cfg.grasping, cfg.hand),
+                                    get_part(name).name)
         rows = []
         for i in range(len(cands.T_reached)):
-            cls = _first_view_picker(Picker, i)
             row: dict[str, Any] = {"view": i, "tilt_deg": round(tilt[i], 1)}
-            for views in (1, cfg.views.max_views):
-                det, first_ok, rescued, ok, executed = [], 0, 0, 0, 0
+            for key, views in (("one_view", 1), ("iterative", cfg.views.max_views)):
+                spec = PlannerSpec(f"first_view_{i}_v{views}", max_views=views, first_view=i)
+                recs = []
                 for b in range(bins):
-                    with SimWorld.build(cfg, part, seed=900_000 + b) as world, \
-                            cls.from_config(cfg, part, forest, max_views=views) as picker:
-                        rec = picker.pick_once(world.sensor, world.robot)
-                    det.append(rec.views[0].detected)
-                    first_ok += int(rec.views[0].predicted_success)
-                    rescued += int(rec.rescued)
-                    if rec.outcome is not None:
-                        executed += 1
-                        ok += int(rec.outcome.success)
+                    recs.append(run_pick_trial(cfg, name, 900_000 + b, spec, forest))
                     if progress:
                         progress()
-                key = "one_view" if views == 1 else "iterative"
-                row[key] = {"success_rate": round(ok / bins, 3), "executed": executed, "rescued": rescued}
-                row["detected_first"] = round(float(np.mean(det)), 2)
-                row["predicted_success_first"] = round(first_ok / bins, 3)
+                row[key] = first_view_scores(recs)
             one = row["one_view"]["success_rate"]
             row["success_ratio"] = round(row["iterative"]["success_rate"] / one, 3) if one else None
             rows.append(row)
@@ -124,8 +101,8 @@ def main() -> None:
         for r in rows:
             it, one = r["iterative"], r["one_view"]
             print(f"{r['view']:>4}  {r['tilt_deg']:>4.0f}  {res['distance_m'][r['view']]:.2f}  "
-                  f"{r['detected_first']:>8.1f}  "
-                  f"{r['predicted_success_first']:>12.0%}  {one['success_rate']:>6.0%}  "
+                  f"{one['detected_first']:>8.1f}  "
+                  f"{one['predicted_success_first']:>12.0%}  {one['success_rate']:>6.0%}  "
                   f"{it['success_rate']:>9.0%}  {it['rescued']:>7}  "
                   f"{r['success_ratio'] or float('nan'):>5.2f}")
     print(json.dumps(res))

@@ -155,7 +155,8 @@ def test_tiny_reproduce_writes_summary_report_and_figures(tmp_path):
 
     sizes = Sizes(train_trials=10, test_trials=2, curve_sizes=(5, 10), curve_draws=2, picks=2,
                   max_pick_trials=4, ablation_bins=1, ablations=("oracle", "cross_other"),
-                  timing_objects=(1,), timing_workers=(1,), timing_scenes=1, timing_repeats=1)
+                  timing_objects=(1,), timing_workers=(1,), timing_scenes=1, timing_repeats=1,
+                  first_view_bins=1)
     cfg = replace(_cfg(), **{"discriminator.n_estimators": 5, "scene.count": 9})  # both outcomes
     opts = RunOptions(out=tmp_path, workers=1)
     s = reproduce(cfg, opts, sizes)
@@ -170,10 +171,17 @@ def test_tiny_reproduce_writes_summary_report_and_figures(tmp_path):
         assert [c["n"] for c in r["accuracy_curves"]["svm"]] == [5, 10]
         assert r["accuracy_curves"]["rf"][-1]["accuracy"] == r["accuracy_curve"][-1]["accuracy"]
     assert s["parts"]["rect"]["ablations"]["cross_other"]["trained_on"] == ["cyl"]
+    # the first-view study: every reachable first view; from one that sees nothing (70 deg, the bin
+    # walls hide the floor) a single view picks nothing and the next planned view rescues the pick
+    fv = s["parts"]["rect"]["first_views"]
+    assert [v["view"] for v in fv] == list(range(len(fv))) and len(fv) >= 2
+    blind = [v for v in fv if v["one_view"]["predicted_success_first"] == 0]
+    assert blind and all(v["one_view"]["success_rate"] == 0 for v in blind)
+    assert any(v["iterative"]["rescued"] == 1 for v in blind)
     assert s["pose_timing"]["objects"] == [1] and s["pose_timing"]["workers"] == [1]
     report = (tmp_path / "report.md").read_text()
     assert "paper 40" in report and "0.80" in report  # the paper's numbers beside ours
-    assert "success rate [95 % interval]" in report
+    assert "success rate [95 % interval]" in report and "First-view study" in report
     assert {p.name for p in (tmp_path / "figures").glob("*.png")} == {
         "accuracy_curve.png", "views_curve.png", "ablations.png", "pose_timing.png"}
     seeds = json.loads((tmp_path / "seeds.json").read_text())["experiments"]

@@ -26,6 +26,7 @@ from typing import Any, Literal
 import numpy as np
 
 from binpick.config import Config
+from binpick.errors import DataError
 from binpick.experiments.store import TrialRecord, config_hash, record_from
 from binpick.parts import Part, get_part
 
@@ -40,7 +41,9 @@ class PlannerSpec:
     classifier: rf, gbdt or svm. use_penalty: the occlusion penalty. max_views: captures per pick
     at most (1 = no iterative recognition). oracle: plan on the true poses (evaluation only).
     train_on: the discriminator's training trials: this part ("self"), the other built-in
-    ("other") or the pooled trials of every other part ("pooled").
+    ("other") or the pooled trials of every other part ("pooled"). first_view: the view
+    candidate of the bin's first capture instead of the first-trial rule's (the first-view study;
+    later captures follow the Picker's own rule).
     """
 
     name: str
@@ -51,11 +54,15 @@ class PlannerSpec:
     oracle: bool = False
     train_on: TrainOn = "self"
     forced_views: bool = False
+    first_view: int | None = None
 
     def as_dict(self) -> dict[str, Any]:
-        return {"name": self.name, "policy": self.policy, "classifier": self.classifier,
-                "use_penalty": self.use_penalty, "max_views": self.max_views, "oracle": self.oracle,
-                "train_on": self.train_on, "forced_views": self.forced_views}
+        d = {"name": self.name, "policy": self.policy, "classifier": self.classifier,
+             "use_penalty": self.use_penalty, "max_views": self.max_views, "oracle": self.oracle,
+             "train_on": self.train_on, "forced_views": self.forced_views}
+        if self.first_view is not None:  # only then: the stores of earlier runs keep their keys
+            d["first_view"] = self.first_view
+        return d
 
 
 #: the full method (the paper's) and its ablations, in report order
@@ -108,6 +115,8 @@ def run_pick_trial(cfg: Config, part_spec: str, seed: int, spec: PlannerSpec,
             from binpick.experiments.oracle import use_true_poses
 
             use_true_poses(picker, world.truth, part)
+        if spec.first_view is not None:
+            force_first_view(picker, spec.first_view)
         # evaluation only, read before the pick and never given to the planner: the true poses
         # while the planner looks (sensing moves no part)
         truth = world.truth.poses()
@@ -131,6 +140,7 @@ def run_pick_trial(cfg: Config, part_spec: str, seed: int, spec: PlannerSpec,
         "t_err_mm": err["t_err_mm"],
         "detected": err["detected"],
         "n_b_views": [None if r.best is None else int(r.best.n_b) for r in pick.rounds],
+        "predicted_success_views": [bool(r.predicted_success) for r in pick.rounds],
         "t_err_mm_views": [e["t_err_mm"] for e in per_round],
         "detected_views": [e["detected"] for e in per_round],
     }
@@ -143,6 +153,24 @@ def run_pick_trial(cfg: Config, part_spec: str, seed: int, spec: PlannerSpec,
         extras.update({"target": sim.target, "lifted": list(sim.lifted)})
     return record_from(seed, part.name, pick.executed, sim if sim is not None else pick.outcome, timings,
                        chash, extras)
+
+
+def force_first_view(picker: Any, index: int) -> None:
+    """Make view candidate ``index`` the first capture of ``picker``'s bin (the first-view study);
+    every later capture follows the Picker's own rule."""
+    from binpick.views import ViewChoice
+
+    cands = picker.views.candidates
+    if not 0 <= index < len(cands.T_reached):
+        raise DataError(f"first view {index} is not a view candidate (0..{len(cands.T_reached) - 1})")
+    own = picker.choose_view
+
+    def choose(last: Any = None) -> Any:
+        if picker.captures == 0:
+            return ViewChoice(int(index), cands.T_reached[index].copy(), 0, "first")
+        return own(last)
+
+    picker.choose_view = choose
 
 
 @dataclass(frozen=True)

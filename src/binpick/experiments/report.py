@@ -199,8 +199,8 @@ def render(summary: dict[str, Any]) -> str:
            and r["picking"]["fn"] + r["picking"]["tn"] == 0 for r in parts.values()):
         lines += ["", "No pick of the picking experiment was first predicted failure, so no pick took a "
                   "second view: the single-view ablation chose the same grasps as the full method. Where "
-                  "the first view leaves the bin occluded, more views do rescue picks: "
-                  "`python benchmarks/first_view.py` measures it from every reachable first view."]
+                  "the first view leaves the bin occluded, more views do rescue picks: see the first-view "
+                  "study below."]
     lines += ["", "![ablations](figures/ablations.png)", "", "## Views curve (beyond the paper)", "",
               "Exactly v merged views before each pick, on the same bins: median pose error of the matched "
               "parts (mm), parts "
@@ -210,8 +210,25 @@ def render(summary: dict[str, Any]) -> str:
         for v in r["views_curve"]:
             lines.append(f"| {name} | {v['views']} | {_f(v['t_err_mm'])} | {_f(v['detected'])} | "
                          f"{_f(v['n_b'])} | {_f(v['precision'])} |")
+    lines += ["", "![views](figures/views_curve.png)", ""]
+    if any("first_views" in r for r in parts.values()):
+        lines += ["## First-view study (beyond the paper)", "",
+                  "The full method with each reachable sensor pose as the bin's first capture (instead of "
+                  "the first-trial rule's, straight down), with one view and with up to three, on the first "
+                  "bins of the picking experiment. Paper: 27 / 25 of 50 predicted successes were rescued "
+                  "by more views.", "",
+                  "| part | first view | tilt [deg] | distance [m] | detected | predicted success | "
+                  "success, 1 view | success, up to 3 | rescued |", "|---|---|---|---|---|---|---|---|---|"]
+        for name, r in parts.items():
+            for v in r.get("first_views", []):
+                one, it = v["one_view"], v["iterative"]
+                lines.append(f"| {name} | {v['view']} | {v['tilt_deg']:.0f} | {v['distance_m']:.2f} | "
+                             f"{one['detected_first']:.1f} | {one['predicted_success_first']:.0%} | "
+                             f"{one['success_rate']:.0%} | {it['success_rate']:.0%} | "
+                             f"{it['rescued']} of {it['bins']} |")
+        lines.append("")
     t = summary["pose_timing"]
-    lines += ["", "![views](figures/views_curve.png)", "", "## Pose detection time", "",
+    lines += ["## Pose detection time", "",
               f"Seconds from depth image to poses (median over scenes), objects x pose workers, on "
               f"{t['cores']} cores (more workers than cores only oversubscribe). The paper's values "
               "(dual Xeon 3.33 GHz, threads) in brackets.", "",

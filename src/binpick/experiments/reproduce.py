@@ -15,7 +15,11 @@ Steps, per part (``--parts``), each on its own seeds derived from the run seed:
    the same bins as step 3;
 6. **views curve**: exactly 1, 2 and 3 merged views before the pick (single_view, views_2,
    views_3: the Picker chooses the views, the best grasp after the last one is executed) on the
-   same bins.
+   same bins;
+7. **first-view study** (beyond the paper): the full method with each reachable sensor-pose
+   candidate as the first capture, with one view and with up to three, on the first
+   ``first_view_bins`` bins: where the first view leaves the bin occluded, do more views rescue
+   the pick?
 
 Every trial is committed to ``OUT/trials.sqlite`` as it finishes (one table per experiment, the
 store of ``binpick collect``); a rerun with the same ``OUT`` skips what is stored. The config and
@@ -69,6 +73,7 @@ class Sizes:
     timing_workers: tuple[int, ...] = (1, 2, 4, 8)
     timing_scenes: int = 3
     timing_repeats: int = 3
+    first_view_bins: int = 10
 
     @classmethod
     def full(cls) -> Sizes:
@@ -78,7 +83,7 @@ class Sizes:
     def quick(cls) -> Sizes:
         return cls(train_trials=40, test_trials=20, curve_sizes=(10, 20, 30, 40), curve_draws=5, picks=20,
                    max_pick_trials=60, ablation_bins=12, timing_objects=(1, 5, 9), timing_scenes=1,
-                   timing_repeats=1)
+                   timing_repeats=1, first_view_bins=3)
 
     def check(self) -> None:
         if self.train_trials < 4 or self.test_trials < 2:
@@ -172,6 +177,25 @@ class _Run:
             self.progress(stage, i + 1, len(jobs))
         return {k: sorted(v, key=lambda c: c["n"]) for k, v in points.items()}
 
+    def first_views(self, part: str, model: Any, bins: Sequence[int], tag: str) -> list[dict[str, Any]]:
+        """Step 7: the full method with each reachable view candidate as the bin's first capture,
+        with one view and with up to ``views.max_views``, on ``bins``: does looking again rescue
+        picks, and from which first view?"""
+        from binpick.picking.picker import shared_view_planner
+
+        cands = shared_view_planner(self.cfg).candidates
+        out = []
+        for i, T in enumerate(cands.T_reached):
+            tilt = float(np.degrees(np.arccos(np.clip(-T[2, 2], -1, 1))))  # optical axis from straight down
+            row: dict[str, Any] = {"view": i, "distance_m": round(float(cands.distance[i]), 3),
+                                   "tilt_deg": round(tilt, 1)}
+            for key, views in (("one_view", 1), ("iterative", self.cfg.views.max_views)):
+                spec = PlannerSpec(f"first_view_{i}_v{views}", max_views=views, first_view=i)
+                recs = self.picks(part, spec, model, bins, f"{part}: first view {i} ({views} view(s))", tag)
+                row[key] = first_view_scores(recs)
+            out.append(row)
+        return out
+
     def naive(self, part: str, offset: int, n: int, stage: str) -> list[TrialRecord]:
         seeds = [self.base + offset + k for k in range(n)]
         key = "train" if offset == TRAIN_OFFSET else "test"
@@ -263,6 +287,20 @@ def ablation_scores(recs: Sequence[TrialRecord]) -> dict[str, float]:
     c = confusion(recs)
     return {"success_rate": round(c.success_rate, 4), "precision": round(c.precision, 4),
             "recall": round(c.recall, 4), "picks": c.total}
+
+
+def first_view_scores(recs: Sequence[TrialRecord]) -> dict[str, Any]:
+    """Of the picks of one first view: picked / bins (a pick that executed nothing counts as not
+    picked), predicted success from the first view alone, rescued picks, poses detected first."""
+    n = len(recs)
+    first = [bool((r.extras.get("predicted_success_views") or [False])[0]) for r in recs]
+    det = [(r.extras.get("detected_views") or [0])[0] for r in recs]
+    return {"bins": n, "success_rate": round(sum(r.valid and r.success for r in recs) / n, 4) if n else 0.0,
+            "predicted_success_first": round(sum(first) / n, 4) if n else 0.0,
+            "rescued": sum(bool(r.extras.get("predicted_success")) and not f
+                           for r, f in zip(recs, first, strict=True)),
+            "detected_first": round(float(np.mean(det)), 2) if n else 0.0,
+            "executed": sum(r.valid for r in recs)}
 
 
 def views_point(views: int, recs: Sequence[TrialRecord]) -> dict[str, Any]:
@@ -394,6 +432,9 @@ def _reproduce(run: _Run, t0: float) -> dict[str, Any]:
             curve_recs.append(run.picks(p, spec, models["rf"], abl_bins,
                                         f"{p}: views curve ({spec.max_views} views)", tag))
         res["views_curve"] = [views_point(v + 1, recs) for v, recs in enumerate(curve_recs)]
+        # step 7: the first-view study (beyond the paper): every reachable first view, 1 or up to 3 views
+        if sizes.first_view_bins:
+            res["first_views"] = run.first_views(p, models["rf"], bins[: sizes.first_view_bins], tag)
         parts_out[names[p]] = res
 
     # step 4: the pose-detection table
