@@ -287,6 +287,12 @@ class PerceptionConfig(_Section):
     translation_from_guess: bool = Field(True, description="boxes and cylinders: keep the initial "
                                          "guess' position (face extents, circle fit) and take only "
                                          "the rotation from ICP (ours, measured)")
+    box_side_faces: bool = Field(True, description="boxes seen obliquely (the top face more than 20 deg "
+                                 "from facing the camera): along each horizontal box axis whose side "
+                                 "face is in view, take the position from ICP (the side face holds "
+                                 "it) instead of the top face's extent, whose far edge the sensor "
+                                 "loses at the depth jump (ours, measured: 42 deg views 1.9-2.1 -> "
+                                 "0.4-0.5 mm median)")
     pose_from_current: bool = Field(True, description="a segment that is re-estimated (not reused) is "
                                     "registered on its points from the current frame when it has "
                                     "enough: carried-over points of a part that moved are stale (ours)")

@@ -217,3 +217,26 @@ def test_stale_carried_points_do_not_hide_a_part():
     assert len(hyps) == 1
     m = match_poses(part, hyps, [T_now])[0]
     assert m.t_err < 0.002 and np.degrees(m.r_err) < 2.0
+
+
+def test_boxes_seen_obliquely_are_held_by_their_side_faces():
+    """From 42 deg the top face loses its far edge at the depth jump; the side faces in view hold
+    the position (perception.box_side_faces), which the top face's extent alone does not."""
+    from binpick.config import replace
+    from binpick.geometry import look_at
+
+    part = get_part("rect")
+    med = {}
+    for flag in (True, False):
+        cfg = replace(CFG, **{"perception.box_side_faces": flag})
+        errs = []
+        for s in range(3):
+            rng = np.random.default_rng(s)
+            poses = rs.make_layout(part, rng, count=4)
+            T_cam = look_at(np.array([0.20, -0.30, 0.42]), np.zeros(3))  # 42 deg from straight down
+            f = rs.add_noise(rs.render(cfg, part, poses, T_cam), rng)
+            with Perceiver(cfg, part) as per:
+                res = per.observe(f)
+            errs += [m.t_err for m in match_poses(part, res.hypotheses, poses) if m.hypothesis >= 0]
+        med[flag] = float(np.median(errs))
+    assert med[True] < 0.0006 < 0.0009 < med[False]

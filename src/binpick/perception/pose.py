@@ -51,6 +51,14 @@ from binpick.parts import Part
 from binpick.perception.cloud import voxel_downsample
 from binpick.types import FloatArray, ObjectHypothesis
 
+#: boxes seen obliquely (:meth:`PoseEstimator._hold_by_side_faces`), all ours, measured on 42 deg views:
+#: the top face more than this far from facing the camera, deg
+SIDE_FACE_TILT_DEG = 20.0
+#: points whose normals lie within 30 deg of a box axis for its side face to count as seen
+SIDE_FACE_POINTS = 30
+#: the corrected pose is kept unless its fitness is lower than the face pose's by more than this
+SIDE_FACE_FITNESS_LOSS = 0.02
+
 
 @dataclass(frozen=True)
 class SegmentInput:
@@ -274,6 +282,42 @@ class PoseEstimator:
             R[:, ib] = -v
         return [make_pose(R, t)]
 
+    def _hold_by_side_faces(self, P: FloatArray, Nrm: FloatArray, camera: FloatArray, Pd: FloatArray,
+                            face_pose: tuple[FloatArray, float, float]) -> tuple[FloatArray, float, float]:
+        """A box pose from its top face (``face_pose``: pose, fitness, rmse), corrected along the
+        box axes whose side faces the camera sees.
+
+        Seen obliquely, the top face loses a band at its far edge (a depth jump: edge dropout and
+        ragged pixels) but not at its near edge (a crease into a visible side face), so its extent
+        centre shifts towards the camera (about 2 mm at 42 deg). Along a box axis with at least
+        ``SIDE_FACE_POINTS`` points whose normals lie within 30 deg of it, ICP's position is taken
+        (point-to-plane on the side face holds it); the height and the other axes stay the face's.
+        Views within ``SIDE_FACE_TILT_DEG`` of facing the top are left alone (both far edges are
+        jumps there, so the extents stay centred). ``perception.box_side_faces`` turns it off."""
+        T0, fit0, _rmse0 = face_pose
+        if not self.pcfg.box_side_faces:
+            return face_pose
+        R, t0 = T0[:3, :3], T0[:3, 3]
+        ray = camera - t0
+        ray = ray / max(float(np.linalg.norm(ray)), 1e-12)
+        top = R[:, int(np.argmax(np.abs(R.T @ ray)))]  # the box axis most nearly facing the camera
+        if np.degrees(np.arccos(min(1.0, abs(float(top @ ray))))) <= SIDE_FACE_TILT_DEG:
+            return face_pose
+        ok = np.linalg.norm(Nrm, axis=1) > 0.5
+        seen = [a for a in range(3) if abs(float(R[:, a] @ top)) < 0.5
+                and int((np.abs(Nrm[ok] @ R[:, a]) > np.cos(np.radians(30))).sum()) >= SIDE_FACE_POINTS]
+        if not seen:
+            return face_pose
+        src = self._o3d.geometry.PointCloud(self._o3d.utility.Vector3dVector(Pd))
+        T = self._icp(src, T0)
+        t = t0.copy()
+        for a in seen:
+            t += float((T[:3, 3] - t0) @ R[:, a]) * R[:, a]
+        T1 = T0.copy()
+        T1[:3, 3] = t
+        fit, rmse = self.score(Pd, T1)
+        return (T1, fit, rmse) if fit >= fit0 - SIDE_FACE_FITNESS_LOSS else face_pose
+
     def _cyl_guess(self, P: FloatArray, camera: FloatArray,
                    normals: NDArray[np.floating] | None = None) -> list[FloatArray]:
         r, length = float(self.part.dims[0]), float(self.part.dims[1])
@@ -378,7 +422,7 @@ class PoseEstimator:
         if kind == "box" and self.pcfg.box_refine == "face" and guesses:
             fit, rmse = self.score(Pd, guesses[0])
             if fit >= self.pcfg.min_fitness:
-                return guesses[0], fit, rmse
+                return self._hold_by_side_faces(P, np.asarray(normals), cam, Pd, (guesses[0], fit, rmse))
         src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(Pd))
         best: tuple[FloatArray, float, float] | None = None
         for T0 in guesses:
