@@ -15,6 +15,10 @@ the machine is shared. The process CPU time is reported beside the wall time.
 * **Accuracy** (ground truth from the simulator's evaluation-only ``truth_poses``): translation
   and rotation error (modulo symmetry) of matched hypotheses, detections per scene (within
   10 mm / 10 degrees), and the under-segmented fraction of segments.
+* **User meshes**: the four example shapes of :mod:`binpick.shapes` (a non-convex bracket, a
+  triangular prism, a ring, a tall trapezoidal prism), ``--scenes`` seeded scenes each, ``flat``
+  and ``pile``: detected, errors modulo symmetry and time, beside the built-ins' flat figures.
+  Scenes are 9 parts as built by the simulator (a pile may hold fewer when parts fall out).
 * **Reuse**: after the first capture one detected part is removed (a pick) and the scene captured
   again; the second perception is timed with reuse against the same state without reuse.
 
@@ -63,6 +67,73 @@ def _state(per):
 
 def _restore(per, st) -> None:
     per.grid, per.points, per.labels, per.hypotheses = st
+
+
+def _user_meshes(cfg, n_scenes: int, repeats: int, all_cpus, b_t, b_r, b_det, b_time, b_cpu) -> dict:
+    """The user-mesh section: the four example shapes (generated in code, loaded from STL like a
+    user's file), ``n_scenes`` seeded scenes each, ``flat`` and ``pile``; the built-ins' flat
+    figures from the same run beside them. Prints the table; returns its rows."""
+    import tempfile
+
+    from binpick.parts import get_part
+    from binpick.perception.evaluate import detection_counts, match_poses
+    from binpick.perception.pipeline import Perceiver
+    from binpick.shapes import EXAMPLE_SHAPES, write_example
+
+    def med(x):
+        return round(float(np.median(x)), 3) if len(x) else None
+
+    def p90(x):
+        return round(float(np.percentile(x, 90)), 3) if len(x) else None
+
+    rows = {"builtins flat": {"scenes": len(b_det), "median_t_err_mm": med(b_t), "p90_t_err_mm": p90(b_t),
+                              "median_r_err_deg": med(b_r), "p90_r_err_deg": p90(b_r),
+                              "median_detected": med(b_det), "min_detected": int(min(b_det)),
+                              "median_ms": round(float(np.median(b_time)) * 1e3, 1),
+                              "median_cpu_ms": round(float(np.median(b_cpu)) * 1e3, 1)}}
+    with tempfile.TemporaryDirectory() as d:
+        for name in EXAMPLE_SHAPES:
+            part = get_part(write_example(name, d))
+            for layout in ("flat", "pile"):
+                te, re, det, tm, cpu, parts = [], [], [], [], [], []
+                with Perceiver(cfg, part) as per:
+                    for s in range(n_scenes):
+                        cell, sensor, frame = _capture(cfg, part, 3000 + s, layout)
+                        truth = [cell.truth_poses()[i] for i in cell.present()]
+                        sensor.close()
+                        _pin({min(all_cpus)})
+                        best = None
+                        c_best = np.inf
+                        for _ in range(repeats + 1):  # the first run builds the part's caches
+                            per.reset()
+                            c0 = time.process_time()
+                            res = per.observe(frame)
+                            c_best = min(c_best, time.process_time() - c0)
+                            if best is None or res.timings["total"] < best.timings["total"]:
+                                best = res
+                        _pin(all_cpus)
+                        m = match_poses(part, best.hypotheses, truth)
+                        det.append(detection_counts(m, len(best.hypotheses))["detected"])
+                        parts.append(len(truth))
+                        te += [x.t_err * 1e3 for x in m if x.hypothesis >= 0]
+                        re += [float(np.degrees(x.r_err)) for x in m if x.hypothesis >= 0]
+                        tm.append(best.timings["total"])
+                        cpu.append(c_best)
+                rows[f"{name} {layout}"] = {
+                    "scenes": n_scenes, "median_t_err_mm": med(te), "p90_t_err_mm": p90(te),
+                    "median_r_err_deg": med(re), "p90_r_err_deg": p90(re), "median_detected": med(det),
+                    "min_detected": int(min(det)), "median_ms": round(float(np.median(tm)) * 1e3, 1),
+                    "median_cpu_ms": round(float(np.median(cpu)) * 1e3, 1),
+                    "symmetry": part.symmetry.describe()}
+                print(f"user mesh {name} {layout}: {n_scenes} scenes done", file=sys.stderr)
+    print("User meshes beside the built-ins (errors modulo symmetry; detected within 10 mm / 10 deg of 9):")
+    print("part layout      | t med | t p90 | r med | r p90 | det med | det min | ms med | cpu ms med")
+    for k, r in rows.items():
+        print(f"{k:17s}| {r['median_t_err_mm']:5.2f} | {r['p90_t_err_mm']:5.2f} | "
+              f"{r['median_r_err_deg']:5.2f} | "
+              f"{r['p90_r_err_deg']:5.2f} | {r['median_detected']:7.1f} | {r['min_detected']:7d} | "
+              f"{r['median_ms']:6.1f} | {r['median_cpu_ms']:6.1f}")
+    return rows
 
 
 def main() -> None:
@@ -212,7 +283,9 @@ def main() -> None:
     print(f"second capture after one pick: with reuse {med(reuse_on) * 1e3:.1f} ms, without "
           f"{med(reuse_off) * 1e3:.1f} ms -> {speed:.2f}x (pose stage {pose_speed:.2f}x); "
           f"poses reused: median {med(reused_counts)} of 8")
+    users = _user_meshes(cfg, n_scenes, repeats, all_cpus, t_err, r_err, detected, worst9, cpu9)
     out = {
+        "user_meshes": users,
         "table": {w: {str(n): v for n, v in rows.items()} for w, rows in tab.items()},
         "worst_9_s": round(max(worst9), 5), "median_9_s": round(med(worst9), 5),
         "cpu_median_9_s": round(med(cpu9), 5), "cpu_worst_9_s": round(max(cpu9), 5),

@@ -280,6 +280,52 @@ def robot_check(config: ConfigOpt = None, as_json: JsonOpt = False) -> None:
 
 
 
+# --- part commands (part check) --------------------------------------------------------------
+
+part_app = typer.Typer(add_completion=False, no_args_is_help=True, help="A user's own part (mesh).")
+app.add_typer(part_app, name="part")
+
+
+@part_app.command("check")
+def part_check(
+    mesh: Annotated[Path, typer.Argument(help="The part's mesh (.stl, .obj, .ply), in metres.")],
+    out: Annotated[Path, typer.Option("--out", "-o",
+                                      help="Folder for grasps.png and perception.png.")] = Path("part-check"),
+    scenes: Annotated[int, typer.Option("--scenes", help="Seeded scenes of the perception self-test.")] = 5,
+    seed: SeedOpt = None,
+    config: ConfigOpt = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Check a mesh before using it as a part: validation, symmetry, resting poses, grasps, a
+    perception self-test on seeded scenes, and a verdict."""
+    from binpick.errors import PartError
+    from binpick.experiments.partcheck import check_part
+
+    if scenes < 1:
+        raise BinPickError(f"--scenes must be >= 1 (got {scenes})")
+    cfg = get_config(config, seed)
+    try:
+        res = check_part(cfg, mesh, out, scenes)
+    except PartError as exc:
+        emit({"part": mesh.stem, "verdict": "unusable", "reasons": [str(exc)]}, as_json,
+             f"verdict: unusable: {exc}")
+        raise typer.Exit(1) from None
+    m, g, p = res["mesh"], res["grasps"], res["perception"]
+    ext = " x ".join(f"{e:.1f}" for e in m["extents_mm"])
+    lines = [f"{res['part']}: {ext} mm, watertight, {m['volume_cm3']:.2f} cm^3, {m['triangles']} triangles",
+             f"symmetry: {m['symmetry']}",
+             "stable resting poses: " + ", ".join(
+                 f"{sp['probability']:.2f} (down {tuple(sp['down_axis'])})" for sp in m["stable_poses"]),
+             f"grasp database: {g['entries']} grasps, stability {g['stability_min']:.3f}.."
+             f"{g['stability_max']:.3f} -> {g['figure']}",
+             f"perception self-test ({p['scenes']} scenes): found {p['found']} of {p['parts_per_scene']}, "
+             f"error median {p['median_t_err_mm']} mm / {p['median_r_err_deg']} deg "
+             f"(p90 {p['p90_t_err_mm']} mm / "
+             f"{p['p90_r_err_deg']} deg), {p['median_seconds'] * 1e3:.0f} ms -> {p['figure']}",
+             f"verdict: {res['verdict']}" + (f" ({'; '.join(res['reasons'])})" if res["reasons"] else "")]
+    emit(res, as_json, "\n".join(lines))
+
+
 # --- perception commands (perceive) ----------------------------------------------------------
 
 

@@ -279,6 +279,17 @@ class PerceptionConfig(_Section):
     icp_iterations: int = Field(15, ge=1, description="ICP iterations at most (ours)")
     inlier_distance: float = Field(0.003, gt=0, description="fitness counts points this close to the "
                                    "posed model surface, m (ours)")
+    max_rest_poses: int = Field(8, ge=1, description="general path: hypotheses start from at most this "
+                                "many of the part's most probable stable resting poses (ours)")
+    refine_hypotheses: int = Field(3, ge=1, description="general path: hypotheses refined by a full ICP "
+                                   "after a short one on all, best fitness first (ours)")
+    free_space_margin: float = Field(0.004, gt=0, description="general path: a model point more than this "
+                                     "in front of the measured depth lies in seen free space, m (ours)")
+    outline_polish: bool = Field(True, description="general path: the winner's visible model points are "
+                                 "registered onto the segment too, against ICP's slide along flat faces "
+                                 "(ours)")
+    rest_snap_deg: float = Field(6.0, ge=0, description="general path: a pose on the floor tilted less than "
+                                 "this from a stable resting pose is tilted onto it, deg (ours; 0 = off)")
     min_fitness: float = Field(0.5, ge=0, le=1, description="poses with lower fitness are discarded "
                                "(FPFH+RANSAC is tried first) (ours)")
     box_refine: Literal["face", "icp"] = Field(

@@ -6,7 +6,9 @@ Built-ins (dimensions ours, sized so 9 lie close on the bin floor and the hand c
 * ``cyl``: a cylinder of radius 15 mm and length 60 mm along its x axis, frame at its centre.
 
 A user mesh (``.stl``, ``.obj``, ``.ply``) is given in metres; its frame is re-centred on its
-centre of mass (axes kept). It is validated: empty, broken, non-watertight meshes and meshes
+centre of mass (axes kept), and its symmetry group is found from the geometry
+(:mod:`binpick.symmetry`; the built-ins' groups come from the same computation). It is validated:
+empty, broken, non-watertight meshes and meshes
 obviously in millimetres are refused with a :class:`~binpick.errors.PartError`.
 """
 
@@ -14,56 +16,20 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 import trimesh
-from numpy.typing import NDArray
 
 from binpick.errors import PartError
-from binpick.geometry import FloatArray, rotation_angle
+from binpick.geometry import FloatArray
+from binpick.symmetry import DEFAULT_TOLERANCE_M, Symmetry, find_symmetry
 
 BUILTIN_PARTS = ("rect", "cyl")
 MESH_SUFFIXES = (".stl", ".obj", ".ply")
 MAX_EXTENT_M = 0.5  # larger than this is surely millimetres (or not a bin-picking part)
 MIN_EXTENT_M = 0.003
-
-
-@dataclass(frozen=True)
-class Symmetry:
-    """The part's symmetry group, for pose scoring.
-
-    discrete: ``(K, 3, 3)`` rotations (object frame) that map the part onto itself,
-        identity included.
-    axis: ``(3,)`` unit axis of continuous rotational symmetry (object frame), or None.
-    """
-
-    discrete: NDArray[np.float64]
-    axis: NDArray[np.float64] | None = None
-
-    def rotation_error(self, R_est: NDArray[np.floating], R_true: NDArray[np.floating]) -> float:
-        """Smallest rotation angle (radians) between two part orientations, modulo symmetry."""
-        best = np.pi
-        for S in self.discrete:
-            R_rel = (R_true @ S).T @ R_est  # residual in the object frame
-            if self.axis is None:
-                ang = rotation_angle(R_rel)
-            else:
-                # Remove the free rotation about the axis: only the axis' own tilt counts.
-                a = self.axis
-                cosang = float(np.clip(np.dot(R_rel @ a, a), -1.0, 1.0))
-                ang = float(np.arccos(cosang))
-            best = min(best, ang)
-        return best
-
-
-def _rot(axis: str, angle: float) -> FloatArray:
-    from scipy.spatial.transform import Rotation
-
-    return Rotation.from_euler(axis, angle).as_matrix()
-
-
-_BOX_SYMMETRY = np.stack([np.eye(3), _rot("x", np.pi), _rot("y", np.pi), _rot("z", np.pi)])
 
 
 @dataclass(frozen=True)
@@ -98,6 +64,52 @@ class Part:
         h.update(np.ascontiguousarray(self.mesh.faces, dtype=np.int64).tobytes())
         return h.hexdigest()[:16]
 
+    @cached_property
+    def stable_poses(self) -> tuple[FloatArray, FloatArray]:
+        """The part's stable resting poses on a horizontal plane (trimesh's quasi-static estimate):
+        ``(K, 4, 4)`` transforms placing the part frame with the part resting on z = 0, and their
+        ``(K,)`` probabilities, most probable first (poses of probability below 1 % dropped)."""
+        T, p = self.mesh.compute_stable_poses(n_samples=1, threshold=0.0)
+        T, p = np.asarray(T, np.float64), np.asarray(p, np.float64)
+        order = np.argsort(-p, kind="stable")
+        T, p = T[order], p[order]
+        keep = p >= 0.01
+        keep[0] = True
+        return T[keep], p[keep]
+
+    @cached_property
+    def view_areas(self) -> FloatArray:
+        """``(K,)`` top-view areas (m^2) the part covers in each of its :attr:`stable_poses` (holes left
+        out), as a depth sensor sees them (1 mm lost along every outline)."""
+        from scipy import ndimage
+
+        pts, _ = trimesh.sample.sample_surface_even(self.mesh, 20000, seed=0)
+        cell = 0.001
+        out = []
+        for T in self.stable_poses[0]:
+            q = np.asarray(pts) @ T[:3, :3].T
+            keys = np.floor(q[:, :2] / cell).astype(np.int64)
+            keys -= keys.min(axis=0) - 2
+            img = np.zeros(keys.max(axis=0) + 3, bool)
+            img[keys[:, 0], keys[:, 1]] = True
+            img = ndimage.binary_closing(img)
+            out.append(ndimage.binary_erosion(img).sum() * cell * cell)
+        return np.asarray(out, dtype=np.float64)
+
+    @property
+    def view_area(self) -> float:
+        """Top-view area (m^2) in the most probable resting pose (see :attr:`view_areas`)."""
+        return float(self.view_areas[0])
+
+    @property
+    def smallest_view_area(self) -> float:
+        """Smallest top-view area (m^2) over the resting poses of probability 5 % or more: a part
+        standing on its end shows no more than this."""
+        p = self.stable_poses[1]
+        keep = p >= 0.05
+        keep[0] = True
+        return float(self.view_areas[keep].min())
+
     def sample_surface(self, n: int, rng: np.random.Generator) -> FloatArray:
         """``(n, 3)`` points sampled uniformly on the surface (part frame), drawn from ``rng``."""
         pts, _ = trimesh.sample.sample_surface(self.mesh, n, seed=int(rng.integers(2**31)))
@@ -107,7 +119,8 @@ class Part:
 def make_rect() -> Part:
     """The built-in rectangular part (60 x 30 x 20 mm)."""
     dims = (0.060, 0.030, 0.020)
-    return Part("rect", trimesh.creation.box(extents=dims), Symmetry(_BOX_SYMMETRY), "box", dims)
+    mesh = trimesh.creation.box(extents=dims)
+    return Part("rect", mesh, symmetry_of(mesh), "box", dims)
 
 
 def make_cyl() -> Part:
@@ -115,12 +128,26 @@ def make_cyl() -> Part:
     r, length = 0.015, 0.060
     mesh = trimesh.creation.cylinder(radius=r, height=length, sections=48)
     mesh.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
-    sym = Symmetry(np.stack([np.eye(3), _rot("y", np.pi)]), axis=np.array([1.0, 0.0, 0.0]))
-    return Part("cyl", mesh, sym, "cylinder", (r, length))
+    return Part("cyl", mesh, symmetry_of(mesh), "cylinder", (r, length))
 
 
-def load_mesh_part(path: str | Path) -> Part:
-    """Load and validate a user mesh (metres) as a part."""
+_SYMMETRY_CACHE: dict[tuple[str, float], Symmetry] = {}
+
+
+def symmetry_of(mesh: trimesh.Trimesh, tolerance: float = DEFAULT_TOLERANCE_M) -> Symmetry:
+    """The symmetry group of ``mesh`` (:func:`binpick.symmetry.find_symmetry`), cached per geometry."""
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes())
+    h.update(np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes())
+    key = (h.hexdigest(), float(tolerance))
+    if key not in _SYMMETRY_CACHE:
+        _SYMMETRY_CACHE[key] = find_symmetry(mesh, tolerance)
+    return _SYMMETRY_CACHE[key]
+
+
+def load_mesh_part(path: str | Path, symmetry_tolerance: float = DEFAULT_TOLERANCE_M) -> Part:
+    """Load and validate a user mesh (metres) as a part; its symmetry is found from the geometry
+    within ``symmetry_tolerance`` metres."""
     p = Path(path)
     if not p.is_file():
         raise PartError(f"mesh file not found: {p}")
@@ -148,11 +175,11 @@ def load_mesh_part(path: str | Path) -> Part:
     if mesh.volume <= 0:
         mesh.invert()
     mesh.apply_translation(-mesh.center_mass)
-    return Part(p.stem, mesh, Symmetry(np.eye(3)[None]), "mesh", tuple(float(e) for e in mesh.extents),
-                source=p.resolve())
+    return Part(p.stem, mesh, symmetry_of(mesh, symmetry_tolerance), "mesh",
+                tuple(float(e) for e in mesh.extents), source=p.resolve())
 
 
-def get_part(name_or_path: str | Path) -> Part:
+def get_part(name_or_path: str | Path, symmetry_tolerance: float = DEFAULT_TOLERANCE_M) -> Part:
     """A built-in part by name, or a user mesh by path. Unknown names raise PartError."""
     s = str(name_or_path)
     if s == "rect":
@@ -160,6 +187,6 @@ def get_part(name_or_path: str | Path) -> Part:
     if s == "cyl":
         return make_cyl()
     if Path(s).suffix.lower() in MESH_SUFFIXES or Path(s).exists():
-        return load_mesh_part(s)
+        return load_mesh_part(s, symmetry_tolerance)
     raise PartError(f"unknown part {s!r}: use a built-in ({', '.join(BUILTIN_PARTS)}) "
                     "or a mesh path (.stl, .obj, .ply)")

@@ -42,3 +42,26 @@ def test_over_and_under_segmentation_by_hand():
     # Segment 1 holds parts 1 and 2 (under); part 1 is split over segments 1 and 2 (over).
     assert e["undersegmented"] == 1 and e["oversegmented"] == 1
     assert e["segments"] == 3 and e["parts"] == 3
+
+
+def test_pose_error_modulo_symmetry_of_user_meshes(tmp_path):
+    from binpick.shapes import write_example
+
+    T = make_pose(rotation_from_euler("xyz", [0.2, -0.4, 1.1]), np.array([0.02, -0.01, 0.03]))
+
+    def turned(axis, angle):  # T turned in the part frame
+        out = T.copy()
+        out[:3, :3] = T[:3, :3] @ rotation_from_euler(axis, [angle])
+        return out
+
+    tri = get_part(write_example("triprism", tmp_path))  # D3 about its z axis
+    assert pose_error(tri, turned("z", 2 * np.pi / 3), T)[1] < 1e-6
+    assert abs(np.degrees(pose_error(tri, turned("z", np.pi / 3), T)[1]) - 60.0) < 1e-4
+    assert abs(np.degrees(pose_error(tri, turned("z", np.radians(130)), T)[1]) - 10.0) < 1e-4
+    ring = get_part(write_example("ring", tmp_path))  # revolution about z, with flips
+    assert pose_error(ring, turned("z", 1.234), T)[1] < 1e-6
+    assert pose_error(ring, turned("x", np.pi), T)[1] < 1e-6
+    assert abs(pose_error(ring, turned("x", 0.1), T)[1] - 0.1) < 1e-6
+    bracket = get_part(write_example("bracket", tmp_path))  # no symmetry: a flip is 180 degrees off
+    assert abs(pose_error(bracket, turned("x", np.pi), T)[1] - np.pi) < 1e-6
+    assert abs(pose_error(bracket, turned("z", 0.05), T)[1] - 0.05) < 1e-6

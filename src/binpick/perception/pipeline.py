@@ -31,7 +31,7 @@ from binpick.parts import Part
 from binpick.perception.cloud import voxel_downsample_labeled
 from binpick.perception.merge import MergeResult, merge_clouds
 from binpick.perception.occupancy import make_grid, update_grid
-from binpick.perception.pose import PosePool, SegmentInput
+from binpick.perception.pose import FreeSpace, PosePool, SegmentInput
 from binpick.perception.segment import segment_frame
 from binpick.types import DepthFrame, FloatArray, ObjectHypothesis, OccupancyGrid
 
@@ -135,7 +135,8 @@ class Perceiver:
         tim["merge"] = t3 - t2
         segs = [SegmentInput(int(s), points[labels == s], normals[labels == s], ~prev_flag[labels == s])
                 for s in np.unique(labels)]
-        hyps = self.pool.estimate(segs, frame.T_world_cam[:3, 3], self.hypotheses if reuse else ())
+        view = FreeSpace(frame.depth, frame.K, frame.T_world_cam, seg.floor_offset)
+        hyps = self.pool.estimate(segs, frame.T_world_cam[:3, 3], self.hypotheses if reuse else (), view)
         t4 = time.perf_counter()
         tim["pose"] = t4 - t3
         tim["total"] = t4 - t0

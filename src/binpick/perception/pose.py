@@ -14,8 +14,20 @@ For each segment whose bounding box matches the part's (``bbox_tolerance``):
   the far edge is hidden. Cylinders: the axis is the direction of least variance of the mantle's
   normals (the principal axis of the segment to start), the extent along it gives the centre
   along the axis, and a least-squares circle of the known radius the centre across it.
-  Other meshes: principal axes of segment and model in every sign combination that is distinct
-  modulo the part's symmetry.
+  Other meshes take the **general path**: hypotheses from the part's stable resting poses
+  (trimesh's quasi-static estimate; each turned about the vertical so the top-view principal axes
+  meet, or in 10-degree yaw steps over one symmetry period when the top view has none) and from
+  the segment's principal axes in every sign combination, all distinct modulo the part's
+  symmetry, each placed by its visible centroid (and a resting one also at its resting height on
+  the floor) and tried at 25 shifts of up to 8 mm. All are pre-scored in one batch by the
+  truncated mean distance of the segment to the model (a 1 mm distance field) plus the free-space
+  violation (model points in front of the measured depth, or below the floor); the best
+  ``3 refine_hypotheses`` get a short ICP, the best ``refine_hypotheses`` a full one, and the winner
+  by fitness minus violation is polished (the model's visible points registered point-to-point onto
+  the segment, against ICP's slide along flat faces) and, lying on the floor within
+  ``rest_snap_deg`` of a resting pose, tilted onto it. FPFH + RANSAC is the fallback. A box or
+  cylinder segment that fails its gate but is no larger than the part (a part on its end) is
+  re-tried on this path.
 * **Refinement.** Open3D point-to-plane ICP of the downsampled segment against a model cloud
   with normals. The best candidate by fitness, then RMS error, wins; when its fitness is below
   ``min_fitness`` FPFH + RANSAC global registration is tried as a fallback. Boxes with
@@ -41,6 +53,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import multiprocessing as mp
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -110,6 +123,20 @@ class PoseEstimator:
         _w, V = np.linalg.eigh(np.cov((self.model_points - c).T))
         self.model_axes = V[:, ::-1]
         self.model_center = c
+        # General meshes: the part's stable resting orientations (most probable first, at most
+        # ``max_rest_poses``), and for each the top-view principal angle and anisotropy of the points
+        # a camera above would see (upward normals).
+        Ts, probs = part.stable_poses
+        self.rest_rotations = np.asarray(Ts[: pcfg.max_rest_poses, :3, :3])
+        self.rest_heights = np.asarray(Ts[: pcfg.max_rest_poses, 2, 3])  # part origin above the floor
+        self.rest_probabilities = np.asarray(probs[: pcfg.max_rest_poses])
+        self.rest_angles: list[tuple[float, float]] = []
+        for R in self.rest_rotations:
+            q = self.model_points @ R.T
+            up = (self.model_normals @ R.T)[:, 2] > 0.3
+            self.rest_angles.append(_top_view_axis(q[up] if up.sum() >= 10 else q))
+        self.rest_extents = [_top_view_extents(self.model_points @ R.T) for R in self.rest_rotations]
+        self._sdf: tuple[FloatArray, NDArray[np.float32]] | None = None
 
     # ---- scoring ---------------------------------------------------------------------------
     def surface_distance(self, points: NDArray[np.floating], T_world_obj: NDArray[np.floating]) -> FloatArray:
@@ -130,7 +157,34 @@ class PoseEstimator:
         rmse = float(np.sqrt(np.mean(d[inl] ** 2))) if inl.any() else np.inf
         return fit, rmse
 
+    def free_space_violation(self, T: NDArray[np.floating], view: FreeSpace | None,
+                             camera: NDArray[np.floating]) -> float:
+        """Fraction of the posed model's camera-facing points that lie in space the sensor saw
+        through (more than ``free_space_margin`` in front of the measured depth at their pixel),
+        plus the fraction of its points more than that below the floor; 0 without a ``view``.
+        Occlusion (a measured depth in front of the model) is no violation."""
+        if view is None:
+            return 0.0
+        mp = self.model_points @ T[:3, :3].T + T[:3, 3]
+        mn = self.model_normals @ T[:3, :3].T
+        d = np.asarray(camera) - mp
+        facing = np.einsum("ij,ij->i", mn, d) > 0.1 * np.linalg.norm(d, axis=1)
+        margin = self.pcfg.free_space_margin
+        below = 0.0 if view.floor_z is None else float(np.mean(mp[:, 2] < view.floor_z - margin))
+        if not facing.any():
+            return 1.0
+        return view.violation(mp[facing], self.pcfg.free_space_margin) + below
+
     # ---- gates -----------------------------------------------------------------------------
+    def fits_inside(self, points: NDArray[np.floating]) -> bool:
+        """True when the segment's principal extents are no larger than the part's (within
+        ``bbox_tolerance``): it can show one part in some resting pose, a part on its end included."""
+        p = np.asarray(points)
+        if len(p) < 10:
+            return False
+        ext = _principal_extents(p)
+        return bool(np.all(ext[:2] <= (1 + self.pcfg.bbox_tolerance) * self.sorted_extents[:2]))
+
     def bbox_matches(self, points: NDArray[np.floating]) -> bool:
         """True when the segment's two largest principal extents match the part's two largest."""
         p = np.asarray(points)
@@ -314,6 +368,66 @@ class PoseEstimator:
         t = c + mid * ax + cc[0] * e1 + cc[1] * e2
         return [make_pose(R0, t)]
 
+    def _visible_offset(self, R: FloatArray, view_dir: FloatArray) -> FloatArray:
+        """Centroid (part frame rotated by ``R``) of the model points facing ``view_dir``: where the
+        segment's centroid sits relative to the part's origin."""
+        facing = (self.model_normals @ R.T) @ view_dir > 0.2
+        q = self.model_points[facing] if facing.sum() >= 10 else self.model_points
+        return np.asarray(q.mean(0) @ R.T)
+
+    def _dedup(self, poses: list[FloatArray], R: FloatArray, t: FloatArray) -> None:
+        """Append the pose ``(R, t)`` unless one within 3 degrees (modulo symmetry) and 2 mm is there."""
+        if poses:
+            Ts = np.asarray(poses)
+            near = np.linalg.norm(Ts[:, :3, 3] - t, axis=1) < 0.002
+            errs = self.part.symmetry.rotation_errors(Ts[near, :3, :3], R) if near.any() else np.zeros(0)
+            if np.any(errs < np.radians(3.0)):
+                return
+        poses.append(make_pose(R, t))
+
+    def _order_about(self, a: FloatArray) -> float:
+        """Order of the part's symmetry about the part-frame axis ``a`` (inf for an axis of
+        revolution): yaws about it beyond ``360 / order`` degrees repeat."""
+        sym = self.part.symmetry
+        if sym.axis is not None and abs(float(sym.axis @ a)) > 0.999:
+            return np.inf
+        return float(sum(1 for S in sym.discrete if np.linalg.norm(S @ a - a) < 1e-6))
+
+    def _general_guesses(self, P: FloatArray, camera: FloatArray,
+                         floor_z: float | None = None) -> list[FloatArray]:
+        """Hypotheses for any mesh: each stable resting orientation turned about the vertical so
+        the top-view principal axis of its visible points meets the segment's (both directions, or
+        yaws every ``30 deg`` where the top view has no principal axis), then the segment's principal
+        axes in every sign combination; each placed so its visible centroid meets the segment's, and
+        each resting orientation also at its resting height on the floor (``floor_z``, when known).
+        Duplicates modulo the part's symmetry are dropped."""
+        c = P.mean(0)
+        view_dir = camera - c
+        view_dir /= np.linalg.norm(view_dir)
+        seg_angle, seg_aniso = _top_view_axis(P)
+        seg_ext = _top_view_extents(P)
+        out: list[FloatArray] = []
+        for R0, (ang, aniso), ext, h in zip(self.rest_rotations, self.rest_angles, self.rest_extents,
+                                            self.rest_heights, strict=True):
+            if np.any(ext < 0.75 * seg_ext):
+                continue  # resting so, the part would look smaller from above than the segment does
+            if aniso < 0.75 and seg_aniso < 0.85:
+                yaws = [seg_angle - ang, seg_angle - ang + np.pi]
+            else:
+                period = 360.0 / self._order_about(R0.T[:, 2])
+                yaws = list(np.radians(np.arange(0.0, period - 1e-6, 10.0))) if period > 1e-6 else [0.0]
+            for yaw in yaws:
+                cz, sz = np.cos(yaw), np.sin(yaw)
+                R = np.array([[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]]) @ R0
+                t = c - self._visible_offset(R, view_dir)
+                self._dedup(out, R, t)
+                if floor_z is not None:  # resting on the floor: its height is known
+                    self._dedup(out, R, np.array([t[0], t[1], floor_z + h]))
+        for T in self._pca_guesses(P):
+            R = T[:3, :3]
+            self._dedup(out, R, c - self._visible_offset(R, view_dir))
+        return out
+
     def _pca_guesses(self, P: FloatArray) -> list[FloatArray]:
         c = P.mean(0)
         _w, V = np.linalg.eigh(np.cov((P - c).T))
@@ -329,13 +443,15 @@ class PoseEstimator:
         return out
 
     # ---- refinement ------------------------------------------------------------------------
-    def _icp(self, src: object, T0: FloatArray) -> FloatArray:
+    def _icp(self, src: object, T0: FloatArray, max_distance: float | None = None,
+             iterations: int | None = None) -> FloatArray:
         reg = self._o3d.pipelines.registration
         res = reg.registration_icp(
-            src, self.model, self.pcfg.icp_max_distance, invert(T0),
-            reg.TransformationEstimationPointToPlane(),
+            src, self.model, self.pcfg.icp_max_distance if max_distance is None else max_distance,
+            invert(T0), reg.TransformationEstimationPointToPlane(),
             reg.ICPConvergenceCriteria(relative_fitness=1e-4, relative_rmse=1e-4,
-                                       max_iteration=self.pcfg.icp_iterations))
+                                       max_iteration=self.pcfg.icp_iterations if iterations is None
+                                       else iterations))
         return invert(np.asarray(res.transformation))
 
     def _fpfh(self, src: object, P: FloatArray) -> FloatArray | None:
@@ -356,17 +472,191 @@ class PoseEstimator:
         return invert(np.asarray(res.transformation))
 
     def estimate(self, points: NDArray[np.floating], normals: NDArray[np.floating] | None,
-                 camera: NDArray[np.floating]) -> tuple[FloatArray, float, float] | None:
+                 camera: NDArray[np.floating], view: FreeSpace | None = None,
+                 general: bool = False) -> tuple[FloatArray, float, float] | None:
         """Pose ``T_world_obj (4, 4)``, fitness and rmse of the part from one segment, or None.
 
         points: ``(n, 3)`` world metres; normals: ``(n, 3)`` patch normals towards the camera (or
-        None); camera: ``(3,)`` camera position.
+        None); camera: ``(3,)`` camera position; view: the frame's measured depth, for the
+        free-space test of the general path. ``general=True`` takes the general path for a box or
+        cylinder too (a segment its fast path's gate refused, e.g. a part standing on its end).
         """
-        o3d = self._o3d
         P = np.asarray(points, dtype=np.float64)
         if len(P) < 10:
             return None
         cam = np.asarray(camera, dtype=np.float64)
+        if general or self.part.kind == "mesh":
+            return self._estimate_general(P, cam, view)
+        return self._estimate_fast(P, normals, cam)
+
+    def _estimate_general(self, P: FloatArray, cam: FloatArray,
+                          view: FreeSpace | None) -> tuple[FloatArray, float, float] | None:
+        """The general path (module doc): hypotheses, a short ICP on each, a full ICP on the
+        ``refine_hypotheses`` best by fitness, the winner by fitness minus free-space violation."""
+        o3d = self._o3d
+        pc = self.pcfg
+        Pd = voxel_downsample(P, pc.icp_voxel)
+        src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(Pd))
+        sub = Pd[:: max(1, len(Pd) // 80)]
+        cap = 2.0 * pc.icp_max_distance
+        guesses = self._general_guesses(P, cam, None if view is None else view.floor_z)
+        # a cheap look at every hypothesis (truncated mean distance), a short ICP on the best few
+        def costs(Ts: list[FloatArray]) -> FloatArray:  # truncated mean distance (0-1) + violation
+            return self._costs(sub, np.asarray(Ts), cam, view, cap)
+
+        # the visible centroid misplaces a partly hidden part: every rotation also tries the
+        # position moved by up to 8 mm across the view (4 mm steps) and keeps its best
+        e1, e2 = _rotation_about(cam - P.mean(0))[:, 1:].T
+        steps = (-0.008, -0.004, 0.0, 0.004, 0.008)
+        offs = np.array([a * e1 + b * e2 for a in steps for b in steps])
+        G = np.repeat(np.asarray(guesses), len(offs), axis=0)
+        G[:, :3, 3] += np.tile(offs, (len(guesses), 1))
+        c = costs(list(G)).reshape(len(guesses), len(offs))
+        j = np.argmin(c, axis=1)
+        shifted = [G[i * len(offs) + j[i]] for i in range(len(guesses))]
+        order = np.argsort(c[np.arange(len(guesses)), j], kind="stable")[: 3 * pc.refine_hypotheses]
+        refined = [self._icp(src, shifted[i], cap, 10) for i in order]
+        c2 = costs(refined)
+        coarse = [(-float(c2[i]), refined[i]) for i in np.argsort(c2, kind="stable")]
+        best: tuple[float, FloatArray, float, float] | None = None
+        for _f, T in coarse[: pc.refine_hypotheses]:
+            T = self._icp(src, T, None, 2 * pc.icp_iterations)
+            fit, rmse = self.score(Pd, T)
+            val = fit - self.free_space_violation(T, view, cam)
+            if best is None or (val, -rmse) > (best[0], -best[3]):
+                best = (val, T, fit, rmse)
+        if best is None or best[0] < pc.min_fitness:
+            Tg = self._fpfh(src, Pd)
+            if Tg is not None:
+                T = self._icp(src, Tg)
+                fit, rmse = self.score(Pd, T)
+                val = fit - self.free_space_violation(T, view, cam)
+                if best is None or val > best[0]:
+                    best = (val, T, fit, rmse)
+        if best is None or best[0] < pc.min_fitness:
+            return None
+        if pc.outline_polish:
+            T = self._polish(src, best[1], cam)
+            fit, rmse = self.score(Pd, T)
+            val = fit - self.free_space_violation(T, view, cam)
+            if val >= best[0] - 0.03:
+                best = (val, T, fit, rmse)
+        if view is not None and view.floor_z is not None and pc.rest_snap_deg > 0:
+            T = self._rest_snap(best[1], view.floor_z)
+            if T is not None:
+                fit, rmse = self.score(Pd, T)
+                val = fit - self.free_space_violation(T, view, cam)
+                if val >= best[0] - 0.03:
+                    best = (val, T, fit, rmse)
+        return best[1], best[2], best[3]
+
+    def _rest_snap(self, T: FloatArray, floor_z: float) -> FloatArray | None:
+        """A pose on the floor lies in a stable resting pose: when ``T`` tilts less than
+        ``rest_snap_deg`` from one and its lowest point is within 3 mm of the floor, the pose tilted
+        onto it (yaw and horizontal position kept, resting height), else None. ICP holds a flat
+        part's tilt by little more than its top face's noise."""
+        R = T[:3, :3]
+        u = R.T @ np.array([0.0, 0.0, 1.0])  # world up in the part frame
+        low = float((self.model_points @ R.T)[:, 2].min() + T[2, 3])
+        if abs(low - floor_z) > 0.003:
+            return None
+        best: tuple[float, FloatArray, float] | None = None
+        for R0, h in zip(self.rest_rotations, self.rest_heights, strict=True):
+            u0 = R0.T @ np.array([0.0, 0.0, 1.0])
+            ang = float(np.degrees(np.arccos(np.clip(u @ u0, -1.0, 1.0))))
+            if ang < self.pcfg.rest_snap_deg and (best is None or ang < best[0]):
+                best = (ang, u0, float(h))
+        if best is None:
+            return None
+        _a, u0, h = best
+        axis = np.cross(u, u0)
+        s = float(np.linalg.norm(axis))
+        Q = np.eye(3) if s < 1e-12 else _axis_angle(axis / s, float(np.arctan2(s, u @ u0)))
+        out = T.copy()
+        out[:3, :3] = R @ Q.T
+        out[2, 3] = floor_z + h
+        return out
+
+    def _distance_field(self, q: FloatArray, cap: float) -> FloatArray:
+        """``(n,)`` distances (m) of part-frame points ``q (n, 3)`` to the surface, interpolated
+        (trilinear) in a 1 mm grid computed once; ``cap`` beyond the grid (a cheap pre-score only)."""
+        from scipy import ndimage
+
+        if self._sdf is None:
+            lo = self.part.mesh.bounds[0] - cap
+            hi = self.part.mesh.bounds[1] + cap
+            n = np.ceil((hi - lo) / _SDF_CELL).astype(int) + 1
+            axes = [lo[i] + _SDF_CELL * np.arange(n[i]) for i in range(3)]
+            g = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3).astype(np.float32)
+            d = self.scene.compute_distance(self._o3d.core.Tensor(g)).numpy()  # type: ignore[call-overload]
+            self._sdf = (lo, d.reshape(tuple(n)).astype(np.float32))
+        lo, grid = self._sdf
+        idx = ((q - lo) / _SDF_CELL).T
+        return np.asarray(ndimage.map_coordinates(grid, idx, order=1, mode="constant", cval=cap), np.float64)
+
+    def _costs(self, sub: FloatArray, Ts: NDArray[np.floating], cam: FloatArray, view: FreeSpace | None,
+               cap: float) -> FloatArray:
+        """``(H,)`` cheap scores of poses ``Ts (H, 4, 4)`` (lower is better): the mean distance of
+        ``sub`` to the posed surface, truncated at ``cap`` and divided by it, plus the free-space
+        violation of every fifth model point (one distance-field look-up for all poses)."""
+        H = len(Ts)
+        if H == 0:
+            return np.zeros(0)
+        R, t = Ts[:, :3, :3], Ts[:, :3, 3]
+        q = np.matmul(sub[None] - t[:, None], R).reshape(-1, 3)
+        d = self._distance_field(q, cap).reshape(H, -1)
+        out = np.minimum(d, cap).mean(1) / cap
+        if view is not None:
+            Rt = R.transpose(0, 2, 1)
+            mp = np.matmul(self.model_points[None, ::5], Rt) + t[:, None]
+            mn = np.matmul(self.model_normals[None, ::5], Rt)
+            dv = cam - mp
+            facing = (mn * dv).sum(2) > 0.1 * np.linalg.norm(dv, axis=2)
+            out += view.violations(mp, facing, self.pcfg.free_space_margin)
+            if view.floor_z is not None:
+                out += (mp[..., 2] < view.floor_z - self.pcfg.free_space_margin).mean(1)
+        return np.asarray(out)
+
+    def visible_model_points(self, T: NDArray[np.floating], camera: NDArray[np.floating]) -> FloatArray:
+        """World points of the posed model that the camera sees (facing it and not hidden by the
+        part itself: the first hit of the ray from the camera)."""
+        mp = self.model_points @ T[:3, :3].T + T[:3, 3]
+        mn = self.model_normals @ T[:3, :3].T
+        d = np.asarray(camera) - mp
+        dist = np.linalg.norm(d, axis=1)
+        facing = np.einsum("ij,ij->i", mn, d) > 0.1 * dist
+        if not facing.any():
+            return mp[facing]
+        c_obj = (np.asarray(camera) - T[:3, 3]) @ T[:3, :3]
+        q = self.model_points[facing]
+        dirs = (q - c_obj) / dist[facing, None]
+        rays = np.hstack([np.broadcast_to(c_obj, q.shape), dirs]).astype(np.float32)
+        hit = self.scene.cast_rays(self._o3d.core.Tensor(rays))["t_hit"].numpy()  # type: ignore[call-overload]
+        seen = hit > dist[facing] - 0.001
+        return mp[facing][seen]
+
+    def _polish(self, src: object, T: FloatArray, cam: FloatArray) -> FloatArray:
+        """Against ICP's slide along flat faces: the model's visible points are registered
+        point-to-point onto the segment (a model outline sticking out beyond the segment's is pulled
+        in), then the segment once more point-to-plane onto the model."""
+        o3d = self._o3d
+        reg = o3d.pipelines.registration
+        for _ in range(2):
+            T = self._icp(src, T, None, self.pcfg.icp_iterations)
+            vis = self.visible_model_points(T, cam)
+            if len(vis) < 10:
+                break
+            res = reg.registration_icp(
+                o3d.geometry.PointCloud(o3d.utility.Vector3dVector(vis)), src, 2 * self.pcfg.inlier_distance,
+                np.eye(4), reg.TransformationEstimationPointToPoint(False),
+                reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=30))
+            T = np.asarray(res.transformation) @ T
+        return self._icp(src, T, None, self.pcfg.icp_iterations)
+
+    def _estimate_fast(self, P: FloatArray, normals: NDArray[np.floating] | None,
+                       cam: FloatArray) -> tuple[FloatArray, float, float] | None:
+        """The built-ins' path: face / mantle guesses (boxes, cylinders), ICP, FPFH fallback."""
+        o3d = self._o3d
         kind = self.part.kind
         if kind == "box" and normals is not None:
             guesses = self._box_guess(P, np.asarray(normals), cam) or self._pca_guesses(P)
@@ -401,6 +691,96 @@ class PoseEstimator:
         return best
 
 
+def _axis_angle(axis: FloatArray, angle: float) -> FloatArray:
+    """``(3, 3)`` rotation by ``angle`` (rad) about the unit ``axis``."""
+    K = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+def _principal_extents(P: FloatArray) -> FloatArray:
+    """``(3,)`` extents of ``P (n, 3)`` along its principal axes, largest first."""
+    c = P.mean(0)
+    _w, V = np.linalg.eigh(np.cov((P - c).T))
+    q = (P - c) @ V[:, ::-1]
+    return np.sort(q.max(0) - q.min(0))[::-1]
+
+
+def _top_view_axis(P: NDArray[np.floating]) -> tuple[float, float]:
+    """Angle (rad) of the x-y principal axis of ``P (n, 3)`` and its anisotropy (minor / major
+    eigenvalue: 1 = no principal axis)."""
+    xy = np.asarray(P)[:, :2]
+    w, V = np.linalg.eigh(np.cov((xy - xy.mean(0)).T))
+    return float(np.arctan2(V[1, 1], V[0, 1])), float(w[0] / max(w[1], 1e-18))
+
+
+def _top_view_extents(P: NDArray[np.floating]) -> FloatArray:
+    """``(2,)`` extents of the x-y projection of ``P (n, 3)`` along its principal axes, largest first."""
+    xy = np.asarray(P)[:, :2]
+    c = xy.mean(0)
+    _w, V = np.linalg.eigh(np.cov((xy - c).T))
+    q = (xy - c) @ V[:, ::-1]
+    return np.asarray(q.max(0) - q.min(0))
+
+
+@dataclass(frozen=True)
+class FreeSpace:
+    """The measured depth of one frame, for the free-space test of pose hypotheses.
+
+    depth: ``(H, W)`` metres (0 = no measurement); K: ``(3, 3)``; T_world_cam: ``(4, 4)``;
+    floor_z: height of the bin floor (world z, m), or None: a part cannot reach below it.
+    """
+
+    depth: NDArray[np.float32]
+    K: FloatArray
+    T_world_cam: FloatArray
+    floor_z: float | None = None
+
+    @cached_property
+    def nearest_depth(self) -> NDArray[np.float32]:
+        """``(H, W)`` smallest depth within 2 pixels (0 where any of them has no measurement): a
+        model point near a silhouette is not in free space because of a pixel's misalignment."""
+        from scipy import ndimage
+
+        return np.asarray(ndimage.minimum_filter(self.depth, size=5, mode="nearest"), np.float32)
+
+    def violations(self, points: NDArray[np.floating], mask: NDArray[np.bool_], margin: float) -> FloatArray:
+        """``(H,)`` :meth:`violation` of each set ``points[h][mask[h]]`` (``points (H, n, 3)``)."""
+        T = self.T_world_cam
+        depth = self.nearest_depth
+        H, n, _ = points.shape
+        q = (np.asarray(points).reshape(-1, 3) - T[:3, 3]) @ T[:3, :3]
+        z = np.maximum(q[:, 2], 1e-6)
+        u = np.round(self.K[0, 0] * q[:, 0] / z + self.K[0, 2]).astype(np.int64)
+        v = np.round(self.K[1, 1] * q[:, 1] / z + self.K[1, 2]).astype(np.int64)
+        h, w = depth.shape
+        inside = (u >= 0) & (u < w) & (v >= 0) & (v < h) & (q[:, 2] > 1e-6) & mask.reshape(-1)
+        d = np.zeros(len(u))
+        d[inside] = depth[v[inside], u[inside]]
+        meas = (d > 0).reshape(H, n)
+        bad = ((z < d - margin) & (d > 0)).reshape(H, n)
+        cnt = meas.sum(1)
+        return np.where(cnt > 0, bad.sum(1) / np.maximum(cnt, 1), np.where(mask.any(1), 0.0, 1.0))
+
+    def violation(self, points: NDArray[np.floating], margin: float) -> float:
+        """Fraction of world ``points (n, 3)`` with a measurement that lie more than ``margin`` (m)
+        in front of the measured surface within 2 pixels (in space the sensor saw through)."""
+        T = self.T_world_cam
+        depth = self.nearest_depth
+        q = (np.asarray(points) - T[:3, 3]) @ T[:3, :3]
+        z = q[:, 2]
+        ok = z > 1e-6
+        u = np.round(self.K[0, 0] * q[ok, 0] / z[ok] + self.K[0, 2]).astype(np.int64)
+        v = np.round(self.K[1, 1] * q[ok, 1] / z[ok] + self.K[1, 2]).astype(np.int64)
+        h, w = self.depth.shape
+        inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        d = np.zeros(len(u))
+        d[inside] = depth[v[inside], u[inside]]
+        meas = d > 0
+        if not meas.any():
+            return 0.0
+        return float(np.mean(z[ok][meas] < d[meas] - margin))
+
+
 def _sample(part: Part, n: int, rng: np.random.Generator) -> tuple[FloatArray, NDArray[np.int64]]:
     import trimesh
 
@@ -410,6 +790,8 @@ def _sample(part: Part, n: int, rng: np.random.Generator) -> tuple[FloatArray, N
 
 # ---- the per-cycle entry point and its pool ---------------------------------------------------
 
+_SDF_CELL = 0.001  # distance-field grid of the general path's pre-scores, m (ours)
+
 _WORKER: PoseEstimator | None = None
 
 
@@ -418,11 +800,11 @@ def _init_worker(part: Part, pcfg: PerceptionConfig) -> None:
     _WORKER = PoseEstimator(part, pcfg)
 
 
-def _work(args: tuple[int, FloatArray, FloatArray, FloatArray],
+def _work(args: tuple[int, FloatArray, FloatArray, FloatArray, FreeSpace | None, bool],
           ) -> tuple[int, FloatArray | None, float, float]:
-    label, P, N, cam = args
+    label, P, N, cam, view, general = args
     assert _WORKER is not None
-    r = _WORKER.estimate(P, N, cam)
+    r = _WORKER.estimate(P, N, cam, view, general)
     if r is None:
         return label, None, 0.0, np.inf
     return label, r[0], r[1], r[2]
@@ -466,21 +848,30 @@ class PosePool:
 
     def estimate(self, segments: list[SegmentInput], camera: NDArray[np.floating],
                  previous: list[ObjectHypothesis] | tuple[ObjectHypothesis, ...] = (),
-                 ) -> list[ObjectHypothesis]:
+                 view: FreeSpace | None = None) -> list[ObjectHypothesis]:
         """Hypotheses for ``segments`` (largest first, at most ``max_objects``).
 
         A segment that lies on a ``previous`` pose's surface reuses it (``reused=True``); the others
-        are estimated (in parallel when ``workers > 1``). Segments failing the bounding-box gate (on
-        all their points and on their current view) or ``min_fitness`` give no hypothesis.
+        are estimated (in parallel when ``workers > 1``). A box's or cylinder's segment that fails
+        the bounding-box gate (on all its points and on its current view) but is no larger than the
+        part (a part on its end, a part partly hidden) is re-tried on the general path; a mesh's
+        segment must be no larger than the part. ``view`` (the frame's depth) lets the general path
+        reject hypotheses in seen free space. Poses below ``min_fitness`` give no hypothesis.
         """
         cam = np.asarray(camera, dtype=np.float64)
         est = self.estimator
+        general: dict[int, bool] = {}
         # The gate sees the merged segment, or else its current view: points carried over from
         # where a part lay before a neighbour's pick pushed it make the merged segment too big,
         # while the current view still shows one part (and is what it is then registered on).
-        cands = [s for s in sorted(segments, key=lambda s: (-len(s.points), s.label))
-                 if est.bbox_matches(s.points) or (self.pcfg.pose_from_current and s.current is not None
-                                                   and est.bbox_matches(s.current_view()[0]))]
+        cur_ok = self.pcfg.pose_from_current
+        for s in sorted(segments, key=lambda s: (-len(s.points), s.label)):
+            views = [s.points] + ([s.current_view()[0]] if cur_ok and s.current is not None else [])
+            if self.part.kind != "mesh" and any(est.bbox_matches(v) for v in views):
+                general[s.label] = False
+            elif any(est.fits_inside(v) for v in views):
+                general[s.label] = True
+        cands = [s for s in sorted(segments, key=lambda s: (-len(s.points), s.label)) if s.label in general]
         cands = cands[: self.pcfg.max_objects]
         out: dict[int, ObjectHypothesis] = {}
         todo: list[SegmentInput] = []
@@ -512,9 +903,10 @@ class PosePool:
                 cp, cn = s.current_view()
                 if len(cp) >= self.pcfg.min_segment_points:
                     P, N = cp, cn
-            args.append((s.label, P, N, cam))
+            args.append((s.label, P, N, cam, view, general[s.label]))
         if self._pool is None or len(args) <= 1:
-            results = [(a[0], *(est.estimate(a[1], a[2], cam) or (None, 0.0, np.inf))) for a in args]
+            results = [(a[0], *(est.estimate(a[1], a[2], cam, view, a[5]) or (None, 0.0, np.inf)))
+                       for a in args]
         else:
             results = list(self._pool.map(_work, args))
         for label, T, fit, rmse in results:

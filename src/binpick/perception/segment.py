@@ -17,7 +17,8 @@
    carried back to every full-resolution pixel of the same depth, so pose estimation sees all
    points.
 3. **Splitting flush tops.** Touching box tops at one height leave no geometric boundary. A
-   segment whose top-view area exceeds ``split_area_ratio`` times the part's largest face is split
+   segment whose top-view area exceeds ``split_area_ratio`` times the part's footprint (its largest
+   face; for a mesh the area it covers seen from above in its most probable resting pose) is split
    into ``k = round(area / face area)`` pieces by k-means on x-y, then by alternately assigning
    each point to the nearest fitted part footprint (a rectangle of the part's two largest extents)
    and refitting the footprints.
@@ -64,21 +65,31 @@ class Segmentation:
 
 
 def _fit_floor(pw: FloatArray, cand: NDArray[np.bool_]) -> tuple[float, float, float] | None:
-    """Least-squares plane z = a x + b y + c through the candidate floor points, refitted on its inliers."""
+    """Least-squares plane z = a x + b y + c through the candidate floor points, refitted on its inliers.
+
+    The floor is the lowest surface: when a good share of the candidates lie clearly below the
+    fitted plane (the tops of thin parts covering much of the floor outnumber the floor pixels
+    seen between them), the plane is fitted again to the points below it.
+    """
     p = pw[cand]
     if len(p) < 50:
         return None
     if len(p) > 4000:
         p = p[:: len(p) // 4000]
-    keep = np.ones(len(p), bool)
     coef = np.zeros(3)
-    for _ in range(3):
-        A = np.c_[p[keep, 0], p[keep, 1], np.ones(int(keep.sum()))]
-        coef, *_ = np.linalg.lstsq(A, p[keep, 2], rcond=None)
-        res = np.abs(p[:, 2] - (coef[0] * p[:, 0] + coef[1] * p[:, 1] + coef[2]))
-        keep = res < 0.003
-        if keep.sum() < 30:
-            return None
+    for _lower in range(3):
+        keep = np.ones(len(p), bool)
+        for _ in range(3):
+            A = np.c_[p[keep, 0], p[keep, 1], np.ones(int(keep.sum()))]
+            coef, *_ = np.linalg.lstsq(A, p[keep, 2], rcond=None)
+            res = p[:, 2] - (coef[0] * p[:, 0] + coef[1] * p[:, 1] + coef[2])
+            keep = np.abs(res) < 0.003
+            if keep.sum() < 30:
+                return None
+        below = res < -0.004
+        if below.sum() < max(50, 0.05 * len(p)):
+            break
+        p = p[below]
     return float(coef[0]), float(coef[1]), float(coef[2])
 
 
@@ -198,12 +209,24 @@ def segment_frame(frame: DepthFrame, bin_cfg: BinConfig, pcfg: PerceptionConfig,
     px_area = (k * float(np.median(depth[m])) / frame.K[0, 0]) ** 2
     min_px = pcfg.min_segment_points
     if part is not None:
-        dims = footprint_dims(part)
-        min_px = max(min_px, int(pcfg.fragment_fraction * dims[0] * dims[1] / px_area))
+        # a mesh's part on its end shows its smallest resting top view: fragments are judged by that
+        least = footprint_area(part) if part.kind != "mesh" else part.smallest_view_area
+        min_px = max(min_px, int(pcfg.fragment_fraction * least / px_area))
     sizes = np.bincount(lab.ravel(), minlength=n + 1)
     small = sizes < min_px
     small[0] = False
     lab[small[lab]] = 0
+    if pcfg.erode_iterations > 0:
+        # A thin part (a ring's wall, a bracket's leg seen edge-on) can vanish under the erosion:
+        # an uneroded component that kept no eroded one is labelled as it is.
+        lab_u, nu = ndimage.label(m & ~cut)
+        kept = np.zeros(nu + 1, bool)
+        kept[lab_u[lab > 0]] = True
+        add = ~kept & (np.bincount(lab_u.ravel(), minlength=nu + 1) >= min_px)
+        add[0] = False
+        if add.any():
+            new_ids = np.where(add, lab.max() + np.cumsum(add), 0)
+            lab = np.where(lab > 0, lab, new_ids[lab_u])
     # Grow labels back across depth-continuous neighbours.
     for _ in range(2 * s + 2 + 2 * pcfg.erode_iterations):
         todo = m & (lab == 0)
@@ -218,9 +241,22 @@ def segment_frame(frame: DepthFrame, bin_cfg: BinConfig, pcfg: PerceptionConfig,
             grown += int(ok.sum())
         if grown == 0:
             break
+    # A part too thin for the cuts (a thin wall seen edge-on, a part on its end: every pixel near a
+    # depth jump) kept no label: a connected region of unlabelled object pixels large enough for a
+    # part becomes a segment as it is.
+    lab_m, nm = ndimage.label(m & (lab == 0))
+    if nm:
+        add = np.bincount(lab_m.ravel(), minlength=nm + 1) >= min(min_px, pcfg.min_segment_points)
+        add[0] = False
+        if add.any():
+            new_ids = np.where(add, lab.max() + np.cumsum(add), 0)
+            lab = np.where(lab > 0, lab, new_ids[lab_m])
     # Relabel 0..S-1, dropping segments below min_segment_points.
     sizes = np.bincount(lab.ravel(), minlength=lab.max() + 1)
-    good = np.nonzero(sizes >= pcfg.min_segment_points)[0]
+    # a mesh part on its end may show fewer points than min_segment_points: its own floor counts
+    keep_px = pcfg.min_segment_points if part is None or part.kind != "mesh" else min(pcfg.min_segment_points,
+                                                                                      min_px)
+    good = np.nonzero(sizes >= keep_px)[0]
     good = good[good > 0]
     remap = np.full(lab.max() + 1, -1, np.int64)
     remap[good] = np.arange(len(good))
@@ -252,6 +288,16 @@ def footprint_dims(part: Part) -> tuple[float, float]:
     """The part's two largest extents (m): its top-view footprint when lying on its largest face."""
     e = np.sort(part.extents)[::-1]
     return float(e[0]), float(e[1])
+
+
+def footprint_area(part: Part) -> float:
+    """Top-view area (m^2) of the part lying in its most probable resting pose: the rectangle of the
+    two largest extents for a box or cylinder, the area the mesh covers for other meshes (a ring's
+    hole left out)."""
+    if part.kind in ("box", "cylinder"):
+        dims = footprint_dims(part)
+        return dims[0] * dims[1]
+    return part.view_area
 
 
 def _kmeans(xy: FloatArray, k: int, iters: int = 15) -> NDArray[np.int64]:
@@ -336,7 +382,7 @@ def split_oversized(points: FloatArray, labels: NDArray[np.int64], part: Part,
     whose pieces best fit the part's footprint wins.
     """
     dims = footprint_dims(part)
-    face = dims[0] * dims[1]
+    face = footprint_area(part)
     out = labels.copy()
     nxt = int(labels.max()) + 1 if len(labels) else 0
     for s in range(int(labels.max()) + 1 if len(labels) else 0):

@@ -1,0 +1,158 @@
+"""``binpick part check MESH``: what a user needs to know before trying their own part.
+
+1. **Mesh.** Loaded and validated as a part (:func:`binpick.parts.load_mesh_part`: units, watertight,
+   size); its extents, volume, the symmetry group found from the geometry and the stable resting
+   poses with their probabilities.
+2. **Grasps.** The grasp database (built or loaded from the cache): size, stability index range and
+   a picture (``grasps.png``).
+3. **Perception self-test.** ``scenes`` seeded flat scenes of the part in the simulated cell, one
+   capture each from the default view: parts found (within 10 mm / 10 degrees), translation and
+   rotation errors modulo symmetry, time; a picture of the first scene with the estimated poses
+   drawn over the points (``perception.png``). Ground truth is read from the simulator here, for
+   scoring only.
+4. **Verdict**: ``ok`` when the self-test meets the perception targets (median at most 1.5 mm and
+   2 degrees, at least 8 of 9 found in the median scene), else ``check`` with the reasons.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from binpick.config import Config, replace
+from binpick.errors import BinPickError
+from binpick.parts import Part, load_mesh_part
+
+TARGET_T_MM = 1.5
+TARGET_R_DEG = 2.0
+
+
+def check_part(cfg: Config, mesh: str | Path, out: Path, scenes: int = 5) -> dict[str, Any]:
+    """Run the checks (module doc) on the mesh file ``mesh``; pictures go to ``out``.
+
+    Raises :class:`~binpick.errors.PartError` for a mesh that cannot be a part.
+    """
+    part = load_mesh_part(mesh)
+    out.mkdir(parents=True, exist_ok=True)
+    res: dict[str, Any] = {"part": part.name, "mesh": _mesh_info(part)}
+    res["grasps"] = _grasp_info(cfg, part, out)
+    res["perception"] = _self_test(cfg, part, out, scenes)
+    reasons = []
+    p = res["perception"]
+    if res["grasps"]["entries"] == 0:
+        reasons.append("no grasps")
+    if p["median_found"] < min(8, p["parts_per_scene"]):
+        reasons.append(f"found {p['median_found']} of {p['parts_per_scene']} parts (median scene)")
+    if p["median_t_err_mm"] is None or p["median_t_err_mm"] > TARGET_T_MM:
+        reasons.append(f"median position error {p['median_t_err_mm']} mm > {TARGET_T_MM} mm")
+    if p["median_r_err_deg"] is None or p["median_r_err_deg"] > TARGET_R_DEG:
+        reasons.append(f"median rotation error {p['median_r_err_deg']} deg > {TARGET_R_DEG} deg")
+    res["verdict"] = "ok" if not reasons else "check"
+    res["reasons"] = reasons
+    return res
+
+
+def _mesh_info(part: Part) -> dict[str, Any]:
+    Ts, probs = part.stable_poses
+    poses = []
+    for T, p in zip(Ts[:6], probs[:6], strict=True):
+        down = T[:3, :3].T @ np.array([0.0, 0.0, -1.0])  # the part-frame direction facing the floor
+        poses.append({"probability": round(float(p), 3), "down_axis": [round(float(v), 3) for v in down],
+                      "height_mm": round(float(T[2, 3]) * 1e3, 1)})
+    return {"extents_mm": [round(float(e) * 1e3, 2) for e in part.extents], "units": "metres",
+            "watertight": bool(part.mesh.is_watertight),
+            "volume_cm3": round(float(part.mesh.volume) * 1e6, 3),
+            "triangles": len(part.mesh.faces), "symmetry": part.symmetry.describe(),
+            "symmetry_rotations": part.symmetry.order,
+            "symmetry_axis": None if part.symmetry.axis is None else [round(float(v), 3)
+                                                                     for v in part.symmetry.axis],
+            "stable_poses": poses}
+
+
+def _grasp_info(cfg: Config, part: Part, out: Path) -> dict[str, Any]:
+    from binpick.grasping.database import load_or_build
+    from binpick.grasping.figures import plot_grasps
+
+    db = load_or_build(part, cfg.hand, cfg.grasping)
+    fig = plot_grasps(part, db, cfg.hand, out / "grasps.png")
+    return {"entries": len(db), "stability_min": round(float(db.stability.min()), 4),
+            "stability_max": round(float(db.stability.max()), 4), "figure": str(fig)}
+
+
+def _self_test(cfg: Config, part: Part, out: Path, scenes: int) -> dict[str, Any]:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from binpick.perception.evaluate import detection_counts, match_poses
+    from binpick.perception.pipeline import Perceiver
+    from binpick.sim.piles import build_scene
+    from binpick.sim.sensor import SimDepthSensor, default_sensor_pose
+
+    cfg = replace(cfg, **{"perception.max_objects": max(cfg.perception.max_objects, cfg.scene.count)})
+    found: list[int] = []
+    t_err: list[float] = []
+    r_err: list[float] = []
+    secs: list[float] = []
+    figure = None
+    n_parts = cfg.scene.count
+    with Perceiver(cfg, part) as per:
+        for s in range(scenes):
+            scene_seq, sensor_seq = np.random.SeedSequence(cfg.seed + s).spawn(2)
+            cell = build_scene(cfg, part, np.random.default_rng(scene_seq), layout="flat")
+            T_cam = cell.move_sensor(default_sensor_pose(cfg))
+            if T_cam is None:
+                raise BinPickError("the default sensor pose is not reachable by the right arm")
+            with SimDepthSensor(cell.model, cell.data, cfg, np.random.default_rng(sensor_seq)) as sensor:
+                frame = sensor.capture(T_cam)
+            per.reset()
+            t0 = time.perf_counter()
+            r = per.observe(frame)
+            secs.append(time.perf_counter() - t0)
+            truth = [cell.truth_poses()[i] for i in cell.present()]  # scoring only
+            n_parts = len(truth)
+            m = match_poses(part, r.hypotheses, truth)
+            found.append(int(detection_counts(m, len(r.hypotheses))["detected"]))
+            t_err += [x.t_err * 1e3 for x in m if x.hypothesis >= 0]
+            r_err += [float(np.degrees(x.r_err)) for x in m if x.hypothesis >= 0]
+            if figure is None:
+                figure = str(_plot_poses(part, r.points, r.labels, [h.T_world_obj for h in r.hypotheses],
+                                         out / "perception.png"))
+
+    def rnd(x: list[float], q: float) -> float | None:
+        return round(float(np.percentile(x, q)), 3) if x else None
+
+    return {"scenes": scenes, "parts_per_scene": n_parts, "found": found,
+            "median_found": float(np.median(found)) if found else 0.0,
+            "median_t_err_mm": rnd(t_err, 50), "p90_t_err_mm": rnd(t_err, 90),
+            "median_r_err_deg": rnd(r_err, 50), "p90_r_err_deg": rnd(r_err, 90),
+            "median_seconds": round(float(np.median(secs)), 4) if secs else None, "figure": figure}
+
+
+def _plot_poses(part: Part, points: np.ndarray, labels: np.ndarray, poses: list[np.ndarray],
+                path: Path) -> Path:
+    """Top view: the segmented points (grey, by segment) with each estimated pose's model outline."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(6.0, 5.0), dpi=110)
+    ax = fig.add_subplot()
+    sel = labels >= 0
+    ax.scatter(points[sel, 0], points[sel, 1], s=0.3, c=labels[sel] % 10, cmap="tab10", alpha=0.35)
+    rng = np.random.default_rng(0)
+    model = part.sample_surface(1500, rng)
+    for i, T in enumerate(poses):
+        q = model @ T[:3, :3].T + T[:3, 3]
+        ax.scatter(q[:, 0], q[:, 1], s=0.2, color="k")
+        ax.annotate(str(i), (float(T[0, 3]), float(T[1, 3])), color="red", fontsize=8)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(f"{part.name}: {len(poses)} estimated poses (black) over the segments", fontsize=9)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path

@@ -1,0 +1,84 @@
+"""Example user parts, generated in code (no binaries in the repository).
+
+Four shapes a user might bring, each a watertight mesh in metres, sized for the hand and the bin:
+
+* ``bracket``: a non-convex L-bracket with unequal legs (45 and 30 mm, 30 mm wide, 6 mm thick);
+  no symmetry.
+* ``triprism``: an equilateral triangular prism (50 mm sides, 16 mm high) with its corners cut
+  4 mm back (each cut face parallel to the opposite side, so a parallel gripper can hold it); 3-fold
+  symmetric about its axis, with three 2-fold flips (D3).
+* ``ring``: a ring (outer radius 26 mm, inner 17 mm, 12 mm high: the hole takes a finger); a body
+  of revolution with flips.
+* ``tall``: a tall trapezoidal prism (bottom 26 mm, top 16 mm wide, 20 mm deep, 56 mm long) that
+  can rest on its long faces or stand on its end; one 2-fold flip.
+
+Also available (:data:`MORE_SHAPES`): ``hexprism``, a hexagonal prism (corner radius 20 mm, 16 mm
+high, D6). Measured on the simulated sensor its yaw is barely observable from above (the top
+face's corners are lost to the edge dropout, an outline turned by 25 degrees fits as well), so it
+is not one of the benchmark's shapes.
+
+:func:`example_mesh` builds one; :func:`write_example` writes it as STL for the CLI.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from binpick.errors import PartError
+
+EXAMPLE_SHAPES = ("bracket", "triprism", "ring", "tall")
+MORE_SHAPES = ("hexprism",)
+
+
+def _prism(polygon: np.ndarray, height: float) -> trimesh.Trimesh:
+    """A right prism over the convex ``polygon (n, 2)`` (metres), ``height`` along z, centred."""
+    poly = np.asarray(polygon, dtype=np.float64)
+    v = np.vstack([np.c_[poly, np.full(len(poly), -height / 2)], np.c_[poly, np.full(len(poly), height / 2)]])
+    return trimesh.convex.convex_hull(v)
+
+
+def example_mesh(name: str) -> trimesh.Trimesh:
+    """The example shape ``name`` (one of :data:`EXAMPLE_SHAPES`), centred on its centre of mass."""
+    if name == "bracket":
+        a = trimesh.creation.box(extents=(0.045, 0.030, 0.006))
+        a.apply_translation((0.045 / 2, 0.0, 0.003))
+        b = trimesh.creation.box(extents=(0.006, 0.030, 0.030))
+        b.apply_translation((0.003, 0.0, 0.015))
+        m = trimesh.boolean.union([a, b], engine="manifold")
+    elif name == "hexprism":
+        ang = np.arange(6) * np.pi / 3
+        m = _prism(0.020 * np.c_[np.cos(ang), np.sin(ang)], 0.016)
+    elif name == "triprism":
+        ang = np.pi / 2 + np.arange(3) * 2 * np.pi / 3
+        tri = 0.050 / np.sqrt(3) * np.c_[np.cos(ang), np.sin(ang)]
+        # corners cut 4 mm along both edges: each cut face parallel to the opposite side (a grip)
+        cut = []
+        for i in range(3):
+            v, a, b = tri[i], tri[i - 1], tri[(i + 1) % 3]
+            cut += [v + 0.004 * (a - v) / np.linalg.norm(a - v), v + 0.004 * (b - v) / np.linalg.norm(b - v)]
+        m = _prism(np.array(cut), 0.016)
+    elif name == "ring":
+        m = trimesh.creation.annulus(r_min=0.017, r_max=0.026, height=0.012, sections=64)
+    elif name == "tall":
+        # trapezoid in the x-y plane (x across, y depth), extruded along z, then the long axis to x
+        m = _prism(np.array([[-0.013, -0.010], [0.013, -0.010], [0.008, 0.010], [-0.008, 0.010]]), 0.056)
+        m.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
+    else:
+        raise PartError(f"unknown example shape {name!r}: use one of "
+                        f"{', '.join(EXAMPLE_SHAPES + MORE_SHAPES)}")
+    m = trimesh.Trimesh(m.vertices, m.faces, process=True)
+    trimesh.repair.fix_normals(m)
+    m.apply_translation(-m.center_mass)
+    return m
+
+
+def write_example(name: str, directory: str | Path) -> Path:
+    """Write the example shape ``name`` as ``<directory>/<name>.stl``; returns the path."""
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    p = d / f"{name}.stl"
+    example_mesh(name).export(p)
+    return p

@@ -1,0 +1,66 @@
+"""Pose estimation for user meshes on ray-cast scenes of four generated shapes (issue 9).
+
+Each shape (written as STL to a tmp dir and loaded like a user's file) lies in a 3 x 3 layout on
+the bin floor in its stable resting poses at random yaws; the exact depth image gets the test
+sensor model's noise. Targets: median error at most 1.5 mm / 2 deg modulo symmetry, p90 at most
+3 mm / 4 deg, at least 8 of 9 found.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import raycast_scenes as rs
+
+from binpick.config import Config, replace
+from binpick.geometry import make_pose, rotation_from_euler
+from binpick.parts import get_part
+from binpick.perception.evaluate import detection_counts, match_poses
+from binpick.perception.pipeline import Perceiver
+from binpick.shapes import EXAMPLE_SHAPES, write_example
+
+CFG = replace(Config(), **{"perception.max_objects": 9})
+
+
+def resting_layout(part, rng: np.random.Generator, count: int = 9,
+                   rest: int | None = None) -> list[np.ndarray]:
+    """``count`` poses on the floor in a 3-column grid: each a stable resting pose (the most probable
+    ones in turn, or ``rest``) turned by a random yaw, footprints 6-10 mm apart."""
+    Ts, probs = part.stable_poses
+    use = [i for i in range(len(probs)) if probs[i] >= 0.05] if rest is None else [rest]
+    poses = []
+    pitch = float(np.max(part.extents)) + 0.008
+    for k in range(count):
+        T0 = Ts[use[k % len(use)]]
+        yaw = rng.uniform(0, 2 * np.pi)
+        T = make_pose(rotation_from_euler("z", [yaw])) @ T0
+        r, c = divmod(k, 3)
+        jitter = rng.uniform(-0.002, 0.002, 2)
+        T[:3, 3] += [(c - 1) * pitch + jitter[0], (r - 1) * pitch + jitter[1], 0.0]
+        poses.append(T)
+    return poses
+
+
+def _run(part, seed: int, rest: int | None = None):
+    rng = np.random.default_rng(seed)
+    truth = resting_layout(part, rng, rest=rest)
+    frame = rs.add_noise(rs.render(CFG, part, truth), rng)
+    with Perceiver(CFG, part) as per:
+        res = per.observe(frame)
+    m = match_poses(part, res.hypotheses, truth)
+    return m, detection_counts(m, len(res.hypotheses))["detected"]
+
+
+@pytest.mark.parametrize("shape", EXAMPLE_SHAPES)
+def test_user_shape_meets_the_targets(shape, tmp_path):
+    part = get_part(write_example(shape, tmp_path))
+    assert part.kind == "mesh"
+    t, r, found = [], [], []
+    for seed in range(2):
+        m, det = _run(part, seed)
+        found.append(det)
+        t += [x.t_err * 1e3 for x in m if x.hypothesis >= 0]
+        r += [float(np.degrees(x.r_err)) for x in m if x.hypothesis >= 0]
+    assert min(found) >= 8, found
+    assert np.median(t) <= 1.5 and np.percentile(t, 90) <= 3.0, (np.median(t), np.percentile(t, 90))
+    assert np.median(r) <= 2.0 and np.percentile(r, 90) <= 4.0, (np.median(r), np.percentile(r, 90))
