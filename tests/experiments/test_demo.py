@@ -48,3 +48,16 @@ def test_cli_demo_with_its_own_discriminator(run_cli, monkeypatch, tmp_path):
     for fig in ("sensor_poses.png", "grid_per_pick.png", "pick-01_swept.png", "segments.png"):
         assert (run / "figures" / fig).is_file(), fig
     assert (run / "scene" / "depth.png").is_file()
+
+
+def test_demo_model_cache_is_keyed_by_the_grasp_database_format(monkeypatch, tmp_path):
+    import binpick.grasping.database as dbmod
+    from binpick.experiments.demo import demo_model_dir
+
+    monkeypatch.setenv("BINPICK_CACHE", str(tmp_path))
+    cfg = Config()
+    a = demo_model_dir(cfg, "rect", 40)
+    monkeypatch.setattr(dbmod, "DB_FORMAT", dbmod.DB_FORMAT + 1)
+    assert demo_model_dir(cfg, "rect", 40) != a  # a forest trained on another database is not reused
+    monkeypatch.setattr(dbmod, "DB_FORMAT", dbmod.DB_FORMAT - 1)
+    assert demo_model_dir(cfg, "rect", 40) == a

@@ -142,37 +142,3 @@ def test_user_mesh_and_cylinder(tmp_path, small_cfg):
     for part in (load_mesh_part(path), get_part("cyl")):
         db = build_database(part, small_cfg.hand, g, np.random.default_rng(0))
         assert len(db) == 12 and np.all(db.stability > 0)
-
-
-def _sym_distance(Ta, Tb, sym):
-    from binpick.grasping.database import _ROT_WEIGHT
-
-    best = np.inf
-    for S in sym:
-        Rb = S @ Tb[:3, :3]
-        ang = np.arccos(np.clip((np.trace(Ta[:3, :3].T @ Rb) - 1) / 2, -1, 1))
-        best = min(best, np.linalg.norm(Ta[:3, 3] - S @ Tb[:3, 3]) + _ROT_WEIGHT * ang)
-    return best
-
-
-def test_no_two_entries_are_the_same_grasp_modulo_symmetry(rect_db, rect):
-    sym = rect.symmetry.equivalents()
-    T = rect_db.T_obj_tcp
-    d = min(_sym_distance(T[i], T[j], sym) for i in range(len(T)) for j in range(i))
-    assert d >= 1e-3
-
-
-def test_selection_skips_grasps_equivalent_under_the_symmetry(rect):
-    from binpick.grasping.database import _farthest_point_selection
-
-    rng = np.random.default_rng(0)
-    base = np.stack([make_pose(t=rng.uniform(-0.02, 0.02, 3)) for _ in range(5)])
-    flip = rect.symmetry.discrete[1]  # a 180-degree flip of the box
-    twins = base.copy()
-    twins[:, :3, :3] = flip @ base[:, :3, :3]
-    twins[:, :3, 3] = base[:, :3, 3] @ flip.T
-    T = np.concatenate([base, twins])
-    score = np.arange(10, dtype=float)
-    sel = _farthest_point_selection(T, score, 10, rect.symmetry.equivalents())
-    assert len(sel) == 5  # each twin is the same grasp as its original
-    assert len(_farthest_point_selection(T, score, 10)) == 10  # without the symmetry all ten differ

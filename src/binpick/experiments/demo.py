@@ -56,20 +56,30 @@ class DemoPick:
     seconds: float
 
 
+def demo_model_dir(cfg: Config, part_spec: str, trials: int) -> Path:
+    """Cache folder of the demo's discriminator, keyed by part (geometry), config, trial count and
+    the grasp database the naive trials drew from (its key carries the database format): a forest
+    trained on trials of another database is never read back."""
+    from binpick.experiments.store import config_hash
+    from binpick.grasping.database import database_key
+
+    part = get_part(part_spec)
+    db = database_key(part, cfg.hand, cfg.grasping)
+    return cache_dir("demo") / f"{part.name}-{part.fingerprint}-{config_hash(cfg)}-{db}-{trials}"
+
+
 def demo_model(cfg: Config, part_spec: str, trials: int, workers: int = 1,
                on_trial: Callable[[Any, int, int], None] | None = None) -> tuple[Path, dict[str, Any]]:
     """A discriminator for the demo, trained on ``trials`` naive trials (seeds from TRAIN_SEED).
 
-    Cached under ``cache_dir("demo")`` by part, config and trial count: the first call collects
-    and trains (resuming an interrupted collection), later calls return the saved model at once.
-    Raises DataError when the trials hold only one outcome.
+    Cached under :func:`demo_model_dir`: the first call collects and trains (resuming an
+    interrupted collection), later calls return the saved model at once. Raises DataError when the
+    trials hold only one outcome.
     """
     from binpick.experiments.collect import collect
-    from binpick.experiments.store import config_hash
     from binpick.experiments.training import train_from_runs
 
-    part = get_part(part_spec)
-    root = cache_dir("demo") / f"{part.name}-{part.fingerprint}-{config_hash(cfg)}-{trials}"
+    root = demo_model_dir(cfg, part_spec, trials)
     model, info = root / "model.skops", root / "train.json"
     if model.is_file() and info.is_file():
         return model, json.loads(info.read_text())

@@ -23,9 +23,7 @@ How the entries are made (any watertight :class:`~binpick.parts.Part` mesh):
    A pose whose finger would close on nothing is dropped.
 5. **Stability index** ``I`` (below), then a diverse selection: grasps under the
    ``database_pool_quantile`` of ``I`` are dropped and ``database_size`` entries are chosen by
-   farthest-point sampling in pose space (position + 0.02 m per radian, to the nearest of the
-   grasp's equivalents under the part's symmetry: a grasp of a box turned by its 180-degree flip
-   is the same grasp and is not chosen twice), starting at the best:
+   farthest-point sampling in pose space (position + 0.02 m per radian), starting at the best:
    a ``top_down_fraction`` of them among approaches within 45 deg of the part's ``-z`` (the
    parts lie z-up on the bin floor), the rest among all.
 
@@ -66,7 +64,7 @@ from binpick.geometry import FloatArray
 from binpick.grasping.hand import hand_boxes
 from binpick.parts import Part
 
-DB_FORMAT = 2  # 2: de-duplication modulo the part's symmetry
+DB_FORMAT = 1
 #: the sampling parameters of GraspingConfig that shape the database (its cache key)
 SAMPLING_FIELDS = (
     "database_size",
@@ -369,33 +367,22 @@ def contact_patches(
     }
 
 
-def _farthest_point_selection(T: FloatArray, score: FloatArray, k: int,
-                               symmetry: NDArray[np.floating] | None = None) -> np.ndarray:
-    """``k`` indices chosen greedily far apart in pose space, starting with the best score.
-
-    ``symmetry`` ``(M, 3, 3)``: rotations of the part onto itself; a grasp ``S T`` is the same grasp
-    as ``T``, so distances are taken to the nearest equivalent. Selection stops early when every
-    remaining grasp is (within 1 mm) the same as a chosen one.
-    """
+def _farthest_point_selection(T: FloatArray, score: FloatArray, k: int) -> np.ndarray:
+    """``k`` indices chosen greedily far apart in pose space, starting with the best score."""
     n = len(score)
     if k <= 0 or n == 0:
         return np.zeros(0, dtype=np.int64)
-    Ss = np.eye(3)[None] if symmetry is None else np.asarray(symmetry, dtype=np.float64)
-    if k >= n and len(Ss) == 1:
+    if k >= n:
         return np.arange(n)
     pos, rot = T[:, :3, 3], T[:, :3, :3]
     chosen = [int(np.argmax(score))]
     dist = np.full(n, np.inf)
-    for _ in range(min(k, n) - 1):
+    for _ in range(k - 1):
         c = chosen[-1]
-        for S in Ss:
-            tr = np.einsum("nij,ij->n", rot, S @ rot[c])
-            ang = np.arccos(np.clip((tr - 1) / 2, -1.0, 1.0))
-            dist = np.minimum(dist, np.linalg.norm(pos - S @ pos[c], axis=1) + _ROT_WEIGHT * ang)
-        nxt = int(np.argmax(dist))
-        if dist[nxt] < 1e-3:
-            break  # the rest repeat chosen grasps modulo the part's symmetry
-        chosen.append(nxt)
+        tr = np.einsum("nij,ij->n", rot, rot[c])
+        ang = np.arccos(np.clip((tr - 1) / 2, -1.0, 1.0))
+        dist = np.minimum(dist, np.linalg.norm(pos - pos[c], axis=1) + _ROT_WEIGHT * ang)
+        chosen.append(int(np.argmax(dist)))
     return np.asarray(chosen)
 
 
@@ -431,20 +418,9 @@ def build_database(
     in_pool = I >= np.quantile(I, gcfg.database_pool_quantile)
     down = T[:, 2, 2] <= -np.cos(np.radians(45.0))  # approach within 45 deg of the part's -z
     first = np.flatnonzero(in_pool & down)
-    sym = part.symmetry.equivalents()
-    sel1 = first[_farthest_point_selection(T[first], I[first], round(size * gcfg.top_down_fraction), sym)]
+    sel1 = first[_farthest_point_selection(T[first], I[first], round(size * gcfg.top_down_fraction))]
     rest = np.setdiff1d(np.flatnonzero(in_pool), sel1)
-    if len(rest) and len(sel1):
-        # grasps equivalent (modulo symmetry) to a chosen top-down one are not chosen again
-        d = np.full(len(rest), np.inf)
-        for S in sym:
-            for j in sel1:
-                tr = np.einsum("nij,ij->n", T[rest, :3, :3], S @ T[j, :3, :3])
-                ang = np.arccos(np.clip((tr - 1) / 2, -1.0, 1.0))
-                dt = np.linalg.norm(T[rest, :3, 3] - S @ T[j, :3, 3], axis=1)
-                d = np.minimum(d, dt + _ROT_WEIGHT * ang)
-        rest = rest[d >= 1e-3]
-    sel2 = rest[_farthest_point_selection(T[rest], I[rest], size - len(sel1), sym)] if len(rest) else rest
+    sel2 = rest[_farthest_point_selection(T[rest], I[rest], size - len(sel1))] if len(rest) else rest
     sel = np.concatenate([sel1, sel2]).astype(np.int64)
     sel = sel[np.argsort(-I[sel], kind="stable")]
     return GraspDatabase(
