@@ -288,6 +288,11 @@ class PerceptionConfig(_Section):
     outline_polish: bool = Field(True, description="general path: the winner's visible model points are "
                                  "registered onto the segment too, against ICP's slide along flat faces "
                                  "(ours)")
+    polish_incidence_deg: float = Field(75.0, gt=0, le=90, description="general path: the polish "
+                                        "registers only the model points seen within this angle of "
+                                        "their normal (a depth sensor loses surfaces seen at grazing "
+                                        "incidence: a wall the model shows but the segment lacks "
+                                        "pulls the pose away from the camera), deg (ours)")
     rest_snap_deg: float = Field(6.0, ge=0, description="general path: a pose on the floor tilted less than "
                                  "this from a stable resting pose is tilted onto it, deg (ours; 0 = off)")
     min_fitness: float = Field(0.5, ge=0, le=1, description="poses with lower fitness are discarded "
