@@ -293,6 +293,9 @@ class PerceptionConfig(_Section):
                                         "their normal (a depth sensor loses surfaces seen at grazing "
                                         "incidence: a wall the model shows but the segment lacks "
                                         "pulls the pose away from the camera), deg (ours)")
+    top_face_centre: bool = Field(True, description="general path: a part resting on the floor takes "
+                                  "its horizontal position from the middle of its top face's measured "
+                                  "extents (ours, measured)")
     rest_snap_deg: float = Field(6.0, ge=0, description="general path: a pose on the floor tilted less than "
                                  "this from a stable resting pose is tilted onto it, deg (ours; 0 = off)")
     min_fitness: float = Field(0.5, ge=0, le=1, description="poses with lower fitness are discarded "

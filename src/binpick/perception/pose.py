@@ -548,7 +548,62 @@ class PoseEstimator:
                 val = fit - self.free_space_violation(T, view, cam)
                 if val >= best[0] - 0.03:
                     best = (val, T, fit, rmse)
+                    if pc.top_face_centre:
+                        Tc = self._centre_on_top_face(T, P, cam)
+                        if Tc is not None:
+                            fit, rmse = self.score(Pd, Tc)
+                            val = fit - self.free_space_violation(Tc, view, cam)
+                            if val >= best[0] - 0.03:
+                                best = (val, Tc, fit, rmse)
         return best[1], best[2], best[3]
+
+    @cached_property
+    def _dense_surface(self) -> tuple[FloatArray, FloatArray]:
+        """``(20000, 3)`` points evenly spread on the part's surface (part frame) and their normals."""
+        import trimesh
+
+        pts, fid = trimesh.sample.sample_surface_even(self.part.mesh, 20000, seed=0)
+        return np.asarray(pts, np.float64), np.asarray(self.part.mesh.face_normals)[fid]
+
+    def _centre_on_top_face(self, T: FloatArray, P: FloatArray, cam: FloatArray) -> FloatArray | None:
+        """A part resting on the floor, its horizontal position from its top face's extents: along
+        the two top-view principal axes of the posed model's top band (its surface within
+        ``_TOP_BAND`` of its top that the camera sees within 75 deg of the normal, from a dense
+        sample), the segment's points in the same band span an interval whose middle must meet the
+        model's. The sensor loses about as much of the outline on either side, so the middles agree
+        where point-to-plane ICP lets a flat face slide. An axis along which the measured extent is
+        more than 5 mm short or 2.5 mm long of the model's (the part partly hidden, or a
+        neighbour's points) is left alone; None when no axis could be used."""
+        R, t = T[:3, :3], T[:3, 3]
+        dense, dense_n = self._dense_surface
+        mp = dense @ R.T + t
+        mn = dense_n @ R.T
+        z_top = float(mp[:, 2].max())
+        band = _TOP_BAND
+        # what the sensor sees of the model within the band: surfaces within 75 deg of the camera ray
+        d = cam - mp
+        seen = np.einsum("ij,ij->i", mn, d) > _COS75 * np.linalg.norm(d, axis=1)
+        face = mp[(mp[:, 2] > z_top - band) & seen]
+        meas = P[(P[:, 2] > z_top - band) & (P[:, 2] < z_top + 0.002)]
+        if len(face) < 30 or len(meas) < 30:
+            return None
+        xy = face[:, :2] - face[:, :2].mean(0)
+        _w, V = np.linalg.eigh(np.cov(xy.T))
+        shift = np.zeros(2)
+        used = False
+        for a in V.T:
+            fm, pm = face[:, :2] @ a, meas[:, :2] @ a
+            f_lo, f_hi = np.percentile(fm, [0.5, 99.5])
+            p_lo, p_hi = np.percentile(pm, [0.5, 99.5])
+            short = (f_hi - f_lo) - (p_hi - p_lo)
+            if -0.0025 <= short <= 0.005:
+                shift += (0.5 * (p_lo + p_hi) - 0.5 * (f_lo + f_hi)) * a
+                used = True
+        if not used:
+            return None
+        out = T.copy()
+        out[:2, 3] += shift
+        return out
 
     def _rest_snap(self, T: FloatArray, floor_z: float) -> FloatArray | None:
         """A pose on the floor lies in a stable resting pose: when ``T`` tilts less than
@@ -792,6 +847,8 @@ def _sample(part: Part, n: int, rng: np.random.Generator) -> tuple[FloatArray, N
 
 # ---- the per-cycle entry point and its pool ---------------------------------------------------
 
+_TOP_BAND = 0.002  # the top face of a resting part: points this far below its top, m (ours)
+_COS75 = float(np.cos(np.radians(75.0)))
 _SDF_CELL = 0.001  # distance-field grid of the general path's pre-scores, m (ours)
 
 _WORKER: PoseEstimator | None = None
