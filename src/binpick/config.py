@@ -355,8 +355,9 @@ class GraspingConfig(_Section):
                                  "the part's far side along the approach, where it rests on "
                                  "something (floor, neighbours), m (ours)")
     top_down_fraction: float = Field(0.5, ge=0, le=1, description="share of the database chosen "
-                                     "among approaches within 45 deg of the part's -z (parts rest "
-                                     "z-up on the bin floor; the rest covers all directions) (ours)")
+                                     "among approaches within 45 deg of straight down as the part "
+                                     "rests (a mesh: in each stable resting pose of 5 % or more; the "
+                                     "rest covers all directions) (ours)")
     floor_clearance: float = Field(0.001, ge=0, description="hand must stay this far above the bin "
                                    "floor (candidate pruning), m (ours)")
 

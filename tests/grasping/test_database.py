@@ -142,3 +142,19 @@ def test_user_mesh_and_cylinder(tmp_path, small_cfg):
     for part in (load_mesh_part(path), get_part("cyl")):
         db = build_database(part, small_cfg.hand, g, np.random.default_rng(0))
         assert len(db) == 12 and np.all(db.stability > 0)
+
+
+def test_a_mesh_gets_top_down_grasps_in_each_resting_pose(tmp_path, small_cfg):
+    # The bracket lies on its long leg (30 %) or on its back, both legs' edges down (25 %): a
+    # database chosen top-down about the part's -z only leaves the second pose almost no grasp from
+    # above (the demo then stopped on "no feasible grasp").
+    from binpick.shapes import write_example
+
+    part = load_mesh_part(write_example("bracket", tmp_path))
+    db = build_database(part, small_cfg.hand, small_cfg.grasping, np.random.default_rng(0))
+    Ts, probs = part.stable_poses
+    approach = db.T_obj_tcp[:, :3, 2]
+    for T, p in zip(Ts, probs, strict=True):
+        if p >= 0.05:
+            down = approach @ T[2, :3] <= -np.cos(np.radians(45.0))
+            assert down.sum() >= np.floor(p / probs[probs >= 0.05].sum() * 20), (p, down.sum())

@@ -24,8 +24,14 @@ How the entries are made (any watertight :class:`~binpick.parts.Part` mesh):
 5. **Stability index** ``I`` (below), then a diverse selection: grasps under the
    ``database_pool_quantile`` of ``I`` are dropped and ``database_size`` entries are chosen by
    farthest-point sampling in pose space (position + 0.02 m per radian), starting at the best:
-   a ``top_down_fraction`` of them among approaches within 45 deg of the part's ``-z`` (the
-   parts lie z-up on the bin floor), the rest among all.
+   a ``top_down_fraction`` of them among approaches within 45 deg of straight down as the part
+   rests on the bin floor (boxes and cylinders lie z-up: about the part's ``-z``; another mesh in
+   each of its stable resting poses of probability 5 % or more, shared by probability), the rest
+   among all. Symmetric copies of a grasp are kept: the estimated pose is one arbitrary member of
+   its symmetry class, and to the arm a grasp and its copy are different motions (measured: a
+   selection modulo the symmetry changed the rect database and cost the learned rect picker
+   5 attempts on seeds 0-4, 45 picks in 56 attempts against 45 in 51, gaining nothing on seeds
+   5-19, 135 in 139 against 135 in 138).
 
 **Stability index** (ours; the paper cites Harada 2014 without defining it). The part hangs from
 two patch contacts with friction. A grip just strong enough to carry the weight (``2 mu F = m g``)
@@ -64,7 +70,7 @@ from binpick.geometry import FloatArray
 from binpick.grasping.hand import hand_boxes
 from binpick.parts import Part
 
-DB_FORMAT = 1
+DB_FORMAT = 3  # 3: a mesh's top-down entries shared over its stable resting poses (2, a selection modulo the symmetry, was withdrawn)
 #: the sampling parameters of GraspingConfig that shape the database (its cache key)
 SAMPLING_FIELDS = (
     "database_size",
@@ -386,6 +392,24 @@ def _farthest_point_selection(T: FloatArray, score: FloatArray, k: int) -> np.nd
     return np.asarray(chosen)
 
 
+def _top_down_quotas(part: Part, n: int) -> list[tuple[FloatArray, int]]:
+    """How the ``n`` top-down entries are shared: ``(up, count)`` pairs, ``up (3,)`` the world's up
+    in the part frame. Boxes and cylinders lie z-up (all ``n`` about the part's ``-z``); another mesh
+    rests in each of its stable poses of probability 5 % or more (a bracket lies on its back as
+    often as on its leg), and each gets a share in proportion to its probability (the largest
+    remainders rounded up)."""
+    if part.kind != "mesh":
+        return [(np.array([0.0, 0.0, 1.0]), n)]
+    Ts, probs = part.stable_poses
+    keep = probs >= 0.05
+    keep[0] = True
+    ups, w = Ts[keep, 2, :3], probs[keep] / probs[keep].sum()
+    counts = np.floor(w * n).astype(int)
+    for i in np.argsort(-(w * n - counts), kind="stable")[: n - int(counts.sum())]:
+        counts[i] += 1
+    return [(np.asarray(u, np.float64), int(c)) for u, c in zip(ups, counts, strict=True)]
+
+
 def build_database(
     part: Part, hand: HandConfig, gcfg: GraspingConfig, rng: np.random.Generator, size: int | None = None
 ) -> GraspDatabase:
@@ -416,9 +440,14 @@ def build_database(
     info = {k: v[ok] for k, v in info.items()}
     I = info["stability"]
     in_pool = I >= np.quantile(I, gcfg.database_pool_quantile)
-    down = T[:, 2, 2] <= -np.cos(np.radians(45.0))  # approach within 45 deg of the part's -z
-    first = np.flatnonzero(in_pool & down)
-    sel1 = first[_farthest_point_selection(T[first], I[first], round(size * gcfg.top_down_fraction))]
+    n_down = round(size * gcfg.top_down_fraction)
+    sel1 = np.zeros(0, dtype=np.int64)
+    for up, quota in _top_down_quotas(part, n_down):
+        # approaches within 45 deg of straight down while the part rests with ``up`` (part frame) up
+        down = T[:, :3, 2] @ up <= -np.cos(np.radians(45.0))
+        first = np.setdiff1d(np.flatnonzero(in_pool & down), sel1)
+        if len(first) and quota > 0:
+            sel1 = np.concatenate([sel1, first[_farthest_point_selection(T[first], I[first], quota)]])
     rest = np.setdiff1d(np.flatnonzero(in_pool), sel1)
     sel2 = rest[_farthest_point_selection(T[rest], I[rest], size - len(sel1))] if len(rest) else rest
     sel = np.concatenate([sel1, sel2]).astype(np.int64)
