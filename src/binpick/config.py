@@ -288,11 +288,6 @@ class PerceptionConfig(_Section):
     outline_polish: bool = Field(True, description="general path: the winner's visible model points are "
                                  "registered onto the segment too, against ICP's slide along flat faces "
                                  "(ours)")
-    polish_incidence_deg: float = Field(75.0, gt=0, le=90, description="general path: the polish "
-                                        "registers only the model points seen within this angle of "
-                                        "their normal (a depth sensor loses surfaces seen at grazing "
-                                        "incidence: a wall the model shows but the segment lacks "
-                                        "pulls the pose away from the camera), deg (ours)")
     top_face_centre: bool = Field(True, description="general path: a part resting on the floor takes "
                                   "its horizontal position from the middle of its top face's measured "
                                   "extents (ours, measured)")

@@ -672,16 +672,14 @@ class PoseEstimator:
                 out += (mp[..., 2] < view.floor_z - self.pcfg.free_space_margin).mean(1)
         return np.asarray(out)
 
-    def visible_model_points(self, T: NDArray[np.floating], camera: NDArray[np.floating],
-                             max_incidence_deg: float = 84.0) -> FloatArray:
-        """World points of the posed model that the camera sees: facing it (the ray within
-        ``max_incidence_deg`` of the normal) and not hidden by the part itself (the first hit of
-        the ray from the camera)."""
+    def visible_model_points(self, T: NDArray[np.floating], camera: NDArray[np.floating]) -> FloatArray:
+        """World points of the posed model that the camera sees (facing it and not hidden by the
+        part itself: the first hit of the ray from the camera)."""
         mp = self.model_points @ T[:3, :3].T + T[:3, 3]
         mn = self.model_normals @ T[:3, :3].T
         d = np.asarray(camera) - mp
         dist = np.linalg.norm(d, axis=1)
-        facing = np.einsum("ij,ij->i", mn, d) > np.cos(np.radians(max_incidence_deg)) * dist
+        facing = np.einsum("ij,ij->i", mn, d) > 0.1 * dist
         if not facing.any():
             return mp[facing]
         c_obj = (np.asarray(camera) - T[:3, 3]) @ T[:3, :3]
@@ -700,7 +698,7 @@ class PoseEstimator:
         reg = o3d.pipelines.registration
         for _ in range(2):
             T = self._icp(src, T, None, self.pcfg.icp_iterations)
-            vis = self.visible_model_points(T, cam, self.pcfg.polish_incidence_deg)
+            vis = self.visible_model_points(T, cam)
             if len(vis) < 10:
                 break
             res = reg.registration_icp(
