@@ -64,3 +64,32 @@ def test_user_shape_meets_the_targets(shape, tmp_path):
     assert min(found) >= 8, found
     assert np.median(t) <= 1.5 and np.percentile(t, 90) <= 3.0, (np.median(t), np.percentile(t, 90))
     assert np.median(r) <= 2.0 and np.percentile(r, 90) <= 4.0, (np.median(r), np.percentile(r, 90))
+
+
+def _sim_errors(part, cfg, frames):
+    t = []
+    with Perceiver(cfg, part) as per:
+        for frame, truth in frames:
+            per.reset()
+            m = match_poses(part, per.observe(frame).hypotheses, truth)
+            t += [x.t_err * 1e3 for x in m if x.hypothesis >= 0]
+    return float(np.median(t)), float(np.percentile(t, 90))
+
+
+def test_flat_tops_are_placed_by_their_visible_outline(tmp_path):
+    # On the simulated sensor (edge dropout, grazing walls lost) point-to-plane ICP lets a flat top
+    # slide and the outline polish pulls it away from the camera: the triprism's median error was
+    # 2.9 mm before the top face's measured extents placed it.
+    from binpick.sim.sensor import default_sensor_pose
+    from binpick.sim.world import SimWorld
+
+    part = get_part(write_example("triprism", tmp_path))
+    frames = []
+    for seed in (3000, 3001):
+        with SimWorld.build(CFG, part, seed, layout="flat") as world:
+            frames.append((world.sensor.capture(world.robot.move_sensor(default_sensor_pose(CFG))),
+                           list(world.truth.poses())))
+    med, p90 = _sim_errors(part, CFG, frames)
+    assert med <= 1.5 and p90 <= 3.0, (med, p90)
+    no_centre = _sim_errors(part, replace(CFG, **{"perception.top_face_centre": False}), frames)
+    assert no_centre[0] > 1.5 and no_centre[0] > med + 0.8, (no_centre, med)
