@@ -67,10 +67,11 @@ from binpick.cache import cache_dir
 from binpick.config import GraspingConfig, HandConfig
 from binpick.errors import DataError, PartError
 from binpick.geometry import FloatArray
-from binpick.grasping.hand import hand_boxes
+from binpick.grasping.hand import box_corners, hand_boxes
 from binpick.parts import Part
 
-DB_FORMAT = 3  # 3: a mesh's top-down entries shared over its stable resting poses (2, a selection modulo the symmetry, was withdrawn)
+DB_FORMAT = 4  # 4: a mesh's top-down entries shared over its stable resting poses, hand above the floor
+# (2, a selection modulo the symmetry, was withdrawn; 3 lacked the floor test)
 #: the sampling parameters of GraspingConfig that shape the database (its cache key)
 SAMPLING_FIELDS = (
     "database_size",
@@ -410,6 +411,18 @@ def _top_down_quotas(part: Part, n: int) -> list[tuple[FloatArray, int]]:
     return [(np.asarray(u, np.float64), int(c)) for u, c in zip(ups, counts, strict=True)]
 
 
+def _above_floor(part: Part, up: FloatArray, T: FloatArray, opening: FloatArray, hand: HandConfig,
+                 clearance: float) -> NDArray[np.bool_]:
+    """``(N,)`` True for grasps ``T (N, 4, 4)`` (part frame) whose fingers and palm, swept from the
+    approach pose, stay ``clearance`` above the floor of the part resting with ``up (3,)`` (part
+    frame) up: the plane through its lowest vertex."""
+    floor = float((np.asarray(part.mesh.vertices) @ up).min())
+    centers, half = hand_boxes(hand, opening, approach=hand.approach_distance)
+    corners = box_corners(centers, half).reshape(len(T), -1, 3)  # TCP frame
+    pts = np.einsum("nij,nkj->nki", T[:, :3, :3], corners) + T[:, None, :3, 3]  # part frame
+    return np.asarray((pts @ up).min(axis=1) >= floor + clearance, dtype=bool)
+
+
 def build_database(
     part: Part, hand: HandConfig, gcfg: GraspingConfig, rng: np.random.Generator, size: int | None = None
 ) -> GraspDatabase:
@@ -443,8 +456,12 @@ def build_database(
     n_down = round(size * gcfg.top_down_fraction)
     sel1 = np.zeros(0, dtype=np.int64)
     for up, quota in _top_down_quotas(part, n_down):
-        # approaches within 45 deg of straight down while the part rests with ``up`` (part frame) up
+        # approaches within 45 deg of straight down while the part rests with ``up`` (part frame)
+        # up; a mesh's also keep the hand above the floor it then rests on (a bracket on its back
+        # has its legs' tips on the floor: most grasps from above reach below it)
         down = T[:, :3, 2] @ up <= -np.cos(np.radians(45.0))
+        if part.kind == "mesh":
+            down &= _above_floor(part, up, T, opening, hand, gcfg.floor_clearance)
         first = np.setdiff1d(np.flatnonzero(in_pool & down), sel1)
         if len(first) and quota > 0:
             sel1 = np.concatenate([sel1, first[_farthest_point_selection(T[first], I[first], quota)]])
