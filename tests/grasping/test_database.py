@@ -154,7 +154,14 @@ def test_a_mesh_gets_top_down_grasps_in_each_resting_pose(tmp_path, small_cfg):
     db = build_database(part, small_cfg.hand, small_cfg.grasping, np.random.default_rng(0))
     Ts, probs = part.stable_poses
     approach = db.T_obj_tcp[:, :3, 2]
+    from binpick.config import BinConfig
+    from binpick.grasping.candidates import bin_prune_mask
+
     for T, p in zip(Ts, probs, strict=True):
         if p >= 0.05:
             down = approach @ T[2, :3] <= -np.cos(np.radians(45.0))
             assert down.sum() >= np.floor(p / probs[probs >= 0.05].sum() * 20), (p, down.sum())
+            # and, the part resting so at the bin's centre, they keep the hand above the floor
+            W = np.einsum("ij,njk->nik", T, db.T_obj_tcp)
+            kept = bin_prune_mask(W, db.opening, small_cfg.hand, BinConfig(), small_cfg.grasping.floor_clearance)
+            assert (kept & down).sum() >= np.floor(p / probs[probs >= 0.05].sum() * 20), (p, (kept & down).sum())
