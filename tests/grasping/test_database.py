@@ -157,11 +157,13 @@ def test_a_mesh_gets_top_down_grasps_in_each_resting_pose(tmp_path, small_cfg):
     from binpick.config import BinConfig
     from binpick.grasping.candidates import bin_prune_mask
 
+    total = probs[probs >= 0.05].sum()
     for T, p in zip(Ts, probs, strict=True):
         if p >= 0.05:
+            share = np.floor(p / total * 20)
             down = approach @ T[2, :3] <= -np.cos(np.radians(45.0))
-            assert down.sum() >= np.floor(p / probs[probs >= 0.05].sum() * 20), (p, down.sum())
+            assert down.sum() >= share, (p, down.sum())
             # and, the part resting so at the bin's centre, they keep the hand above the floor
             W = np.einsum("ij,njk->nik", T, db.T_obj_tcp)
             kept = bin_prune_mask(W, db.opening, small_cfg.hand, BinConfig(), small_cfg.grasping.floor_clearance)
-            assert (kept & down).sum() >= np.floor(p / probs[probs >= 0.05].sum() * 20), (p, (kept & down).sum())
+            assert (kept & down).sum() >= share, (p, (kept & down).sum())
