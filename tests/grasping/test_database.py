@@ -165,5 +165,6 @@ def test_a_mesh_gets_top_down_grasps_in_each_resting_pose(tmp_path, small_cfg):
             assert down.sum() >= share, (p, down.sum())
             # and, the part resting so at the bin's centre, they keep the hand above the floor
             W = np.einsum("ij,njk->nik", T, db.T_obj_tcp)
-            kept = bin_prune_mask(W, db.opening, small_cfg.hand, BinConfig(), small_cfg.grasping.floor_clearance)
+            g = small_cfg.grasping
+            kept = bin_prune_mask(W, db.opening, small_cfg.hand, BinConfig(), g.floor_clearance)
             assert (kept & down).sum() >= share, (p, (kept & down).sum())
