@@ -25,7 +25,9 @@ For each segment whose bounding box matches the part's (``bbox_tolerance``):
   ``3 refine_hypotheses`` get a short ICP, the best ``refine_hypotheses`` a full one, and the winner
   by fitness minus violation is polished (the model's visible points registered point-to-point onto
   the segment, against ICP's slide along flat faces) and, lying on the floor within
-  ``rest_snap_deg`` of a resting pose, tilted onto it. FPFH + RANSAC is the fallback. A box or
+  ``rest_snap_deg`` of a resting pose, tilted onto it and placed horizontally by the middle of
+  its top face's measured extents (``top_face_centre``: point-to-plane ICP lets a flat top slide
+  by 1-3 mm). FPFH + RANSAC is the fallback. A box or
   cylinder segment that fails its gate but is no larger than the part (a part on its end) is
   re-tried on this path.
 * **Refinement.** Open3D point-to-plane ICP of the downsampled segment against a model cloud
