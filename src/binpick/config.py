@@ -281,7 +281,7 @@ class PerceptionConfig(_Section):
                                    "posed model surface, m (ours)")
     max_rest_poses: int = Field(8, ge=1, description="general path: hypotheses start from at most this "
                                 "many of the part's most probable stable resting poses (ours)")
-    refine_hypotheses: int = Field(3, ge=1, description="general path: hypotheses refined by a full ICP "
+    refine_hypotheses: int = Field(6, ge=1, description="general path: hypotheses refined by a full ICP "
                                    "after a short one on all, best fitness first (ours)")
     free_space_margin: float = Field(0.004, gt=0, description="general path: a model point more than this "
                                      "in front of the measured depth lies in seen free space, m (ours)")
