@@ -330,7 +330,9 @@ class GraspingConfig(_Section):
     b_z: int = Field(5, ge=1, description="bins in z (paper)")
     w_y: float = Field(0.01, gt=0, description="bin width in y, m (paper)")
     w_z: float = Field(0.01, gt=0, description="bin width in z, m (paper)")
-    alpha: float = Field(0.01, ge=0, description="occlusion penalty per blue cell (ours)")
+    alpha: float = Field(0.01, ge=0, description="occlusion penalty per blue cell (ours: of 0, 0.01, "
+                         "0.02, 0.05, 0.1 it gives the lowest Brier score of S - alpha * n_b against "
+                         "the outcomes of 150 naive trials per part, S out-of-bag)")
     # Grasp database sampling (all ours: the paper uses a planner it does not describe).
     database_seed: int = Field(0, ge=0, description="seed of the database sampling (ours)")
     contact_samples: int = Field(300, ge=1, description="surface points tried as first contact (ours)")
