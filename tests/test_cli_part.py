@@ -71,3 +71,23 @@ def test_part_check_refuses_bad_meshes(run_cli, tmp_path, kind, says):
 def test_part_check_needs_a_scene(run_cli, tmp_path):
     r = run_cli("part", "check", str(write_example("ring", tmp_path)), "--scenes", "0")
     assert r.returncode == 2 and "error: --scenes must be >= 1" in r.stderr
+
+
+def test_part_check_builds_its_scenes_in_the_configured_layout(tmp_path, monkeypatch):
+    from binpick.config import Config, replace
+    from binpick.experiments import partcheck
+    from binpick.parts import get_part
+    from binpick.sim.world import SimWorld
+
+    layouts = []
+    build = SimWorld.build.__func__
+
+    def spy(cls, cfg, part, seed=None, layout=None, count=None):
+        w = build(cls, cfg, part, seed, layout, count)
+        layouts.append(w.layout)
+        return w
+
+    monkeypatch.setattr(SimWorld, "build", classmethod(spy))
+    cfg = replace(Config(), **{"scene.count": 3, "scene.layout": "tight"})
+    partcheck._self_test(cfg, get_part("rect"), tmp_path, scenes=1)
+    assert layouts == ["tight"]

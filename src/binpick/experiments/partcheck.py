@@ -5,9 +5,9 @@
    poses with their probabilities.
 2. **Grasps.** The grasp database (built or loaded from the cache): size, stability index range and
    a picture (``grasps.png``).
-3. **Perception self-test.** ``scenes`` seeded flat scenes of the part in the simulated cell, one
-   capture each from the default view: parts found (within 10 mm / 10 degrees), translation and
-   rotation errors modulo symmetry, time; a picture of the first scene with the estimated poses
+3. **Perception self-test.** ``scenes`` seeded scenes (in ``scene.layout``, flat by default) of
+   the part in the simulated cell (``SimWorld``), one capture each from the default view: parts
+   found (within 10 mm / 10 degrees), translation and rotation errors modulo symmetry, time; a picture of the first scene with the estimated poses
    drawn over the points (``perception.png``). Ground truth is read from the simulator here, for
    scoring only.
 4. **Verdict**: ``ok`` when the self-test meets the perception targets (median at most 1.5 mm and
@@ -87,8 +87,8 @@ def _self_test(cfg: Config, part: Part, out: Path, scenes: int) -> dict[str, Any
     os.environ.setdefault("MUJOCO_GL", "egl")
     from binpick.perception.evaluate import detection_counts, match_poses
     from binpick.perception.pipeline import Perceiver
-    from binpick.sim.piles import build_scene
-    from binpick.sim.sensor import SimDepthSensor, default_sensor_pose
+    from binpick.sim.sensor import default_sensor_pose
+    from binpick.sim.world import SimWorld
 
     cfg = replace(cfg, **{"perception.max_objects": max(cfg.perception.max_objects, cfg.scene.count)})
     found: list[int] = []
@@ -99,18 +99,16 @@ def _self_test(cfg: Config, part: Part, out: Path, scenes: int) -> dict[str, Any
     n_parts = cfg.scene.count
     with Perceiver(cfg, part) as per:
         for s in range(scenes):
-            scene_seq, sensor_seq = np.random.SeedSequence(cfg.seed + s).spawn(2)
-            cell = build_scene(cfg, part, np.random.default_rng(scene_seq), layout="flat")
-            T_cam = cell.move_sensor(default_sensor_pose(cfg))
-            if T_cam is None:
-                raise BinPickError("the default sensor pose is not reachable by the right arm")
-            with SimDepthSensor(cell.model, cell.data, cfg, np.random.default_rng(sensor_seq)) as sensor:
-                frame = sensor.capture(T_cam)
+            with SimWorld.build(cfg, part, seed=cfg.seed + s) as world:  # in cfg.scene.layout
+                T_cam = world.robot.move_sensor(default_sensor_pose(cfg))
+                if T_cam is None:
+                    raise BinPickError("the default sensor pose is not reachable by the right arm")
+                frame = world.sensor.capture(T_cam)
+                truth = list(world.truth.poses())  # scoring only
             per.reset()
             t0 = time.perf_counter()
             r = per.observe(frame)
             secs.append(time.perf_counter() - t0)
-            truth = [cell.truth_poses()[i] for i in cell.present()]  # scoring only
             n_parts = len(truth)
             m = match_poses(part, r.hypotheses, truth)
             found.append(int(detection_counts(m, len(r.hypotheses))["detected"]))
