@@ -7,9 +7,9 @@
    a picture (``grasps.png``).
 3. **Perception self-test.** ``scenes`` seeded scenes (in ``scene.layout``, flat by default) of
    the part in the simulated cell (``SimWorld``), one capture each from the default view: parts
-   found (within 10 mm / 10 degrees), translation and rotation errors modulo symmetry, time; a picture of the first scene with the estimated poses
-   drawn over the points (``perception.png``). Ground truth is read from the simulator here, for
-   scoring only.
+   found (within 10 mm / 10 degrees), translation and rotation errors modulo symmetry, time; a
+   picture of the first scene with the estimated poses drawn over the points (``perception.png``).
+   Ground truth is read from the simulator here, for scoring only.
 4. **Verdict**: ``ok`` when the self-test meets the perception targets (median at most 1.5 mm and
    2 degrees, at least 8 of 9 found in the median scene), else ``check`` with the reasons.
 """
