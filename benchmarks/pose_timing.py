@@ -38,6 +38,7 @@ import json
 import os
 import sys
 import time
+from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -51,6 +52,20 @@ def _pin(cpus: set[int]) -> None:
     except (AttributeError, OSError):  # pragma: no cover - not every OS allows it
         pass
 
+
+def _best_observe(per: Any, frame: Any, runs: int) -> tuple[Any, float]:
+    """``runs`` fresh observations of ``frame`` (``per`` reset each time): the result with the least
+    wall time, and the least CPU seconds."""
+    best, cpu_best = None, np.inf
+    for _ in range(max(1, runs)):
+        per.reset()
+        c0 = time.process_time()
+        res = per.observe(frame)
+        cpu_best = min(cpu_best, time.process_time() - c0)
+        if best is None or res.timings["total"] < best.timings["total"]:
+            best = res
+    assert best is not None
+    return best, float(cpu_best)
 
 def _capture(cfg, part, seed: int, layout: str, count: int | None = None):
     from binpick.sim.sensor import default_sensor_pose
@@ -102,15 +117,8 @@ def _user_meshes(cfg, n_scenes: int, repeats: int, all_cpus, b_t, b_r, b_det, b_
                         truth = [cell.truth_poses()[i] for i in cell.present()]
                         sensor.close()
                         _pin({min(all_cpus)})
-                        best = None
-                        c_best = np.inf
-                        for _ in range(repeats + 1):  # the first run builds the part's caches
-                            per.reset()
-                            c0 = time.process_time()
-                            res = per.observe(frame)
-                            c_best = min(c_best, time.process_time() - c0)
-                            if best is None or res.timings["total"] < best.timings["total"]:
-                                best = res
+                        # the first run builds the part's caches
+                        best, c_best = _best_observe(per, frame, repeats + 1)
                         _pin(all_cpus)
                         m = match_poses(part, best.hypotheses, truth)
                         det.append(detection_counts(m, len(best.hypotheses))["detected"])
@@ -178,16 +186,7 @@ def main() -> None:
                     frames.append((part, frame))
                 _pin({min(all_cpus)})
                 with Perceiver(cfg, part) as per:
-                    best = None
-                    cpu_best = np.inf
-                    for _ in range(repeats):
-                        per.reset()
-                        c0 = time.process_time()
-                        res = per.observe(frame)
-                        cpu_best = min(cpu_best, time.process_time() - c0)
-                        if best is None or res.timings["total"] < best.timings["total"]:
-                            best = res
-                    assert best is not None
+                    best, cpu_best = _best_observe(per, frame, repeats)
                     m = match_poses(part, best.hypotheses, truth)
                     det = detection_counts(m, len(best.hypotheses))["detected"]
                     te = [x.t_err * 1e3 for x in m if x.hypothesis >= 0]
