@@ -38,6 +38,16 @@ def _f(x: Any, nd: int = 2) -> str:
     return str(x)
 
 
+def _save(fig: Any, path: Path) -> Path:
+    """Lay out, write (110 dpi) and close ``fig``; returns ``path``."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def write_figures(summary: dict[str, Any], out: Path) -> list[Path]:
     """The accuracy curve (Fig. 8-like), the views curve, the ablations and the pose table."""
     import matplotlib
@@ -66,10 +76,7 @@ def write_figures(summary: dict[str, Any], out: Path) -> list[Path]:
     ax.set_ylim(0, 1)
     ax.legend(fontsize=7)
     ax.set_title("Estimation accuracy (cf. the paper's Fig. 8)")
-    fig.tight_layout()
-    paths.append(fig_dir / "accuracy_curve.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    paths.append(_save(fig, fig_dir / "accuracy_curve.png"))
 
     fig, axes = plt.subplots(1, 4, figsize=(12, 3))
     for key, ax, label in zip(("t_err_mm", "detected", "n_b", "precision"), axes,
@@ -82,10 +89,7 @@ def write_figures(summary: dict[str, Any], out: Path) -> list[Path]:
         ax.set_title(label, fontsize=9)
         ax.set_xticks([1, 2, 3])
     axes[0].legend(fontsize=7)
-    fig.tight_layout()
-    paths.append(fig_dir / "views_curve.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    paths.append(_save(fig, fig_dir / "views_curve.png"))
 
     fig, ax = plt.subplots(figsize=(8, 3.5))
     width = 0.8 / max(1, len(parts))
@@ -99,10 +103,7 @@ def write_figures(summary: dict[str, Any], out: Path) -> list[Path]:
     ax.set_ylim(0, 1)
     ax.legend(fontsize=7)
     ax.set_title("Ablations (same bins)")
-    fig.tight_layout()
-    paths.append(fig_dir / "ablations.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    paths.append(_save(fig, fig_dir / "ablations.png"))
 
     t = summary["pose_timing"]
     fig, ax = plt.subplots(figsize=(5, 3.5))
@@ -115,10 +116,7 @@ def write_figures(summary: dict[str, Any], out: Path) -> list[Path]:
     ax.set_ylabel("seconds, depth image -> poses")
     ax.legend(fontsize=7)
     ax.set_title(f"Pose detection time ({t['cores']} cores)")
-    fig.tight_layout()
-    paths.append(fig_dir / "pose_timing.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    paths.append(_save(fig, fig_dir / "pose_timing.png"))
     return paths
 
 
