@@ -24,7 +24,6 @@ from typing import Any
 import numpy as np
 
 from binpick.config import Config, replace
-from binpick.errors import BinPickError
 from binpick.parts import Part, load_mesh_part
 
 TARGET_T_MM = 1.5
@@ -85,9 +84,9 @@ def _grasp_info(cfg: Config, part: Part, out: Path) -> dict[str, Any]:
 
 def _self_test(cfg: Config, part: Part, out: Path, scenes: int) -> dict[str, Any]:
     os.environ.setdefault("MUJOCO_GL", "egl")
+    from binpick.experiments.pose_timing import default_view_capture
     from binpick.perception.evaluate import detection_counts, match_poses
     from binpick.perception.pipeline import Perceiver
-    from binpick.sim.sensor import default_sensor_pose
     from binpick.sim.world import SimWorld
 
     cfg = replace(cfg, **{"perception.max_objects": max(cfg.perception.max_objects, cfg.scene.count)})
@@ -100,10 +99,7 @@ def _self_test(cfg: Config, part: Part, out: Path, scenes: int) -> dict[str, Any
     with Perceiver(cfg, part) as per:
         for s in range(scenes):
             with SimWorld.build(cfg, part, seed=cfg.seed + s) as world:  # in cfg.scene.layout
-                T_cam = world.robot.move_sensor(default_sensor_pose(cfg))
-                if T_cam is None:
-                    raise BinPickError("the default sensor pose is not reachable by the right arm")
-                frame = world.sensor.capture(T_cam)
+                frame = default_view_capture(world)
                 truth = list(world.truth.poses())  # scoring only
             per.reset()
             t0 = time.perf_counter()

@@ -25,23 +25,32 @@ from binpick.types import DepthFrame
 TABLE_SEED = 2000  # the table's scenes: seed TABLE_SEED + 100 n + s (as the benchmark, ours)
 
 
-def capture_frame(cfg: Config, part: Part, seed: int, layout: str = "flat", count: int | None = None
-                  ) -> DepthFrame:
-    """One capture from the default sensor pose of the seeded scene ``seed`` (``count`` parts)."""
+def default_view_capture(world: Any) -> DepthFrame:
+    """One capture of ``world`` (a :class:`~binpick.sim.world.SimWorld`) from the default sensor
+    pose, placed by the right arm."""
     from binpick.errors import BinPickError
     from binpick.sim.sensor import default_sensor_pose
+
+    T = world.robot.move_sensor(default_sensor_pose(world.cfg))
+    if T is None:
+        raise BinPickError("the default sensor pose is not reachable by the right arm")
+    return world.sensor.capture(T)
+
+
+def capture_frame(cfg: Config, part: Part, seed: int, layout: str | None = None, count: int | None = None
+                  ) -> DepthFrame:
+    """One capture from the default sensor pose of the seeded scene ``seed`` (``count`` parts, in
+    ``layout``, default ``cfg.scene.layout``)."""
     from binpick.sim.world import SimWorld
 
     with SimWorld.build(cfg, part, int(seed), layout=layout, count=count) as world:
-        T = world.robot.move_sensor(default_sensor_pose(cfg))  # placed by the right arm
-        if T is None:
-            raise BinPickError("the default sensor pose is not reachable by the right arm")
-        return world.sensor.capture(T)
+        return default_view_capture(world)
 
 
 def table_frames(cfg: Config, parts: Sequence[str], objects: Sequence[int], scenes: int
                  ) -> dict[int, list[tuple[Part, DepthFrame]]]:
-    """``{n: [(part, frame), ...]}``: ``scenes`` seeded flat scenes of ``n`` parts per part."""
+    """``{n: [(part, frame), ...]}``: ``scenes`` seeded scenes (``cfg.scene.layout``) of ``n`` parts
+    per part."""
     out: dict[int, list[tuple[Part, DepthFrame]]] = {}
     for n in objects:
         out[int(n)] = []
