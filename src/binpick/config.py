@@ -283,6 +283,14 @@ class PerceptionConfig(_Section):
                                 "many of the part's most probable stable resting poses (ours)")
     refine_hypotheses: int = Field(6, ge=1, description="general path: hypotheses refined by a full ICP "
                                    "after a short one on all, best fitness first (ours)")
+    verify_slack_px: int = Field(3, ge=0, le=10, description="general path: when candidates are "
+                                 "compared, the posed model's image may slide by up to this many "
+                                 "pixels in the visible-surface test, so a 1-3 mm offset that the "
+                                 "refinement still removes does not decide between rotations (ours, "
+                                 "measured)")
+    verify_finalists: int = Field(2, ge=1, description="general path: the best distinct candidates "
+                                  "refined (polish, rest snap, top-face centre) before the final "
+                                  "choice among them (ours, measured)")
     free_space_margin: float = Field(0.004, gt=0, description="general path: a model point more than this "
                                      "in front of the measured depth lies in seen free space, m (ours)")
     outline_polish: bool = Field(True, description="general path: the winner's visible model points are "

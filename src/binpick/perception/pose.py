@@ -16,20 +16,32 @@ For each segment whose bounding box matches the part's (``bbox_tolerance``):
   along the axis, and a least-squares circle of the known radius the centre across it.
   Other meshes take the **general path**: hypotheses from the part's stable resting poses
   (trimesh's quasi-static estimate; each turned about the vertical so the top-view principal axes
-  meet, or in 10-degree yaw steps over one symmetry period when the top view has none) and from
-  the segment's principal axes in every sign combination, all distinct modulo the part's
-  symmetry, each placed by its visible centroid (and a resting one also at its resting height on
-  the floor) and tried at 25 shifts of up to 8 mm. All are pre-scored in one batch by the
-  truncated mean distance of the segment to the model (a 1 mm distance field) plus the free-space
-  violation (model points in front of the measured depth, or below the floor); the best
-  ``3 refine_hypotheses`` get a short ICP, the best ``refine_hypotheses`` a full one, and the winner
-  by fitness minus violation is polished (the model's visible points registered point-to-point onto
-  the segment, against ICP's slide along flat faces) and, lying on the floor within
-  ``rest_snap_deg`` of a resting pose, tilted onto it and placed horizontally by the middle of
-  its top face's measured extents (``top_face_centre``: point-to-plane ICP lets a flat top slide
-  by 1-3 mm). FPFH + RANSAC is the fallback. A box or
-  cylinder segment that fails its gate but is no larger than the part (a part on its end) is
-  re-tried on this path.
+  meet, or in 10-degree yaw steps over one symmetry period when the top view has none), each
+  placed by its visible centroid (and also at its resting height on the floor), and from the
+  segment's principal axes in every assignment to the model's and every sign (those that would
+  make the segment longer than the part along an axis left out), each placed by the centroid of
+  the model points the camera would see, the part's own occlusion included (a ray cast); all
+  distinct modulo the part's symmetry and tried at 25 shifts of up to 8 mm. All are pre-scored
+  in one batch by the truncated mean distance of the segment to the model (a 1 mm distance field)
+  plus the free-space violation (model points in front of the measured depth, or below the
+  floor); the best ``3 refine_hypotheses`` get a short ICP, the best ``refine_hypotheses`` a full
+  one, both onto the model points facing the camera only (a far side close by, such as a ring's
+  inner mantle, would otherwise capture the segment). **Verification** renders each candidate
+  into the frame (ray casting) and compares it with the measured depth pixel by pixel: the
+  fraction of the model's pixels where the sensor saw a surface more than ``free_space_margin``
+  behind the model (it saw through it; a tall part turned onto its neighbouring face, or a bracket
+  turned over, overhangs the measured outline), letting the model's image slide by
+  ``verify_slack_px`` pixels so that a 1-3 mm offset, which the refinement removes, does not
+  decide between rotations. Candidates are ranked by fitness minus this violation (and minus the
+  share of model points below the floor); the best ``verify_finalists`` distinct ones within
+  ``FINALIST_MARGIN`` are each refined: polished (the model's visible points registered
+  point-to-point onto the segment, against ICP's slide along flat faces; kept when it costs
+  nothing, since in a pile it can tilt a part), and, lying on the floor within ``rest_snap_deg``
+  of a resting pose, tilted onto it and placed horizontally by the middle of its top face's
+  measured extents (``top_face_centre``: point-to-plane ICP lets a flat top slide by 1-3 mm);
+  the refinement's own test allows one pixel of slack (``REFINE_SLACK_PX``). The best refined
+  finalist wins. FPFH + RANSAC is the fallback. A box or cylinder segment that fails its gate but
+  is no larger than the part (a part on its end) is re-tried on this path.
 * **Refinement.** Open3D point-to-plane ICP of the downsampled segment against a model cloud
   with normals. The best candidate by fitness, then RMS error, wins; when its fitness is below
   ``min_fitness`` FPFH + RANSAC global registration is tried as a fallback. Boxes with
@@ -73,6 +85,12 @@ SIDE_FACE_TILT_DEG = 20.0
 SIDE_FACE_POINTS = 30
 #: the corrected pose is kept unless its fitness is lower than the face pose's by more than this
 SIDE_FACE_FITNESS_LOSS = 0.02
+#: general path: a candidate is refined for the final choice only when its verified value (fitness
+#: minus visible-surface violation) is within this of the best candidate's (ours)
+FINALIST_MARGIN = 0.1
+#: general path: the refinement steps' visible-surface test lets the model's image move by one pixel
+#: (a silhouette's ragged pixels must not decide a 1-2 mm step; ours, measured on pose_timing's piles)
+REFINE_SLACK_PX = 1
 
 
 @dataclass(frozen=True)
@@ -133,6 +151,8 @@ class PoseEstimator:
         _w, V = np.linalg.eigh(np.cov((self.model_points - c).T))
         self.model_axes = V[:, ::-1]
         self.model_center = c
+        qm = (self.model_points - c) @ self.model_axes
+        self.model_extents = qm.max(0) - qm.min(0)  # along the model's principal axes, m
         # General meshes: the part's stable resting orientations (most probable first, at most
         # ``max_rest_poses``), and for each the top-view principal angle and anisotropy of the points
         # a camera above would see (upward normals).
@@ -167,23 +187,79 @@ class PoseEstimator:
         rmse = float(np.sqrt(np.mean(d[inl] ** 2))) if inl.any() else np.inf
         return fit, rmse
 
-    def free_space_violation(self, T: NDArray[np.floating], view: FreeSpace | None,
-                             camera: NDArray[np.floating]) -> float:
-        """Fraction of the posed model's camera-facing points that lie in space the sensor saw
-        through (more than ``free_space_margin`` in front of the measured depth at their pixel),
-        plus the fraction of its points more than that below the floor; 0 without a ``view``.
-        Occlusion (a measured depth in front of the model) is no violation."""
+    def visible_surface_violation(self, T: NDArray[np.floating], view: FreeSpace | None,
+                                  slack_px: int = 0) -> float:
+        """The visible-surface test of a pose: the fraction of the pixels the posed model covers (it
+        ray-cast into the frame, see :meth:`render_check`) where the sensor measured a surface more
+        than ``free_space_margin`` behind the model's (it saw through the model), among those where
+        it measured the model's surface or behind it, plus the fraction of the model's points more
+        than that below the floor; 0 without a ``view``. A measured surface in front of the model
+        (occlusion) and pixels without a measurement are no evidence either way. With ``slack_px``
+        the model's image may move by up to that many pixels in each image direction and the least
+        fraction counts: a pose that a refinement can still slide into place is not penalised for
+        the band along its outline that a 1-3 mm offset shows. A tall part turned onto its
+        neighbouring face, or a bracket turned over, overhangs the measured outline by more: the
+        sensor saw the floor or a neighbour where the model would be."""
         if view is None:
             return 0.0
-        mp = self.model_points @ T[:3, :3].T + T[:3, 3]
-        mn = self.model_normals @ T[:3, :3].T
-        d = np.asarray(camera) - mp
-        facing = np.einsum("ij,ij->i", mn, d) > 0.1 * np.linalg.norm(d, axis=1)
         margin = self.pcfg.free_space_margin
-        below = 0.0 if view.floor_z is None else float(np.mean(mp[:, 2] < view.floor_z - margin))
-        if not facing.any():
-            return 1.0
-        return view.violation(mp[facing], self.pcfg.free_space_margin) + below
+        below = 0.0
+        if view.floor_z is not None:
+            z = self.model_points @ T[2, :3] + T[2, 3]
+            below = float(np.mean(z < view.floor_z - margin))
+        counts = self.render_check(T, view, slack_px)
+        fractions = [th / (mt + th) for mt, th, _oc in counts if mt + th > 0]
+        return (min(fractions) if fractions else 1.0) + below
+
+    def render_check(self, T: NDArray[np.floating], view: FreeSpace, slack_px: int = 0,
+                     max_rays: int = 6000) -> list[tuple[int, int, int]]:
+        """The posed model ray-cast into the frame and compared with the measured depth, pixel by
+        pixel (every pixel of the model's image bounding box, or every ``step``-th in both directions
+        so that at most ``max_rays`` are cast): counts ``(matched, seen through, occluded)`` of the
+        pixels where the measurement lies within ``free_space_margin`` of the model's surface, behind
+        it by more (the sensor saw through the model: it cannot be there) and in front of it by more.
+        Pixels without a measurement are not counted. One triple per image shift of the model by
+        ``(du, dv)`` steps, ``|du|, |dv| <= slack_px`` (the unshifted one first)."""
+        Tc = view.T_world_cam
+        K = view.K
+        h, w = view.depth.shape
+        lo, hi = self.part.mesh.bounds
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                            for z in (lo[2], hi[2])])
+        q = (corners @ T[:3, :3].T + T[:3, 3] - Tc[:3, 3]) @ Tc[:3, :3]
+        if np.any(q[:, 2] <= 1e-3):
+            return [(0, 0, 0)]
+        u = K[0, 0] * q[:, 0] / q[:, 2] + K[0, 2]
+        v = K[1, 1] * q[:, 1] / q[:, 2] + K[1, 2]
+        step = max(1, int(np.ceil(np.sqrt((u.max() - u.min() + 1) * (v.max() - v.min() + 1) / max_rays))))
+        pad = step * slack_px
+        u0, u1 = int(np.floor(u.min())) - pad, int(np.ceil(u.max())) + 1 + pad
+        v0, v1 = int(np.floor(v.min())) - pad, int(np.ceil(v.max())) + 1 + pad
+        uu, vv = np.meshgrid(np.arange(u0, u1, step), np.arange(v0, v1, step))
+        inside = (uu >= 0) & (uu < w) & (vv >= 0) & (vv < h)
+        meas = np.zeros(uu.shape)
+        meas[inside] = view.depth[vv[inside], uu[inside]]
+        # rays from the camera in the part frame; directions with camera z = 1, so t_hit = depth
+        d_cam = np.stack([(uu - K[0, 2]) / K[0, 0], (vv - K[1, 2]) / K[1, 1], np.ones(uu.shape)], -1)
+        R_oc = T[:3, :3].T @ Tc[:3, :3]
+        origin = T[:3, :3].T @ (Tc[:3, 3] - T[:3, 3])
+        dirs = d_cam.reshape(-1, 3) @ R_oc.T
+        rays = np.hstack([np.broadcast_to(origin, dirs.shape), dirs]).astype(np.float32)
+        z = self.scene.cast_rays(self._o3d.core.Tensor(rays))["t_hit"].numpy().reshape(uu.shape)  # type: ignore[call-overload]
+        m = self.pcfg.free_space_margin
+        k = slack_px
+        r, c = np.nonzero(np.isfinite(z[k:z.shape[0] - k, k:z.shape[1] - k]))
+        zm = z[r + k, c + k]
+        shifts = np.array([(0, 0)] + [(du, dv) for dv in range(-k, k + 1) for du in range(-k, k + 1)
+                                      if (du, dv) != (0, 0)])
+        # the model's depth image moved by (du, dv) grid steps, compared with the measurement there
+        ms = meas[r[None] + k + shifts[:, 1, None], c[None] + k + shifts[:, 0, None]]
+        dz = ms - zm[None]
+        known = ms > 0
+        through = np.count_nonzero(known & (dz > m), axis=1)
+        occluded = np.count_nonzero(known & (dz < -m), axis=1)
+        matched = np.count_nonzero(known, axis=1) - through - occluded
+        return [(int(a), int(b), int(o)) for a, b, o in zip(matched, through, occluded, strict=True)]
 
     # ---- gates -----------------------------------------------------------------------------
     def fits_inside(self, points: NDArray[np.floating]) -> bool:
@@ -443,10 +519,11 @@ class PoseEstimator:
                          floor_z: float | None = None) -> list[FloatArray]:
         """Hypotheses for any mesh: each stable resting orientation turned about the vertical so
         the top-view principal axis of its visible points meets the segment's (both directions, or
-        yaws every ``30 deg`` where the top view has no principal axis), then the segment's principal
-        axes in every sign combination; each placed so its visible centroid meets the segment's, and
-        each resting orientation also at its resting height on the floor (``floor_z``, when known).
-        Duplicates modulo the part's symmetry are dropped."""
+        yaws every ``10 deg`` where the top view has no principal axis), each placed so its visible
+        centroid meets the segment's and also at its resting height on the floor (``floor_z``, when
+        known); then the rotations of :meth:`_axis_rotations`, each placed so the centroid of what the
+        camera would see of it (:meth:`_seen_offsets`) meets the segment's. Duplicates modulo the
+        part's symmetry are dropped."""
         c = P.mean(0)
         view_dir = camera - c
         view_dir /= np.linalg.norm(view_dir)
@@ -469,9 +546,62 @@ class PoseEstimator:
                 self._dedup(out, R, t)
                 if floor_z is not None:  # resting on the floor: its height is known
                     self._dedup(out, R, np.array([t[0], t[1], floor_z + h]))
-        for T in self._pca_guesses(P):
-            R = T[:3, :3]
-            self._dedup(out, R, c - self._visible_offset(R, view_dir))
+        rots = self._axis_rotations(P)
+        for R, off in zip(rots, self._seen_offsets(rots, camera - c), strict=True):
+            self._dedup(out, R, c - off)
+        return out
+
+    def _axis_rotations(self, P: FloatArray) -> list[FloatArray]:
+        """Rotations that put the model's principal axes onto the segment's in every assignment and
+        sign (24, fewer modulo the part's symmetry): a partial view's principal axes need not be in
+        the order of the whole part's (the top arc of a ring standing on its rim is longest along the
+        ring's plane and thinnest along its radius, not along its axis). An assignment that would
+        make the segment longer along a model axis than the part (by 20 % and 3 mm) is left out
+        (all but the least long one when every assignment does)."""
+        c = P.mean(0)
+        _w, V = np.linalg.eigh(np.cov((P - c).T))
+        S = V[:, ::-1]
+        q = (P - c) @ S
+        seg_ext = q.max(0) - q.min(0)
+        perms = [(0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0)]
+        excess = [float(np.max(seg_ext[list(p)] - 1.2 * self.model_extents - 0.003)) for p in perms]
+        fits = [p for p, e in zip(perms, excess, strict=True) if e <= 0]
+        out: list[FloatArray] = []
+        for perm in fits or [perms[int(np.argmin(excess))]]:
+            Sp = S[:, perm]
+            for sx in (1, -1):
+                for sy in (1, -1):
+                    D = np.diag([sx, sy, sx * sy * np.linalg.det(Sp) * np.linalg.det(self.model_axes)])
+                    R = Sp @ D @ self.model_axes.T
+                    if not out or np.all(self.part.symmetry.rotation_errors(np.asarray(out), R) >= 1e-3):
+                        out.append(R)
+        return out
+
+    def _seen_offsets(self, rotations: list[FloatArray], cam_rel: FloatArray) -> list[FloatArray]:
+        """For each rotation ``R``, the centroid (part frame rotated by ``R``) of the model points a
+        camera at ``cam_rel`` (relative to the part's origin) sees, the part's own occlusion included
+        (one batch of rays): a ring standing on its rim shows the top of its outer mantle only, not
+        the lower half of its inner mantle that faces the camera too."""
+        if not rotations:
+            return []
+        Rs = np.asarray(rotations)
+        c_obj = np.einsum("kji,j->ki", Rs, cam_rel)  # the camera in each rotated part frame
+        d = c_obj[:, None, :] - self.model_points[None]  # (K, n, 3)
+        dist = np.linalg.norm(d, axis=2)
+        facing = np.einsum("nj,knj->kn", self.model_normals, d) > 0.1 * dist
+        k, i = np.nonzero(facing)
+        out = []
+        if len(k):
+            dirs = -d[k, i] / dist[k, i, None]
+            rays = np.hstack([c_obj[k], dirs]).astype(np.float32)
+            hit = self.scene.cast_rays(self._o3d.core.Tensor(rays))["t_hit"].numpy()  # type: ignore[call-overload]
+            seen = hit > dist[k, i] - 0.001
+        for r, R in enumerate(Rs):
+            sel = (k == r) & seen if len(k) else np.zeros(0, bool)
+            q = self.model_points[i[sel]] if sel.sum() >= 10 else self.model_points[facing[r]]
+            if len(q) < 10:
+                q = self.model_points
+            out.append(np.asarray(q.mean(0) @ R.T))
         return out
 
     def _pca_guesses(self, P: FloatArray) -> list[FloatArray]:
@@ -490,10 +620,20 @@ class PoseEstimator:
 
     # ---- refinement ------------------------------------------------------------------------
     def _icp(self, src: object, T0: FloatArray, max_distance: float | None = None,
-             iterations: int | None = None) -> FloatArray:
+             iterations: int | None = None, camera: FloatArray | None = None) -> FloatArray:
+        """Point-to-plane ICP of the segment ``src`` onto the model from ``T0``; with ``camera``
+        (world, ``(3,)``) onto the model points facing it at ``T0`` only: the segment shows
+        camera-facing surface, and a far side close by (the inner mantle of a ring, the back of a
+        thin wall) would otherwise capture its points."""
         reg = self._o3d.pipelines.registration
+        target = self.model
+        if camera is not None:
+            c_obj = (np.asarray(camera) - T0[:3, 3]) @ T0[:3, :3]
+            facing = np.einsum("ij,ij->i", self.model_normals, c_obj - self.model_points) > 0
+            if facing.sum() >= 30:
+                target = self.model.select_by_index(np.flatnonzero(facing).tolist())
         res = reg.registration_icp(
-            src, self.model, self.pcfg.icp_max_distance if max_distance is None else max_distance,
+            src, target, self.pcfg.icp_max_distance if max_distance is None else max_distance,
             invert(T0), reg.TransformationEstimationPointToPlane(),
             reg.ICPConvergenceCriteria(relative_fitness=1e-4, relative_rmse=1e-4,
                                        max_iteration=self.pcfg.icp_iterations if iterations is None
@@ -537,8 +677,9 @@ class PoseEstimator:
 
     def _estimate_general(self, P: FloatArray, cam: FloatArray,
                           view: FreeSpace | None) -> tuple[FloatArray, float, float] | None:
-        """The general path (module doc): hypotheses, a short ICP on each, a full ICP on the
-        ``refine_hypotheses`` best by fitness, the winner by fitness minus free-space violation."""
+        """The general path (module doc): hypotheses, pre-scores, a short ICP on the best, a full ICP
+        on the ``refine_hypotheses`` best of those, verification against the measured depth, the
+        refinement of the ``verify_finalists`` best and the final choice between them."""
         o3d = self._o3d
         pc = self.pcfg
         Pd = voxel_downsample(P, pc.icp_voxel)
@@ -561,47 +702,100 @@ class PoseEstimator:
         j = np.argmin(c, axis=1)
         shifted = [G[i * len(offs) + j[i]] for i in range(len(guesses))]
         order = np.argsort(c[np.arange(len(guesses)), j], kind="stable")[: 3 * pc.refine_hypotheses]
-        refined = [self._icp(src, shifted[i], cap, 10) for i in order]
+        refined = [self._icp(src, shifted[i], cap, 10, cam) for i in order]
         c2 = costs(refined)
         coarse = [(-float(c2[i]), refined[i]) for i in np.argsort(c2, kind="stable")]
-        best: tuple[float, FloatArray, float, float] | None = None
+        # Verification: fitness minus the visible-surface violation (render and compare), with
+        # the model's image free to slide by verify_slack_px pixels (an offset the refinement
+        # below still removes); min_fitness gates on it too.
+        slack = pc.verify_slack_px
+        scored = []
         for _f, T in coarse[: pc.refine_hypotheses]:
-            T = self._icp(src, T, None, 2 * pc.icp_iterations)
-            fit, rmse = self.score(Pd, T)
-            val = fit - self.free_space_violation(T, view, cam)
-            if best is None or (val, -rmse) > (best[0], -best[3]):
-                best = (val, T, fit, rmse)
-        if best is None or best[0] < pc.min_fitness:
+            T = self._icp(src, T, None, 2 * pc.icp_iterations, cam)
+            scored.append((self.score(Pd, T)[0], T))
+        cands = self._verified(scored, view, slack)
+        if not cands or cands[0][0] < pc.min_fitness:
             Tg = self._fpfh(src, Pd)
             if Tg is not None:
                 T = self._icp(src, Tg)
-                fit, rmse = self.score(Pd, T)
-                val = fit - self.free_space_violation(T, view, cam)
-                if best is None or val > best[0]:
-                    best = (val, T, fit, rmse)
-        if best is None or best[0] < pc.min_fitness:
+                cands = self._verified([*scored, (self.score(Pd, T)[0], T)], view, slack)
+        if not cands or cands[0][0] < pc.min_fitness:
             return None
-        if pc.outline_polish:
-            T = self._polish(src, best[1], cam)
-            fit, rmse = self.score(Pd, T)
-            val = fit - self.free_space_violation(T, view, cam)
-            if val >= best[0] - 0.03:
+        # the best verify_finalists distinct candidates (5 mm or 10 degrees apart, modulo symmetry)
+        # within FINALIST_MARGIN of the best are refined, and the final choice is made between the
+        # refined poses
+        finalists: list[tuple[float, FloatArray]] = []
+        floor = max(pc.min_fitness, cands[0][0] - FINALIST_MARGIN)
+        for v, T in cands:
+            if v < floor or len(finalists) >= pc.verify_finalists:
+                break
+            if not any(self._same_pose(T, Q) for _v, Q in finalists):
+                finalists.append((v, T))
+        best: tuple[float, FloatArray, float, float] | None = None
+        for _v, T0 in finalists:
+            T, fit, rmse = self._refine(src, Pd, P, T0, cam, view)
+            val = fit - self.visible_surface_violation(T, view, slack) if len(finalists) > 1 else fit
+            if best is None or (val, -rmse) > (best[0], -best[3]):
                 best = (val, T, fit, rmse)
-        if view is not None and view.floor_z is not None and pc.rest_snap_deg > 0:
-            T = self._rest_snap(best[1], view.floor_z)
-            if T is not None:
-                fit, rmse = self.score(Pd, T)
-                val = fit - self.free_space_violation(T, view, cam)
-                if val >= best[0] - 0.03:
-                    best = (val, T, fit, rmse)
-                    if pc.top_face_centre:
-                        Tc = self._centre_on_top_face(T, P, cam)
-                        if Tc is not None:
-                            fit, rmse = self.score(Pd, Tc)
-                            val = fit - self.free_space_violation(Tc, view, cam)
-                            if val >= best[0] - 0.03:
-                                best = (val, Tc, fit, rmse)
+        assert best is not None
         return best[1], best[2], best[3]
+
+    def _verified(self, scored: list[tuple[float, FloatArray]], view: FreeSpace | None, slack: int,
+                  ) -> list[tuple[float, FloatArray]]:
+        """``(fitness - visible-surface violation with slack, pose)`` of candidates given as
+        ``(fitness, pose)``, best first; a candidate whose fitness is below the best value found so
+        far cannot win and is not rendered (it keeps its fitness minus 1)."""
+        out: list[tuple[float, FloatArray]] = []
+        top = -np.inf
+        for fit, T in sorted(scored, key=lambda c: -c[0]):
+            if fit < top:
+                out.append((fit - 1.0, T))
+                continue
+            v = fit - self.visible_surface_violation(T, view, slack)
+            top = max(top, v)
+            out.append((v, T))
+        return sorted(out, key=lambda c: -c[0])
+
+    def _same_pose(self, A: FloatArray, B: FloatArray) -> bool:
+        """Poses within 5 mm and 10 degrees of each other, modulo the part's symmetry."""
+        return bool(np.linalg.norm(A[:3, 3] - B[:3, 3]) < 0.005
+                    and self.part.symmetry.rotation_error(A[:3, :3], B[:3, :3]) < np.radians(10.0))
+
+    def _refine(self, src: object, Pd: FloatArray, P: FloatArray, T: FloatArray, cam: FloatArray,
+                view: FreeSpace | None) -> tuple[FloatArray, float, float]:
+        """One candidate's refinement (module doc): the outline polish, kept when fitness minus the
+        visible-surface violation (``REFINE_SLACK_PX``) does not drop, then, on the floor, the tilt
+        onto a resting pose and the top face's centre, each kept when it drops by at most 0.03.
+        Returns (pose, fitness, rmse)."""
+        pc = self.pcfg
+
+        val = -np.inf
+
+        def value(Q: FloatArray) -> tuple[float, float, float]:
+            fit, rmse = self.score(Pd, Q)
+            if fit < val - 0.03:  # fails every test below whatever its violation
+                return fit - 1.0, fit, rmse
+            return fit - self.visible_surface_violation(Q, view, REFINE_SLACK_PX), fit, rmse
+
+        val, fit, rmse = value(T)
+        if pc.outline_polish:
+            Q = self._polish(src, T, cam)
+            v2 = value(Q)
+            if v2[0] >= val:  # the polish may tilt a part off the floor: it must not cost anything
+                T, (val, fit, rmse) = Q, v2
+        if view is not None and view.floor_z is not None and pc.rest_snap_deg > 0:
+            Q2 = self._rest_snap(T, view.floor_z)
+            if Q2 is not None:
+                v2 = value(Q2)
+                if v2[0] >= val - 0.03:
+                    T, (val, fit, rmse) = Q2, v2
+                    if pc.top_face_centre:
+                        Q3 = self._centre_on_top_face(T, P, cam)
+                        if Q3 is not None:
+                            v3 = value(Q3)
+                            if v3[0] >= val - 0.03:
+                                T, (val, fit, rmse) = Q3, v3
+        return T, fit, rmse
 
     @cached_property
     def _dense_surface(self) -> tuple[FloatArray, FloatArray]:
@@ -861,25 +1055,6 @@ class FreeSpace:
         bad = ((z < d - margin) & (d > 0)).reshape(H, n)
         cnt = meas.sum(1)
         return np.where(cnt > 0, bad.sum(1) / np.maximum(cnt, 1), np.where(mask.any(1), 0.0, 1.0))
-
-    def violation(self, points: NDArray[np.floating], margin: float) -> float:
-        """Fraction of world ``points (n, 3)`` with a measurement that lie more than ``margin`` (m)
-        in front of the measured surface within 2 pixels (in space the sensor saw through)."""
-        T = self.T_world_cam
-        depth = self.nearest_depth
-        q = (np.asarray(points) - T[:3, 3]) @ T[:3, :3]
-        z = q[:, 2]
-        ok = z > 1e-6
-        u = np.round(self.K[0, 0] * q[ok, 0] / z[ok] + self.K[0, 2]).astype(np.int64)
-        v = np.round(self.K[1, 1] * q[ok, 1] / z[ok] + self.K[1, 2]).astype(np.int64)
-        h, w = self.depth.shape
-        inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-        d = np.zeros(len(u))
-        d[inside] = depth[v[inside], u[inside]]
-        meas = d > 0
-        if not meas.any():
-            return 0.0
-        return float(np.mean(z[ok][meas] < d[meas] - margin))
 
 
 def _sample(part: Part, n: int, rng: np.random.Generator) -> tuple[FloatArray, NDArray[np.int64]]:
