@@ -1039,15 +1039,20 @@ class FreeSpace:
         return np.asarray(ndimage.minimum_filter(self.depth, size=5, mode="nearest"), np.float32)
 
     def violations(self, points: NDArray[np.floating], mask: NDArray[np.bool_], margin: float) -> FloatArray:
-        """``(H,)`` :meth:`violation` of each set ``points[h][mask[h]]`` (``points (H, n, 3)``)."""
+        """``(H,)`` for each set of world points ``points[h][mask[h]]`` (``points (H, n, 3)``), the
+        fraction of those with a measurement (:attr:`nearest_depth`) that lie more than ``margin`` (m)
+        in front of it (in space the sensor saw through); 0 when none has a measurement (1 for an
+        empty set). The cheap free-space term of the general path's pre-scores."""
         T = self.T_world_cam
         depth = self.nearest_depth
         H, n, _ = points.shape
+        h, w = depth.shape
         q = (np.asarray(points).reshape(-1, 3) - T[:3, 3]) @ T[:3, :3]
         z = np.maximum(q[:, 2], 1e-6)
-        u = np.round(self.K[0, 0] * q[:, 0] / z + self.K[0, 2]).astype(np.int64)
-        v = np.round(self.K[1, 1] * q[:, 1] / z + self.K[1, 2]).astype(np.int64)
-        h, w = depth.shape
+        # pixel coordinates, clipped before the cast (points at the camera's plane would overflow)
+        u = np.round(np.clip(np.nan_to_num(self.K[0, 0] * q[:, 0] / z + self.K[0, 2], nan=-1.0), -1, w))
+        v = np.round(np.clip(np.nan_to_num(self.K[1, 1] * q[:, 1] / z + self.K[1, 2], nan=-1.0), -1, h))
+        u, v = u.astype(np.int64), v.astype(np.int64)
         inside = (u >= 0) & (u < w) & (v >= 0) & (v < h) & (q[:, 2] > 1e-6) & mask.reshape(-1)
         d = np.zeros(len(u))
         d[inside] = depth[v[inside], u[inside]]
