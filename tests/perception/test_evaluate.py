@@ -2,7 +2,15 @@ import numpy as np
 
 from binpick.geometry import make_pose, rotation_from_euler
 from binpick.parts import get_part
-from binpick.perception.evaluate import detection_counts, match_poses, pose_error, segmentation_errors
+from binpick.perception.evaluate import (
+    detection_counts,
+    found_mask,
+    match_poses,
+    pose_error,
+    segmentation_errors,
+    segmented_right,
+    visible_fractions,
+)
 from binpick.types import ObjectHypothesis
 
 
@@ -65,3 +73,43 @@ def test_pose_error_modulo_symmetry_of_user_meshes(tmp_path):
     bracket = get_part(write_example("bracket", tmp_path))  # no symmetry: a flip is 180 degrees off
     assert abs(pose_error(bracket, turned("x", np.pi), T)[1] - np.pi) < 1e-6
     assert abs(pose_error(bracket, turned("z", 0.05), T)[1] - 0.05) < 1e-6
+
+
+def test_found_mask_agrees_with_the_detection_count():
+    rect = get_part("rect")
+    truths = [make_pose(t=np.array([x, 0.0, 0.01])) for x in (-0.07, 0.0, 0.07)]
+    hyps = [ObjectHypothesis("rect", make_pose(t=np.array([0.001, 0.0, 0.01])), 1.0, 0.0),
+            ObjectHypothesis("rect", make_pose(rotation_from_euler("z", [0.5]), np.array([0.07, 0, 0.01])),
+                             1.0, 0.0)]
+    m = match_poses(rect, hyps, truths)
+    assert found_mask(m).tolist() == [False, True, False]  # the second is turned by 29 degrees
+    assert found_mask(m, r_tol=np.radians(30)).tolist() == [False, True, True]
+    assert detection_counts(m, 2)["detected"] == int(found_mask(m).sum())
+
+
+def test_segmented_right_by_hand():
+    truth = np.array([0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 2, 2, 2, 2, 2, -1])
+    # part 0: all in segment 0, which is all part 0; part 1: 4 of 5 in segment 1, which also holds
+    # two of part 2's points (4/6 < 0.8); part 2: split 3 / 2 over segments 1 and 2
+    labels = np.array([0, 0, 0, 0, 0, 1, 1, 1, 1, 3, 1, 1, 2, 2, 2, 0])
+    assert segmented_right(labels, truth, 4).tolist() == [True, False, False, False]
+    assert segmented_right(labels, truth, 4, share=0.6).tolist() == [True, True, True, False]
+
+
+def test_visible_fractions_of_a_part_under_another():
+    import trimesh
+
+    rect = get_part("rect")  # 60 x 30 x 20 mm
+    K = np.array([[570.0, 0, 160], [0, 570.0, 120], [0, 0, 1]])
+    T_cam = make_pose(rotation_from_euler("x", [np.pi]), np.array([0.0, 0.0, 0.6]))  # looking down
+    low = make_pose(t=np.array([0.0, 0.0, 0.01]))
+    high = make_pose(rotation_from_euler("z", [np.pi / 2]), np.array([0.0, 0.0, 0.05]))  # across it
+    far = make_pose(t=np.array([1.0, 0.0, 0.01]))  # outside the image
+    v = visible_fractions(rect, [low, high, far], K, T_cam, (240, 320), stride=1)
+    # from above, the crossing box hides the middle 30 mm of the lower box's 60: about half
+    assert v[1] == 1.0 and abs(v[0] - 0.5) < 0.08 and v[2] == 0.0, v
+    lid = trimesh.creation.box(extents=(0.2, 0.2, 0.002))
+    lid.apply_translation((0.0, 0.0, 0.1))
+    v = visible_fractions(rect, [low, high], K, T_cam, (240, 320),
+                          [(np.asarray(lid.vertices), np.asarray(lid.faces))], stride=1)
+    assert np.all(v == 0.0), v
