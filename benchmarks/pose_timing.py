@@ -19,6 +19,9 @@ the machine is shared. The process CPU time is reported beside the wall time.
   triangular prism, a ring, a tall trapezoidal prism), ``--scenes`` seeded scenes each, ``flat``
   and ``pile``: detected, errors modulo symmetry and time, beside the built-ins' flat figures.
   Scenes are 9 parts as built by the simulator (a pile may hold fewer when parts fall out).
+  Beside "found of all", the parts the segmentation got right (one segment holds 80 % of their
+  points and is 80 % theirs) and how many of those were found, and found by visible fraction
+  (how much of a part's image the rest of the true scene leaves: >= 90 %, 50-90 %, < 50 %).
 * **Reuse**: after the first capture one detected part is removed (a pick) and the scene captured
   again; the second perception is timed with reuse against the same state without reuse.
 
@@ -84,14 +87,48 @@ def _restore(per, st) -> None:
     per.grid, per.points, per.labels, per.hypotheses = st
 
 
+def _bin_occluders(cfg) -> list:
+    """The bin's floor slab and four walls as world meshes ``(vertices, faces)``, for the visible
+    fractions (inner floor at z = 0, as the simulator builds it)."""
+    import trimesh
+
+    lx, ly, lz = cfg.bin.inner_size
+    t = cfg.bin.wall_thickness
+    boxes = [((lx + 2 * t, ly + 2 * t, t), (0, 0, -t / 2)),
+             ((t, ly + 2 * t, lz), (lx / 2 + t / 2, 0, lz / 2)),
+             ((t, ly + 2 * t, lz), (-lx / 2 - t / 2, 0, lz / 2)),
+             ((lx, t, lz), (0, ly / 2 + t / 2, lz / 2)), ((lx, t, lz), (0, -ly / 2 - t / 2, lz / 2))]
+    out = []
+    for ext, c in boxes:
+        m = trimesh.creation.box(extents=ext)
+        m.apply_translation(c)
+        out.append((np.asarray(m.vertices), np.asarray(m.faces)))
+    return out
+
+
+#: visible-fraction classes of the user-mesh breakdown (share of the part's image the scene leaves)
+VISIBLE_CLASSES = (("visible >= 90%", 0.9, 1.01), ("50-90%", 0.5, 0.9), ("< 50%", 0.0, 0.5))
+
+
 def _user_meshes(cfg, n_scenes: int, repeats: int, all_cpus, b_t, b_r, b_det, b_time, b_cpu) -> dict:
     """The user-mesh section: the four example shapes (generated in code, loaded from STL like a
     user's file), ``n_scenes`` seeded scenes each, ``flat`` and ``pile``; the built-ins' flat
-    figures from the same run beside them. Prints the table; returns its rows."""
+    figures from the same run beside them. Besides "found of all" (within 10 mm / 10 deg), the
+    parts are split by whether the segmentation is right for them (one segment holds at least 80 %
+    of their points and is at least 80 % theirs: ``perception.evaluate.segmented_right``) and by
+    how much of them the camera sees (ray casting the true scene, bin included); the error
+    statistics keep every matched part. Prints the table; returns its rows."""
     import tempfile
 
     from binpick.parts import get_part
-    from binpick.perception.evaluate import detection_counts, match_poses
+    from binpick.perception.evaluate import (
+        detection_counts,
+        found_mask,
+        match_poses,
+        segmented_right,
+        truth_labels,
+        visible_fractions,
+    )
     from binpick.perception.pipeline import Perceiver
     from binpick.shapes import EXAMPLE_SHAPES, write_example
 
@@ -101,6 +138,7 @@ def _user_meshes(cfg, n_scenes: int, repeats: int, all_cpus, b_t, b_r, b_det, b_
     def p90(x):
         return round(float(np.percentile(x, 90)), 3) if len(x) else None
 
+    occluders = _bin_occluders(cfg)
     rows = {"builtins flat": {"scenes": len(b_det), "median_t_err_mm": med(b_t), "p90_t_err_mm": p90(b_t),
                               "median_r_err_deg": med(b_r), "p90_r_err_deg": p90(b_r),
                               "median_detected": med(b_det), "min_detected": int(min(b_det)),
@@ -111,6 +149,9 @@ def _user_meshes(cfg, n_scenes: int, repeats: int, all_cpus, b_t, b_r, b_det, b_
             part = get_part(write_example(name, d))
             for layout in ("flat", "pile"):
                 te, re, det, tm, cpu, parts = [], [], [], [], [], []
+                seg_found, seg_n, seg_missed = 0, 0, []
+                vis_found = [0] * len(VISIBLE_CLASSES)
+                vis_n = [0] * len(VISIBLE_CLASSES)
                 with Perceiver(cfg, part) as per:
                     for s in range(n_scenes):
                         cell, sensor, frame = _capture(cfg, part, 3000 + s, layout)
@@ -127,20 +168,47 @@ def _user_meshes(cfg, n_scenes: int, repeats: int, all_cpus, b_t, b_r, b_det, b_
                         re += [float(np.degrees(x.r_err)) for x in m if x.hypothesis >= 0]
                         tm.append(best.timings["total"])
                         cpu.append(c_best)
+                        found = found_mask(m)
+                        ok = segmented_right(best.labels, truth_labels(part, best.points, truth), len(truth))
+                        seg_found += int(found[ok].sum())
+                        seg_n += int(ok.sum())
+                        seg_missed.append(int(ok.sum() - found[ok].sum()))
+                        vis = visible_fractions(part, truth, frame.K, frame.T_world_cam, frame.depth.shape,
+                                                occluders)
+                        for k, (_label, lo, hi) in enumerate(VISIBLE_CLASSES):
+                            sel = (vis >= lo) & (vis < hi)
+                            vis_found[k] += int(found[sel].sum())
+                            vis_n[k] += int(sel.sum())
                 rows[f"{name} {layout}"] = {
                     "scenes": n_scenes, "median_t_err_mm": med(te), "p90_t_err_mm": p90(te),
                     "median_r_err_deg": med(re), "p90_r_err_deg": p90(re), "median_detected": med(det),
                     "min_detected": int(min(det)), "median_ms": round(float(np.median(tm)) * 1e3, 1),
                     "median_cpu_ms": round(float(np.median(cpu)) * 1e3, 1),
+                    "parts": int(sum(parts)), "found": int(sum(det)),
+                    "segmented_right": seg_n, "found_segmented_right": seg_found,
+                    "max_missed_segmented_right": int(max(seg_missed)),
+                    "visible": {label: {"parts": n, "found": f} for (label, _lo, _hi), n, f
+                                in zip(VISIBLE_CLASSES, vis_n, vis_found, strict=True)},
                     "symmetry": part.symmetry.describe()}
                 print(f"user mesh {name} {layout}: {n_scenes} scenes done", file=sys.stderr)
-    print("User meshes beside the built-ins (errors modulo symmetry; detected within 10 mm / 10 deg of 9):")
-    print("part layout      | t med | t p90 | r med | r p90 | det med | det min | ms med | cpu ms med")
+    print("User meshes beside the built-ins (errors modulo symmetry; detected within 10 mm / 10 deg of 9;")
+    print("found|seg right: found among the parts the segmentation got right, of them, and the most")
+    print("missed of them in one scene):")
+    print("part layout      | t med | t p90 | r med | r p90 | det med | det min | found|seg right "
+          "| ms med | cpu ms med")
     for k, r in rows.items():
+        seg = "-"
+        if "segmented_right" in r:
+            seg = f"{r['found_segmented_right']}/{r['segmented_right']} ({r['max_missed_segmented_right']})"
         print(f"{k:17s}| {r['median_t_err_mm']:5.2f} | {r['p90_t_err_mm']:5.2f} | "
               f"{r['median_r_err_deg']:5.2f} | "
               f"{r['p90_r_err_deg']:5.2f} | {r['median_detected']:7.1f} | {r['min_detected']:7d} | "
-              f"{r['median_ms']:6.1f} | {r['median_cpu_ms']:6.1f}")
+              f"{seg:15s} | {r['median_ms']:6.1f} | {r['median_cpu_ms']:6.1f}")
+    print("Found by visible fraction (share of a part's image that the scene leaves it, ray-cast truth):")
+    for k, r in rows.items():
+        if "visible" in r:
+            print(f"{k:17s}| " + " | ".join(f"{label}: {v['found']}/{v['parts']}"
+                                            for label, v in r["visible"].items()))
     return rows
 
 
