@@ -232,28 +232,30 @@ class PoseEstimator:
         u = K[0, 0] * q[:, 0] / q[:, 2] + K[0, 2]
         v = K[1, 1] * q[:, 1] / q[:, 2] + K[1, 2]
         step = max(1, int(np.ceil(np.sqrt((u.max() - u.min() + 1) * (v.max() - v.min() + 1) / max_rays))))
-        pad = step * slack_px
-        u0, u1 = int(np.floor(u.min())) - pad, int(np.ceil(u.max())) + 1 + pad
-        v0, v1 = int(np.floor(v.min())) - pad, int(np.ceil(v.max())) + 1 + pad
-        uu, vv = np.meshgrid(np.arange(u0, u1, step), np.arange(v0, v1, step))
-        inside = (uu >= 0) & (uu < w) & (vv >= 0) & (vv < h)
-        meas = np.zeros(uu.shape)
-        meas[inside] = view.depth[vv[inside], uu[inside]]
-        # rays from the camera in the part frame; directions with camera z = 1, so t_hit = depth
-        d_cam = np.stack([(uu - K[0, 2]) / K[0, 0], (vv - K[1, 2]) / K[1, 1], np.ones(uu.shape)], -1)
+        k = min(int(slack_px), _RENDER_PAD // step)
+        # the model's image bounding box, clipped to the image (the rays), and the measured depth
+        # around it with k steps to spare (from the zero-padded depth: no measurement off the image)
+        u0, u1 = max(int(np.floor(u.min())), 0), min(int(np.ceil(u.max())) + 1, w)
+        v0, v1 = max(int(np.floor(v.min())), 0), min(int(np.ceil(v.max())) + 1, h)
+        if u1 <= u0 or v1 <= v0:
+            return [(0, 0, 0)] * (2 * k + 1) ** 2
+        d_cam = view.pixel_rays[v0:v1:step, u0:u1:step].reshape(-1, 3)
         R_oc = T[:3, :3].T @ Tc[:3, :3]
         origin = T[:3, :3].T @ (Tc[:3, 3] - T[:3, 3])
-        dirs = d_cam.reshape(-1, 3) @ R_oc.T
+        dirs = d_cam @ R_oc.T
         rays = np.hstack([np.broadcast_to(origin, dirs.shape), dirs]).astype(np.float32)
-        z = self.scene.cast_rays(self._o3d.core.Tensor(rays))["t_hit"].numpy().reshape(uu.shape)  # type: ignore[call-overload]
+        # directions with camera z = 1, so t_hit = depth
+        z = self.scene.cast_rays(self._o3d.core.Tensor(rays))["t_hit"].numpy()  # type: ignore[call-overload]
+        hit = np.isfinite(z)
+        gv, gu = np.divmod(np.flatnonzero(hit), len(range(u0, u1, step)))
+        rows = v0 + step * gv + _RENDER_PAD
+        cols = u0 + step * gu + _RENDER_PAD
+        zm = z[hit]
         m = self.pcfg.free_space_margin
-        k = slack_px
-        r, c = np.nonzero(np.isfinite(z[k:z.shape[0] - k, k:z.shape[1] - k]))
-        zm = z[r + k, c + k]
         shifts = np.array([(0, 0)] + [(du, dv) for dv in range(-k, k + 1) for du in range(-k, k + 1)
                                       if (du, dv) != (0, 0)])
         # the model's depth image moved by (du, dv) grid steps, compared with the measurement there
-        ms = meas[r[None] + k + shifts[:, 1, None], c[None] + k + shifts[:, 0, None]]
+        ms = view.padded_depth[rows[None] + step * shifts[:, 1, None], cols[None] + step * shifts[:, 0, None]]
         dz = ms - zm[None]
         known = ms > 0
         through = np.count_nonzero(known & (dz > m), axis=1)
@@ -585,10 +587,11 @@ class PoseEstimator:
         if not rotations:
             return []
         Rs = np.asarray(rotations)
+        pts, nrm = self.model_points, self.model_normals
         c_obj = np.einsum("kji,j->ki", Rs, cam_rel)  # the camera in each rotated part frame
-        d = c_obj[:, None, :] - self.model_points[None]  # (K, n, 3)
+        d = c_obj[:, None, :] - pts[None]  # (K, n, 3)
         dist = np.linalg.norm(d, axis=2)
-        facing = np.einsum("nj,knj->kn", self.model_normals, d) > 0.1 * dist
+        facing = np.einsum("nj,knj->kn", nrm, d) > 0.1 * dist
         k, i = np.nonzero(facing)
         out = []
         if len(k):
@@ -598,7 +601,7 @@ class PoseEstimator:
             seen = hit > dist[k, i] - 0.001
         for r, R in enumerate(Rs):
             sel = (k == r) & seen if len(k) else np.zeros(0, bool)
-            q = self.model_points[i[sel]] if sel.sum() >= 10 else self.model_points[facing[r]]
+            q = pts[i[sel]] if sel.sum() >= 10 else pts[facing[r]]
             if len(q) < 10:
                 q = self.model_points
             out.append(np.asarray(q.mean(0) @ R.T))
@@ -743,11 +746,14 @@ class PoseEstimator:
     def _verified(self, scored: list[tuple[float, FloatArray]], view: FreeSpace | None, slack: int,
                   ) -> list[tuple[float, FloatArray]]:
         """``(fitness - visible-surface violation with slack, pose)`` of candidates given as
-        ``(fitness, pose)``, best first; a candidate whose fitness is below the best value found so
+        ``(fitness, pose)``, best first; a candidate within 2 mm and 3 degrees of a fitter one is
+        dropped (ICP led both to the same pose), and one whose fitness is below the best value found so
         far cannot win and is not rendered (it keeps its fitness minus 1)."""
         out: list[tuple[float, FloatArray]] = []
         top = -np.inf
         for fit, T in sorted(scored, key=lambda c: -c[0]):
+            if any(self._same_pose(T, Q, 0.002, 3.0) for _v, Q in out):
+                continue
             if fit < top:
                 out.append((fit - 1.0, T))
                 continue
@@ -756,10 +762,10 @@ class PoseEstimator:
             out.append((v, T))
         return sorted(out, key=lambda c: -c[0])
 
-    def _same_pose(self, A: FloatArray, B: FloatArray) -> bool:
-        """Poses within 5 mm and 10 degrees of each other, modulo the part's symmetry."""
-        return bool(np.linalg.norm(A[:3, 3] - B[:3, 3]) < 0.005
-                    and self.part.symmetry.rotation_error(A[:3, :3], B[:3, :3]) < np.radians(10.0))
+    def _same_pose(self, A: FloatArray, B: FloatArray, t_tol: float = 0.005, deg_tol: float = 10.0) -> bool:
+        """Poses within ``t_tol`` (m) and ``deg_tol`` of each other, modulo the part's symmetry."""
+        return bool(np.linalg.norm(A[:3, 3] - B[:3, 3]) < t_tol
+                    and self.part.symmetry.rotation_error(A[:3, :3], B[:3, :3]) < np.radians(deg_tol))
 
     def _refine(self, src: object, Pd: FloatArray, P: FloatArray, T: FloatArray, cam: FloatArray,
                 view: FreeSpace | None) -> tuple[FloatArray, float, float]:
@@ -1038,6 +1044,19 @@ class FreeSpace:
 
         return np.asarray(ndimage.minimum_filter(self.depth, size=5, mode="nearest"), np.float32)
 
+    @cached_property
+    def pixel_rays(self) -> FloatArray:
+        """``(H, W, 3)`` camera-frame ray of each pixel, scaled to camera z = 1."""
+        h, w = self.depth.shape
+        vv, uu = np.mgrid[0:h, 0:w]
+        return np.stack([(uu - self.K[0, 2]) / self.K[0, 0], (vv - self.K[1, 2]) / self.K[1, 1],
+                         np.ones((h, w))], -1)
+
+    @cached_property
+    def padded_depth(self) -> NDArray[np.float64]:
+        """The depth with ``_RENDER_PAD`` pixels of no measurement (0) around it."""
+        return np.pad(np.asarray(self.depth, np.float64), _RENDER_PAD)
+
     def violations(self, points: NDArray[np.floating], mask: NDArray[np.bool_], margin: float) -> FloatArray:
         """``(H,)`` for each set of world points ``points[h][mask[h]]`` (``points (H, n, 3)``), the
         fraction of those with a measurement (:attr:`nearest_depth`) that lie more than ``margin`` (m)
@@ -1074,6 +1093,7 @@ def _sample(part: Part, n: int, rng: np.random.Generator) -> tuple[FloatArray, N
 _TOP_BAND = 0.002  # the top face of a resting part: points this far below its top, m (ours)
 _COS75 = float(np.cos(np.radians(75.0)))
 _SDF_CELL = 0.001  # distance-field grid of the general path's pre-scores, m (ours)
+_RENDER_PAD = 12  # the verification's image shifts reach at most this far, px
 
 _WORKER: PoseEstimator | None = None
 
