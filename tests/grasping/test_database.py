@@ -168,3 +168,29 @@ def test_a_mesh_gets_top_down_grasps_in_each_resting_pose(tmp_path, small_cfg):
             g = small_cfg.grasping
             kept = bin_prune_mask(W, db.opening, small_cfg.hand, BinConfig(), g.floor_clearance)
             assert (kept & down).sum() >= share, (p, (kept & down).sum())
+
+
+def test_a_wedge_is_gripped_across_its_slanted_faces(tmp_path, small_cfg):
+    # The tall example part's long sides lean 14 deg inwards, 28 deg to each other: a ray along one
+    # side's normal leaves through the other at 28 deg, outside the 15 deg cone, so without the cone
+    # search the part had no grasp across its width, only end to end (the demo left one lying with
+    # an end at the wall: "no feasible grasp").
+    from binpick.grasping.database import antipodal_pairs
+    from binpick.shapes import write_example
+
+    part = load_mesh_part(write_example("tall", tmp_path))
+    _c, y, w = antipodal_pairs(part, small_cfg.hand, small_cfg.grasping, np.random.default_rng(0))
+    across = np.abs(y[:, 2]) > np.cos(np.radians(2.0))  # part z: across the trapezoid's width
+    assert across.sum() >= 30
+    assert np.all((w[across] > 0.015) & (w[across] < 0.027))  # between the top's 16 and the bottom's 26 mm
+    db = build_database(part, small_cfg.hand, small_cfg.grasping, np.random.default_rng(0))
+    assert np.sum(np.abs(db.T_obj_tcp[:, 2, 1]) > np.cos(np.radians(2.0))) >= 10  # closing across
+
+
+def test_the_cone_search_leaves_parallel_faced_parts_alone(small_cfg, rect):
+    # every normal ray of a box finds its parallel partner: the cone adds nothing
+    from binpick.grasping.database import _ray_scene, antipodal_pairs
+
+    _c, y, _w = antipodal_pairs(rect, small_cfg.hand, small_cfg.grasping, np.random.default_rng(0),
+                              _ray_scene(rect.mesh))
+    assert np.allclose(np.abs(y).max(axis=1), 1.0, atol=1e-6)  # every axis along a box axis

@@ -70,7 +70,8 @@ from binpick.geometry import FloatArray
 from binpick.grasping.hand import box_corners, hand_boxes
 from binpick.parts import Part
 
-DB_FORMAT = 4  # 4: a mesh's top-down entries shared over its stable resting poses, hand above the floor
+DB_FORMAT = 5  # 5: closing axes inside the antipodal cone where the normal finds no partner (wedges)
+# 4: a mesh's top-down entries shared over its stable resting poses, hand above the floor
 # (2, a selection modulo the symmetry, was withdrawn; 3 lacked the floor test)
 #: the sampling parameters of GraspingConfig that shape the database (its cache key)
 SAMPLING_FIELDS = (
@@ -235,12 +236,58 @@ def antipodal_pairs(
     cos_max = np.cos(np.radians(gcfg.antipodal_angle_deg))
     ok &= (np.abs(np.einsum("ij,ij->i", n, y)) >= cos_max) & (np.abs(np.einsum("ij,ij->i", nq, y)) >= cos_max)
     ok &= width <= hand.stroke - 2 * _MIN_GAP
-    c = (pts + q)[ok] / 2
-    y = y[ok]
+    # a point whose normal ray finds no antipodal partner (a wedge: the opposite face is not
+    # parallel) tries closing axes inside its cone, and keeps the one whose worse angle is least
+    extra_p, extra_q, extra_w = _cone_pairs(scene, pts[~ok], n[~ok], hand, cos_max)
+    pts, q, width = np.vstack([pts[ok], extra_p]), np.vstack([q[ok], extra_q]), np.r_[width[ok], extra_w]
+    y = (pts - q) / width[:, None]
+    c = (pts + q) / 2
     # canonical closing sign (the hand is symmetric under a half turn about z)
     first = np.argmax(np.abs(y) > 1e-9, axis=1)
     sign = np.sign(y[np.arange(len(y)), first])
-    return c, y * sign[:, None], width[ok]
+    return c, y * sign[:, None], width
+
+
+#: the cone tried around a normal without an antipodal partner: polar angles as fractions of
+#: ``antipodal_angle_deg`` and azimuths (ours; 36 rays per point)
+_CONE_FRACTIONS = (1 / 3, 2 / 3, 0.95)
+_CONE_AZIMUTHS = 12
+
+
+def _cone_pairs(scene, p: FloatArray, n: FloatArray, hand: HandConfig,
+                cos_max: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """For surface points ``p (m, 3)`` with outward normals ``n (m, 3)``: rays into the part inside
+    the antipodal cone about ``-n``; a ray whose exit normal also lies within the cone of it, and
+    whose width fits the stroke, is a pair. Each point keeps its best pair (least worse angle).
+    Returns the first contacts ``(k, 3)``, the exits ``(k, 3)`` and the widths ``(k,)`` (m)."""
+    empty = np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
+    if len(p) == 0:
+        return empty
+    half = np.arccos(cos_max)
+    a = np.where((np.abs(n[:, 0]) < 0.9)[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    u = np.cross(n, a)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    v = np.cross(n, u)
+    th = half * np.repeat(_CONE_FRACTIONS, _CONE_AZIMUTHS)
+    ph = np.tile(2 * np.pi * np.arange(_CONE_AZIMUTHS) / _CONE_AZIMUTHS, len(_CONE_FRACTIONS))
+    d = (-np.cos(th)[None, :, None] * n[:, None]
+         + np.sin(th)[None, :, None] * (np.cos(ph)[None, :, None] * u[:, None]
+                                        + np.sin(ph)[None, :, None] * v[:, None]))  # (m, K, 3)
+    m, K = d.shape[:2]
+    eps = 1e-5
+    origin = np.repeat(p - eps * n, K, axis=0)
+    t, nq = _cast(scene, origin, d.reshape(-1, 3))
+    t, nq = t.reshape(m, K), nq.reshape(m, K, 3)
+    width = np.where(np.isfinite(t), t + eps, np.inf)
+    worse = np.minimum(np.cos(th)[None], np.abs(np.einsum("mkj,mkj->mk", nq, d)))
+    good = (worse >= cos_max) & (width > 1e-4) & (width <= hand.stroke - 2 * _MIN_GAP)
+    if not good.any():
+        return empty
+    best = np.argmax(np.where(good, worse, -np.inf), axis=1)
+    keep = good[np.arange(m), best]
+    rows, cols = np.flatnonzero(keep), best[keep]
+    q = p[rows] + (t[rows, cols] + eps)[:, None] * d[rows, cols]
+    return p[rows], q, width[rows, cols]
 
 
 def hand_poses(centers: FloatArray, axes: FloatArray, gcfg: GraspingConfig) -> tuple[FloatArray, np.ndarray]:
