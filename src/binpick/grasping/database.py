@@ -5,7 +5,11 @@ How the entries are made (any watertight :class:`~binpick.parts.Part` mesh):
 1. **Antipodal pairs.** ``contact_samples`` surface points ``p`` (normal ``n``) are drawn from
    ``rng``; a ray from ``p`` into the part along ``-n`` exits at ``q`` (normal ``n_q``). The
    pair is kept when the closing axis ``y = (p - q)/|p - q|`` lies within
-   ``antipodal_angle_deg`` of both normals and the width ``|p - q|`` fits the stroke.
+   ``antipodal_angle_deg`` of both normals and the width ``|p - q|`` fits the stroke. A point
+   whose normal ray finds no partner (a wedge: the faces lean towards each other) casts 36 rays
+   inside that cone about ``-n`` and keeps the pair whose worse angle is least. A box's or a
+   cylinder's normal rays always find their parallel partner, so their databases are unchanged;
+   a tapered part (the example ``tall``, sides 28 deg apart) gets grasps across its width.
 2. **Hand poses.** For each pair, ``approach_rotations`` approach directions ``z`` evenly spaced
    about the closing axis (rotation 0 is the one closest to the part's ``-z``: top-down for a
    part resting on its ``z`` face, so exact top-down and tilted approaches are both present),
