@@ -97,9 +97,12 @@ def test_walk_stops_at_first_subset_with_a_success(rect_db, small_cfg):
     subsets, _ = split_subsets(c.stability, 3)
     calls: list[np.ndarray] = []
 
-    def feasible(T):
+    def feasible(T, opening):
         keep = bin_prune_mask(T, np.full(len(T), 0.0), small_cfg.hand, small_cfg.bin, 0.0)
         assert keep.all(), "pruned candidates must never reach IK"
+        # each candidate is checked at its own preshape opening
+        rows = [int(np.flatnonzero(np.all(np.isclose(c.T_world_tcp, t), axis=(1, 2)))[0]) for t in T]
+        np.testing.assert_array_equal(opening, c.opening[rows])
         calls.append(T)
         return np.ones(len(T), dtype=bool)
 
@@ -119,7 +122,7 @@ def test_walk_stops_at_first_subset_with_a_success(rect_db, small_cfg):
     assert res.counts["pruned"] > 0 and res.counts["feasible"] == res.counts["checked"]
     # nothing feasible: no grasp
     none = walk_subsets(
-        c, 3, small_cfg.hand, small_cfg.bin, small_cfg.grasping, lambda T: np.zeros(len(T), bool), scorer
+        c, 3, small_cfg.hand, small_cfg.bin, small_cfg.grasping, lambda T, o: np.zeros(len(T), bool), scorer
     )
     assert none.best is None and not none.success
     # no predicted success anywhere: the best-scored feasible candidate, flagged as not a success
@@ -129,7 +132,7 @@ def test_walk_stops_at_first_subset_with_a_success(rect_db, small_cfg):
         small_cfg.hand,
         small_cfg.bin,
         small_cfg.grasping,
-        lambda T: np.ones(len(T), bool),
+        lambda T, opening: np.ones(len(T), bool),
         lambda s: SubsetScores(s.stability.copy(), np.zeros(len(s), bool)),
     )
     assert fail.best is not None and not fail.success and fail.counts["subsets"] == 3
@@ -142,11 +145,11 @@ def test_robot_feasibility_adapter():
         def __init__(self):
             self.calls = []
 
-        def grasp_feasible(self, T, approach_distance=None):
-            self.calls.append((len(T), approach_distance))
+        def grasp_feasible(self, T, approach_distance=None, opening=None):
+            self.calls.append((len(T), approach_distance, tuple(opening)))
             return T[:, 2, 2] < 0
 
     r = FakeRobot()
     f = robot_feasibility(r, 0.1)
     T = np.stack([make_pose(DOWN), make_pose(np.eye(3))])
-    assert f(T).tolist() == [True, False] and r.calls == [(2, 0.1)]
+    assert f(T, np.array([0.03, 0.05])).tolist() == [True, False] and r.calls == [(2, 0.1, (0.03, 0.05))]

@@ -22,7 +22,7 @@ def test_naive_policy_picks_the_highest_index_among_feasible(small_cfg, rect, re
         c.T_world_tcp, c.opening, small_cfg.hand, small_cfg.bin, small_cfg.grasping.floor_clearance
     )
     cone = approach_cone_feasible(60.0)
-    ok &= cone(c.T_world_tcp)
+    ok &= cone(c.T_world_tcp, c.opening)
     best_I = c.stability[ok].max()
     res = NaivePolicy(rect_db, rect, small_cfg, cone).plan(state)
     g = res.best
@@ -32,8 +32,8 @@ def test_naive_policy_picks_the_highest_index_among_feasible(small_cfg, rect, re
     top = {int(i) for i in np.flatnonzero(ok & (c.stability >= best_I - 1e-12))}
     banned = {tuple(np.round(c.T_world_tcp[i, :3, 3], 9)) for i in top}
 
-    def feasible(T):
-        return cone(T) & np.array([tuple(np.round(t[:3, 3], 9)) not in banned for t in T])
+    def feasible(T, opening):
+        return cone(T, opening) & np.array([tuple(np.round(t[:3, 3], 9)) not in banned for t in T])
 
     g2 = NaivePolicy(rect_db, rect, small_cfg, feasible)(state)
     rest = ok.copy()
@@ -41,7 +41,7 @@ def test_naive_policy_picks_the_highest_index_among_feasible(small_cfg, rect, re
     assert g2 is not None and g2.stability == pytest.approx(c.stability[rest].max())
     assert g2.stability < g.stability
     # nothing feasible: None
-    assert NaivePolicy(rect_db, rect, small_cfg, lambda T: np.zeros(len(T), bool))(state) is None
+    assert NaivePolicy(rect_db, rect, small_cfg, lambda T, opening: np.zeros(len(T), bool))(state) is None
     assert NaivePolicy(rect_db, rect, small_cfg, cone)(PlanningState((), scene.points, None)) is None
 
 

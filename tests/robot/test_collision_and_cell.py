@@ -178,3 +178,32 @@ def test_collision_model_carries_the_chamfered_fingertips(robot: RobotModel):
                                                           "hand.tip_chamfer_height": 0.0}))
     assert "hand_finger_a_tip" not in square._boxes
     assert np.isclose(square._boxes["hand_finger_a"][1][2], h.finger_length)
+
+
+def test_feasibility_checks_the_fingers_at_the_preshape_opening(robot: RobotModel):
+    # Closing across the +y wall, 76 mm from it: fully open (80 mm) the outer finger reaches into
+    # the wall; at a 40 mm preshape, the hand's opening as it approaches, it is 16 mm clear.
+    ly = robot.cfg.bin.inner_size[1]
+    T = grasp_pose((0.0, ly / 2 - 0.044, 0.012), yaw=np.pi / 2)[None]
+    assert abs(T[0, 1, 1]) > 0.99  # closing along y, towards the wall
+    assert robot.hand_hits_bin(T)[0] and not robot.hand_hits_bin(T, 0.04)[0]
+    assert not robot.grasp_feasible(T)[0]
+    assert robot.grasp_feasible(T, opening=np.array([0.04]))[0]
+    # the full check (arm IK + every collision pair) moves the finger boxes too, and back after
+    q, ok = robot.ik_batch("left", T)
+    assert ok[0]
+    assert robot.arm_in_collision("left", q)[0] and not robot.arm_in_collision("left", q, opening=0.04)[0]
+    assert robot.in_collision(robot.full_q(left=q[0]))
+    # an opening wider than the stroke is the stroke (the hand opens as far as it can)
+    assert not robot.grasp_feasible(T, opening=0.2)[0]
+
+
+def test_a_bad_opening_is_refused(robot: RobotModel):
+    import pytest
+
+    from binpick.errors import KinematicsError
+
+    T = grasp_pose((0.0, 0.0, 0.02), yaw=0.0)[None]
+    for bad in (np.nan, -0.01, np.array([0.04, 0.04])):
+        with pytest.raises(KinematicsError, match="opening"):
+            robot.grasp_feasible(T, opening=bad)

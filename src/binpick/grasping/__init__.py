@@ -7,7 +7,7 @@ One plan, in order (paper Secs. 3 and 6)::
     best = policy(PlanningState(hypotheses, merged_points, grid))  # ScoredGrasp | None
     robot.execute(best.command(cfg.hand.approach_distance))
 
-``feasible`` is ``(N, 4, 4) -> (N,) bool`` (IK-solvable and collision-free), e.g.
+``feasible`` is ``(T (N, 4, 4), opening (N,)) -> (N,) bool`` (IK-solvable and collision-free), e.g.
 ``robot_feasibility(RobotModel.from_config(cfg), cfg.hand.approach_distance)``.
 """
 

@@ -23,29 +23,34 @@ from binpick.grasping.database import GraspDatabase
 from binpick.grasping.hand import box_corners, hand_boxes
 from binpick.types import GraspCommand, ObjectHypothesis
 
-#: ``feasible(T_world_tcp (N, 4, 4)) -> (N,) bool``: IK-solvable and collision-free (robot stage)
-Feasibility = Callable[[FloatArray], NDArray[np.bool_]]
+#: ``feasible(T_world_tcp (N, 4, 4), opening (N,) m) -> (N,) bool``: IK-solvable and collision-free
+#: with the fingers at their preshape opening (robot stage)
+Feasibility = Callable[[FloatArray, FloatArray], NDArray[np.bool_]]
 
 
 class GraspFeasibleRobot(Protocol):
     """What :func:`robot_feasibility` needs of a robot (``binpick.robot.model.RobotModel`` has it)."""
 
     def grasp_feasible(
-        self, T_world_tcp: FloatArray, /, *, approach_distance: float | None = ...
+        self, T_world_tcp: FloatArray, /, *, approach_distance: float | None = ...,
+        opening: ArrayLike | None = ...,
     ) -> ArrayLike:
-        """``(N,)`` True where the TCP pose ``(N, 4, 4)`` is IK-solvable and collision-free."""
+        """``(N,)`` True where the TCP pose ``(N, 4, 4)`` is IK-solvable and collision-free with the
+        fingers at ``opening (N,)`` m."""
         ...
 
 
 def robot_feasibility(robot: GraspFeasibleRobot, approach_distance: float | None = None) -> Feasibility:
     """The robot stage's check as a :data:`Feasibility`: ``robot.grasp_feasible`` (IK + collisions).
 
-    robot: a ``binpick.robot.model.RobotModel`` (anything with ``grasp_feasible(T, approach_distance=)``);
-    approach_distance: also require the approach pose to be reachable (m), or None.
+    robot: a ``binpick.robot.model.RobotModel`` (anything with ``grasp_feasible(T,
+    approach_distance=, opening=)``); approach_distance: also require the approach pose to be
+    reachable (m), or None. Each candidate is checked with its fingers at its preshape opening, as
+    the hand approaches (the fully open hand, 80 mm, hit a wall near which a 40 mm preshape fits).
     """
 
-    def feasible(T_world_tcp: FloatArray) -> NDArray[np.bool_]:
-        ok = robot.grasp_feasible(T_world_tcp, approach_distance=approach_distance)
+    def feasible(T_world_tcp: FloatArray, opening: FloatArray) -> NDArray[np.bool_]:
+        ok = robot.grasp_feasible(T_world_tcp, approach_distance=approach_distance, opening=opening)
         return np.asarray(ok, dtype=np.bool_)
 
     return feasible
@@ -262,7 +267,7 @@ def walk_subsets(
         t1 = time.perf_counter()
         timings["prune"] += t1 - t0
         if len(idx):
-            ok = np.asarray(feasible(cands.T_world_tcp[idx]), dtype=bool).reshape(-1)
+            ok = np.asarray(feasible(cands.T_world_tcp[idx], cands.opening[idx]), dtype=bool).reshape(-1)
             if ok.shape[0] != len(idx):
                 raise ValueError(f"feasible() returned {ok.shape[0]} values for {len(idx)} candidates")
             counts["checked"] += len(idx)

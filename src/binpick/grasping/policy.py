@@ -73,9 +73,12 @@ def _avoiding(feasible: Feasibility, state: PlanningState, cfg: Config) -> Feasi
     if len(state.failed) == 0 or cfg.grasping.retry_distance <= 0:
         return feasible
 
-    def check(T: FloatArray) -> np.ndarray:
-        ok = np.asarray(feasible(T), dtype=bool)
-        return ok & ~near_failed(T, state.failed, cfg.grasping.retry_distance, cfg.grasping.retry_angle_deg)
+    def check(T: FloatArray, opening: FloatArray) -> np.ndarray:
+        # the cheap test first: a candidate near a failed grasp needs no IK
+        ok = ~near_failed(T, state.failed, cfg.grasping.retry_distance, cfg.grasping.retry_angle_deg)
+        if ok.any():
+            ok[ok] = np.asarray(feasible(T[ok], opening[ok]), dtype=bool)
+        return ok
 
     return check
 

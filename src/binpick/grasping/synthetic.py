@@ -111,7 +111,7 @@ def approach_cone_feasible(max_tilt_deg: float = 60.0):
     """A feasibility stub: TCP approach within ``max_tilt_deg`` of straight down (no IK, no cost)."""
     c = np.cos(np.radians(max_tilt_deg))
 
-    def feasible(T_world_tcp: FloatArray) -> np.ndarray:
+    def feasible(T_world_tcp: FloatArray, opening: FloatArray) -> np.ndarray:
         return np.asarray(T_world_tcp)[:, 2, 2] <= -c
 
     return feasible

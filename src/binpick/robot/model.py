@@ -25,7 +25,7 @@ from typing import Literal
 import coal
 import numpy as np
 import pinocchio as pin
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 from binpick.config import Config
@@ -49,6 +49,9 @@ _ENV = ("bin_floor", "bin_wall_xn", "bin_wall_xp", "bin_wall_yn", "bin_wall_yp",
 # the left hand's finger collision boxes and their index in binpick.grasping.hand.hand_boxes
 _FINGER_BOX_NAMES = {"hand_finger_a": LEFT, "hand_finger_b": RIGHT,
                      "hand_finger_a_tip": LEFT_TIP, "hand_finger_b_tip": RIGHT_TIP}
+#: which way each finger box moves along the TCP's y as the hand opens
+_FINGER_SIDE = {"hand_finger_a": 1.0, "hand_finger_b": -1.0,
+                "hand_finger_a_tip": 1.0, "hand_finger_b_tip": -1.0}
 
 
 def model_path() -> Path:
@@ -173,9 +176,11 @@ class RobotModel:
         F = F @ make_pose(t=np.array([0.0, 0.0, L]))  # the palm's base
         pz = h.palm_size[2]
         self._add_box("hand_palm", fl.parentJoint, F @ make_pose(t=np.array([0, 0, pz / 2])), h.palm_size)
-        # fingers at the fully open stroke: the conservative envelope of any preshape. The boxes
-        # are those of the planner's hand model (binpick.grasping.hand: body + chamfered tip per
-        # finger), given in the TCP frame, which is the palm base moved pz + L along z.
+        # fingers at the fully open stroke: the envelope of any preshape, used where the opening is
+        # not known (reach maps); a grasp's check moves them to its preshape opening
+        # (_set_opening). The boxes are those of the planner's hand model (binpick.grasping.hand:
+        # body + chamfered tip per finger), given in the TCP frame, which is the palm base moved
+        # pz + L along z.
         c, half = hand_boxes(h, h.stroke)
         T_tcp = F @ make_pose(t=np.array([0.0, 0.0, pz + h.finger_length]))
         for name, b in _FINGER_BOX_NAMES.items():
@@ -183,6 +188,8 @@ class RobotModel:
             if min(size) <= 0:  # a square finger's flat tip slice lies inside its body box
                 continue
             self._add_box(name, fl.parentJoint, T_tcp @ make_pose(t=c[0, b]), size)
+        # the TCP's y axis in the flange joint's frame: the direction a finger moves as it opens
+        self._tcp_y = T_tcp[:3, 1].copy()
         fr = self._flange("right")
         bx, by, bz = self.cfg.robot.sensor_box
         T_cam = fr.placement.homogeneous @ self.tool_in_flange("right")
@@ -238,13 +245,20 @@ class RobotModel:
         fl = self._flange("left").placement.homogeneous
         T_j5_tcp = fl @ self.tool_in_flange("left")
         signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1], indexing="ij")).reshape(3, -1).T
-        corners = []
+        corners, side = [], []
         for name in ("hand_mount", "hand_palm", *_FINGER_BOX_NAMES):
             if name in self._boxes:
                 P, size = self._boxes[name]
                 local = signs * size / 2
                 corners.append((invert(T_j5_tcp) @ P @ np.c_[local, np.ones(8)].T).T[:, :3])
-        self._hand_corners = np.concatenate(corners)
+                side.append(np.full(8, _FINGER_SIDE.get(name, 0.0)))
+        self._hand_corners = np.concatenate(corners)  # (m, 3) TCP frame, fingers at the stroke
+        self._corner_side = np.concatenate(side)  # (m,) +1 / -1: a +y / -y finger's corner, 0: fixed
+        self._finger_gids = {o.name: i for i, o in enumerate(self.geom_model.geometryObjects)
+                             if o.name in _FINGER_BOX_NAMES}
+        self._finger_home = {n: self.geom_model.geometryObjects[i].placement.copy()
+                             for n, i in self._finger_gids.items()}
+        self._opening = float(self.cfg.hand.stroke)
         lo, hi = [], []
         for name in _ENV[:-1]:
             P, size = self._boxes[name]
@@ -255,15 +269,21 @@ class RobotModel:
         self._env_lo, self._env_hi = np.array(lo) - m, np.array(hi) + m
         self._table_z = -self.cfg.bin.wall_thickness + m
 
-    def hand_hits_bin(self, T_world_tcp: NDArray[np.floating]) -> NDArray[np.bool_]:
+    def hand_hits_bin(self, T_world_tcp: NDArray[np.floating],
+                      opening: ArrayLike | None = None) -> NDArray[np.bool_]:
         """``(N,)`` True where the left hand at TCP poses ``(N, 4, 4)`` surely hits the bin or table.
 
         Needs no IK: a corner of a hand box inside a (margin-grown) bin box or below the table
         is a collision. False does not mean free (edges can cross a wall between corners);
-        :meth:`in_collision` decides those. Used to skip IK for hopeless grasps.
+        :meth:`in_collision` decides those. Used to skip IK for hopeless grasps. opening: the
+        fingers' opening, m (scalar or ``(N,)``; None: the full stroke).
         """
         T, _ = _as_poses(T_world_tcp, "T_world_tcp")
-        P = np.einsum("nij,mj->nmi", T[:, :3, :3], self._hand_corners) + T[:, None, :3, 3]
+        C = np.broadcast_to(self._hand_corners, (len(T), *self._hand_corners.shape)).copy()
+        if opening is not None:
+            th = self._openings(opening, len(T))
+            C[..., 1] += self._corner_side * ((th[:, None] - self.cfg.hand.stroke) / 2)
+        P = np.einsum("nij,nmj->nmi", T[:, :3, :3], C) + T[:, None, :3, 3]
         hit = (P[:, :, 2] < self._table_z).any(axis=1)
         inside = np.all((P[:, :, None, :] > self._env_lo) & (P[:, :, None, :] < self._env_hi), axis=-1)
         return hit | inside.any(axis=(1, 2))
@@ -531,7 +551,8 @@ class RobotModel:
         return [self._pair_names[i] for i, r in enumerate(self.geom_data.collisionResults) if r.isCollision()]
 
     def arm_in_collision(self, arm: str, q: NDArray[np.floating],
-                         q_other: NDArray[np.floating] | None = None) -> NDArray[np.bool_]:
+                         q_other: NDArray[np.floating] | None = None,
+                         opening: ArrayLike | None = None) -> NDArray[np.bool_]:
         """``(N,)`` collision flags of arm configurations ``q (N, 6)``, the rest of the robot at home
         (or the other arm at ``q_other (6,)``)."""
         a = _check_arm(arm)
@@ -541,10 +562,36 @@ class RobotModel:
             base[self.arm_index["right" if a == "left" else "left"]] = self._check_q_arm(q_other)[0]
         idx = self.arm_index[a]
         out = np.zeros(len(qq), dtype=bool)
-        for i, row in enumerate(qq):
-            base[idx] = row
-            out[i] = pin.computeCollisions(self.model, self.data, self.geom_model, self.geom_data, base, True)
+        th = None if opening is None or a != "left" else self._openings(opening, len(qq))
+        try:
+            for i, row in enumerate(qq):
+                base[idx] = row
+                if th is not None:
+                    self._set_opening(float(th[i]))
+                out[i] = pin.computeCollisions(self.model, self.data, self.geom_model, self.geom_data, base,
+                                               True)
+        finally:
+            self._set_opening(self.cfg.hand.stroke)
         return out
+
+    def _openings(self, opening: ArrayLike, n: int) -> FloatArray:
+        """``(n,)`` finger openings (m) from a scalar or ``(n,)``, each in ``(0, stroke]``."""
+        th = np.broadcast_to(np.asarray(opening, dtype=np.float64), (n,)) if np.ndim(opening) == 0 \
+            else np.asarray(opening, dtype=np.float64).reshape(-1)
+        if th.shape != (n,) or not np.all(np.isfinite(th)) or np.any(th <= 0):
+            raise KinematicsError(f"opening must be {n} positive finite values in metres (got {th!r})")
+        return np.minimum(th, self.cfg.hand.stroke)
+
+    def _set_opening(self, opening: float) -> None:
+        """Move the finger collision boxes to ``opening`` (m) between the inner finger faces."""
+        if opening == self._opening:
+            return
+        shift = (opening - self.cfg.hand.stroke) / 2
+        for name, gid in self._finger_gids.items():
+            P = self._finger_home[name].copy()
+            P.translation = P.translation + _FINGER_SIDE[name] * shift * self._tcp_y
+            self.geom_model.geometryObjects[gid].placement = P
+        self._opening = opening
 
     # --- tasks ------------------------------------------------------------------------------------
 
@@ -575,19 +622,23 @@ class RobotModel:
         return q_out, conv_out
 
     def feasible_ik(self, arm: str, T_targets: NDArray[np.floating],
-                    q_other: NDArray[np.floating] | None = None) -> tuple[FloatArray, NDArray[np.bool_]]:
+                    q_other: NDArray[np.floating] | None = None,
+                    opening: ArrayLike | None = None) -> tuple[FloatArray, NDArray[np.bool_]]:
         """Collision-free IK of many targets: ``q (N, 6)`` and ``ok (N,)``.
 
         The fast batch solution is checked first; when it collides, the other seeds' branches
         are tried in turn. The rest of the robot is at home (the other arm at ``q_other``).
+        opening: the left hand's finger opening at each target, m (scalar or ``(N,)``; None: the
+        full stroke).
         """
         a = _check_arm(arm)
         T, _ = _as_poses(T_targets, "T_targets")
         q, ok = self.ik_batch(a, T)
         free = np.zeros(len(T), dtype=bool)
         idx = np.flatnonzero(ok)
+        th = None if opening is None else self._openings(opening, len(T))
         if idx.size:
-            free[idx] = ~self.arm_in_collision(a, q[idx], q_other)
+            free[idx] = ~self.arm_in_collision(a, q[idx], q_other, None if th is None else th[idx])
         retry = np.flatnonzero(ok & ~free)
         if retry.size:
             qa, ca = self.ik_batch_all(a, T[retry])
@@ -595,49 +646,56 @@ class RobotModel:
                 rows = np.flatnonzero(ca[s] & ~free[retry])
                 if rows.size == 0:
                     continue
-                good = ~self.arm_in_collision(a, qa[s, rows], q_other)
+                good = ~self.arm_in_collision(a, qa[s, rows], q_other,
+                                              None if th is None else th[retry[rows]])
                 q[retry[rows[good]]] = qa[s, rows[good]]
                 free[retry[rows[good]]] = True
         q[~free] = 0.0
         return q, free
 
     def grasp_feasible(self, T_world_tcp: NDArray[np.floating], *, symmetric: bool = True,
-                       approach_distance: float | None = None) -> NDArray[np.bool_]:
+                       approach_distance: float | None = None,
+                       opening: ArrayLike | None = None) -> NDArray[np.bool_]:
         """``(N,)`` True where the left hand's TCP pose ``(N, 4, 4)`` is IK-solvable and collision-free.
 
         symmetric: a parallel two-finger hand turned 180 deg about its approach axis makes the same
         grasp, so a pose that fails is retried turned. approach_distance: if given (m), the approach
         pose (TCP moved back by this along its -z, see :class:`~binpick.types.GraspCommand`) must
-        be feasible too. The right arm is at home. See :meth:`grasp_solutions` for the joints.
+        be feasible too. opening: the preshape opening the hand approaches with, m (scalar or
+        ``(N,)``, capped at the stroke); None checks the fingers fully open, the envelope of any
+        preshape. The right arm is at home. See :meth:`grasp_solutions` for the joints.
         """
-        return self.grasp_solutions(T_world_tcp, symmetric=symmetric, approach_distance=approach_distance)[0]
+        return self.grasp_solutions(T_world_tcp, symmetric=symmetric, approach_distance=approach_distance,
+                                    opening=opening)[0]
 
     def grasp_solutions(self, T_world_tcp: NDArray[np.floating], *, symmetric: bool = True,
-                        approach_distance: float | None = None) -> tuple[NDArray[np.bool_], FloatArray]:
+                        approach_distance: float | None = None,
+                        opening: ArrayLike | None = None) -> tuple[NDArray[np.bool_], FloatArray]:
         """:meth:`grasp_feasible` and the left-arm joints ``(N, 6)`` at the grasp pose (zeros where
         infeasible; where the 180-deg turned pose was used, ``q`` reaches the turned pose)."""
         T, _ = _as_poses(T_world_tcp, "T_world_tcp")
-        q, ok = self._grasp_ok(T, approach_distance)
+        th = None if opening is None else self._openings(opening, len(T))
+        q, ok = self._grasp_ok(T, approach_distance, th)
         if symmetric and not ok.all():
             rest = np.flatnonzero(~ok)
             flip = T[rest] @ make_pose(rotation_from_euler("z", [np.pi]))
-            q2, ok2 = self._grasp_ok(flip, approach_distance)
+            q2, ok2 = self._grasp_ok(flip, approach_distance, None if th is None else th[rest])
             q[rest[ok2]] = q2[ok2]
             ok[rest[ok2]] = True
         return ok, q
 
-    def _grasp_ok(self, T: FloatArray,
-                  approach_distance: float | None) -> tuple[FloatArray, NDArray[np.bool_]]:
+    def _grasp_ok(self, T: FloatArray, approach_distance: float | None,
+                  opening: FloatArray | None) -> tuple[FloatArray, NDArray[np.bool_]]:
         q = np.zeros((len(T), 6))
         ok = np.zeros(len(T), dtype=bool)
-        go = np.flatnonzero(~self.hand_hits_bin(T))
+        go = np.flatnonzero(~self.hand_hits_bin(T, opening))
         if go.size:
-            q[go], ok[go] = self.feasible_ik("left", T[go])
+            q[go], ok[go] = self.feasible_ik("left", T[go], opening=None if opening is None else opening[go])
         if approach_distance is not None and ok.any():
             idx = np.flatnonzero(ok)
             Ta = T[idx].copy()
             Ta[:, :3, 3] -= approach_distance * Ta[:, :3, 2]
-            _, ok_a = self.feasible_ik("left", Ta)
+            _, ok_a = self.feasible_ik("left", Ta, opening=None if opening is None else opening[idx])
             ok[idx[~ok_a]] = False
             q[idx[~ok_a]] = 0.0
         return q, ok

@@ -549,7 +549,8 @@ class SimCell:
         check_grasp(grasp)
         if check_reach:
             T = np.asarray(grasp.T_world_tcp, dtype=np.float64)[None]
-            if not bool(self.robot.grasp_feasible(T, approach_distance=grasp.approach_distance)[0]):
+            if not bool(self.robot.grasp_feasible(T, approach_distance=grasp.approach_distance,
+                                                  opening=grasp.opening)[0]):
                 return SimOutcome(success=False, valid=False, target=nearest_part(self, T[0, :3, 3]),
                                    reason="not reachable: no collision-free left-arm IK for the grasp")
         return execute_grasp(self, grasp)
