@@ -246,6 +246,11 @@ class PerceptionConfig(_Section):
     parallel_backend: Literal["process", "thread"] = Field(
         "process", description="pool kind when workers > 1; Open3D ICP holds the GIL, so threads "
         "barely scale (ours)")
+    open3d_threads: int = Field(1, ge=0, description="threads Open3D may use (process-wide; 0: all "
+                                "cores). Its parallel ICP sums in the order threads finish, so with "
+                                "more than one the same frame gave different mesh poses from run to "
+                                "run; one thread was as fast, 9 brackets 0.59-0.66 s against "
+                                "0.61-0.63 s (ours)")
     grid_ray_stride: int = Field(6, ge=1, description="the grid is updated with rays to every n-th "
                                  "pixel (rows and columns) inside the bin (ours)")
     max_depth: float = Field(20.0, gt=0, description="a valid depth beyond this (m) means the image "

@@ -93,3 +93,51 @@ def test_flat_tops_are_placed_by_their_visible_outline(tmp_path):
     assert med <= 1.5 and p90 <= 3.0, (med, p90)
     no_centre = _sim_errors(part, replace(CFG, **{"perception.top_face_centre": False}), frames)
     assert no_centre[0] > 1.5 and no_centre[0] > med + 0.8, (no_centre, med)
+
+
+_SAME_POSES = """
+import sys, numpy as np
+sys.path.insert(0, sys.argv[2])
+import raycast_scenes as rs
+from test_user_shapes import CFG, resting_layout
+from binpick.parts import get_part
+from binpick.perception.pipeline import Perceiver
+part = get_part(sys.argv[1])
+rng = np.random.default_rng(4)
+frame = rs.add_noise(rs.render(CFG, part, resting_layout(part, rng)), rng)
+with Perceiver(CFG, part) as per:
+    res = per.observe(frame)
+np.save(sys.argv[3], np.stack([h.T_world_obj for h in res.hypotheses]))
+"""
+
+
+def test_the_same_frame_gives_the_same_mesh_poses_in_another_process(tmp_path):
+    # Open3D's ICP sums its normal equations over threads in the order they finish: with two
+    # threads the bracket's poses differed between processes in 2 of 3 pairs (the demo then made
+    # other picks). perception.open3d_threads = 1 makes them bit-identical.
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import open3d as o3d
+
+    from binpick.perception.pose import PoseEstimator
+
+    part = get_part(write_example("bracket", tmp_path))
+    o3d.utility.set_max_threads(0)
+    default = o3d.utility.get_max_threads()
+    PoseEstimator(part, CFG.perception)
+    assert o3d.utility.get_max_threads() == 1  # the setting takes effect (process-wide)
+    PoseEstimator(part, replace(CFG, **{"perception.open3d_threads": 0}).perception)
+    assert o3d.utility.get_max_threads() == default
+    PoseEstimator(part, CFG.perception)
+    here = str(Path(__file__).parent)
+    env = {**os.environ, "PYTHONHASHSEED": "0"}
+    out = []
+    for k in range(3):
+        f = tmp_path / f"poses{k}.npy"
+        subprocess.run([sys.executable, "-c", _SAME_POSES, str(tmp_path / "bracket.stl"), here, str(f)],
+                       check=True, env=env, timeout=300)
+        out.append(np.load(f))
+    assert all(np.array_equal(out[0], o) for o in out[1:])

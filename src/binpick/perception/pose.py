@@ -112,6 +112,7 @@ class PoseEstimator:
     def __init__(self, part: Part, pcfg: PerceptionConfig) -> None:
         import open3d as o3d
 
+        o3d.utility.set_max_threads(pcfg.open3d_threads)  # 1: the same frame, the same poses
         self.part = part
         self.pcfg = pcfg
         rng = np.random.default_rng(0)  # model sampling only: fixed, deterministic
