@@ -61,3 +61,19 @@ def test_demo_model_cache_is_keyed_by_the_grasp_database_format(monkeypatch, tmp
     assert demo_model_dir(cfg, "rect", 40) != a  # a forest trained on another database is not reused
     monkeypatch.setattr(dbmod, "DB_FORMAT", dbmod.DB_FORMAT - 1)
     assert demo_model_dir(cfg, "rect", 40) == a
+
+
+def test_a_stop_on_no_feasible_grasp_says_where_the_candidates_went():
+    from types import SimpleNamespace
+
+    from binpick.experiments.demo import _row
+
+    counts = {"candidates": 172, "pruned": 150, "checked": 22, "feasible": 0}
+    view = SimpleNamespace(S=None, detected=1, reused=1, n_b=None)
+    rec = SimpleNamespace(views=[view], outcome=None, stop="no feasible grasp",
+                          rounds=[SimpleNamespace(plan=SimpleNamespace(counts=counts))],
+                          predicted_success=False, rescued=False, plan_s=[0.05])
+    row = _row(9, rec, (), 0.1)
+    assert row.outcome == "none"
+    assert row.reason.startswith("no feasible grasp (of 172 candidates, 150 would take the hand into")
+    assert "22 out of the arm's collision-free reach" in row.reason

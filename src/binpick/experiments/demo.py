@@ -215,6 +215,11 @@ def _row(k: int, rec: Any, touched: tuple[int, ...], seconds: float) -> DemoPick
     else:
         outcome = "success" if rec.success else ("invalid" if not rec.outcome.valid else "failure")
     reason = rec.outcome.reason if rec.outcome is not None else rec.stop
+    if rec.stop == "no feasible grasp" and rec.rounds:
+        c = rec.rounds[-1].plan.counts
+        reason += (f" (of {c['candidates']} candidates, {c['pruned']} would take the hand into the bin's"
+                   f" wall or floor, {c['checked'] - c['feasible']} out of the arm's collision-free"
+                   f" reach or repeating a failed grasp)")
     return DemoPick(k, len(rec.views), last.detected, last.reused,
                     None if first.S is None else round(first.S, 3),
                     None if last.S is None else round(last.S, 3),
