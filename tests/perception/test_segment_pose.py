@@ -240,3 +240,17 @@ def test_boxes_seen_obliquely_are_held_by_their_side_faces():
             errs += [m.t_err for m in match_poses(part, res.hypotheses, poses) if m.hypothesis >= 0]
         med[flag] = float(np.median(errs))
     assert med[True] < 0.0006 < 0.0009 < med[False]
+
+
+def test_free_space_test_ignores_points_behind_the_camera_or_off_any_image():
+    import warnings
+
+    from binpick.perception.pose import FreeSpace
+
+    K = np.array([[570.0, 0, 320], [0, 570.0, 240], [0, 0, 1]])
+    fs = FreeSpace(np.full((480, 640), 0.5, np.float32), K, np.eye(4))
+    pts = np.array([[[0.0, 0.0, 0.3], [0.1, 0.0, 0.0], [0.0, 0.0, -0.2], [np.nan, 0.0, 0.3]]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no cast of inf / nan to pixel indices
+        v = fs.violations(pts, np.ones((1, 4), bool), 0.005)
+    assert v[0] == 1.0  # only the point in front, seen through (0.3 m < 0.5 m), has a measurement

@@ -852,10 +852,14 @@ class FreeSpace:
         H, n, _ = points.shape
         q = (np.asarray(points).reshape(-1, 3) - T[:3, 3]) @ T[:3, :3]
         z = np.maximum(q[:, 2], 1e-6)
-        u = np.round(self.K[0, 0] * q[:, 0] / z + self.K[0, 2]).astype(np.int64)
-        v = np.round(self.K[1, 1] * q[:, 1] / z + self.K[1, 2]).astype(np.int64)
+        with np.errstate(invalid="ignore", over="ignore"):
+            uf = self.K[0, 0] * q[:, 0] / z + self.K[0, 2]
+            vf = self.K[1, 1] * q[:, 1] / z + self.K[1, 2]
+        front = (q[:, 2] > 1e-6) & np.isfinite(uf) & np.isfinite(vf) & (np.abs(uf) < 1e7) & (np.abs(vf) < 1e7)
+        u = np.where(front, np.round(uf), -1).astype(np.int64)  # behind the camera or off any image: -1
+        v = np.where(front, np.round(vf), -1).astype(np.int64)
         h, w = depth.shape
-        inside = (u >= 0) & (u < w) & (v >= 0) & (v < h) & (q[:, 2] > 1e-6) & mask.reshape(-1)
+        inside = (u >= 0) & (u < w) & (v >= 0) & (v < h) & front & mask.reshape(-1)
         d = np.zeros(len(u))
         d[inside] = depth[v[inside], u[inside]]
         meas = (d > 0).reshape(H, n)
