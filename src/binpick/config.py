@@ -335,9 +335,11 @@ class GraspingConfig(_Section):
     b_z: int = Field(5, ge=1, description="bins in z (paper)")
     w_y: float = Field(0.01, gt=0, description="bin width in y, m (paper)")
     w_z: float = Field(0.01, gt=0, description="bin width in z, m (paper)")
-    alpha: float = Field(0.01, ge=0, description="occlusion penalty per blue cell (ours: of 0, 0.01, "
-                         "0.02, 0.05, 0.1 it gives the lowest Brier score of S - alpha * n_b against "
-                         "the outcomes of 150 naive trials per part, S out-of-bag)")
+    alpha: float = Field(0.05, ge=0, description="occlusion penalty per blue cell (ours: the paper "
+                         "gives no value. With the first view 70 deg from straight down, 0.45 m away, "
+                         "picks had a median 25-32 blue cells and wrong poses; up to 3 views then "
+                         "succeeded in 5 / 6 of 10 bins (rect / cyl) at 0.01, 7 / 8 at 0.03 and 10 / 10 "
+                         "at 0.05, every other first view unchanged: benchmarks/first_view.py)")
     # Grasp database sampling (all ours: the paper uses a planner it does not describe).
     database_seed: int = Field(0, ge=0, description="seed of the database sampling (ours)")
     contact_samples: int = Field(300, ge=1, description="surface points tried as first contact (ours)")
