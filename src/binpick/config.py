@@ -246,6 +246,11 @@ class PerceptionConfig(_Section):
     parallel_backend: Literal["process", "thread"] = Field(
         "process", description="pool kind when workers > 1; Open3D ICP holds the GIL, so threads "
         "barely scale (ours)")
+    open3d_threads: int = Field(1, ge=0, description="threads Open3D may use (process-wide; 0: all "
+                                "cores). Its parallel ICP sums in the order threads finish, so with "
+                                "more than one the same frame gave different mesh poses from run to "
+                                "run; one thread was as fast, 9 brackets 0.59-0.66 s against "
+                                "0.61-0.63 s (ours)")
     grid_ray_stride: int = Field(6, ge=1, description="the grid is updated with rays to every n-th "
                                  "pixel (rows and columns) inside the bin (ours)")
     max_depth: float = Field(20.0, gt=0, description="a valid depth beyond this (m) means the image "
@@ -338,9 +343,11 @@ class GraspingConfig(_Section):
     b_z: int = Field(5, ge=1, description="bins in z (paper)")
     w_y: float = Field(0.01, gt=0, description="bin width in y, m (paper)")
     w_z: float = Field(0.01, gt=0, description="bin width in z, m (paper)")
-    alpha: float = Field(0.01, ge=0, description="occlusion penalty per blue cell (ours: of 0, 0.01, "
-                         "0.02, 0.05, 0.1 it gives the lowest Brier score of S - alpha * n_b against "
-                         "the outcomes of 150 naive trials per part, S out-of-bag)")
+    alpha: float = Field(0.05, ge=0, description="occlusion penalty per blue cell (ours: the paper "
+                         "gives no value. With the first view 70 deg from straight down, 0.45 m away, "
+                         "picks had a median 25-32 blue cells and wrong poses; up to 3 views then "
+                         "succeeded in 5 / 6 of 10 bins (rect / cyl) at 0.01, 7 / 8 at 0.03 and 10 / 10 "
+                         "at 0.05, every other first view unchanged: benchmarks/first_view.py)")
     # Grasp database sampling (all ours: the paper uses a planner it does not describe).
     database_seed: int = Field(0, ge=0, description="seed of the database sampling (ours)")
     contact_samples: int = Field(300, ge=1, description="surface points tried as first contact (ours)")

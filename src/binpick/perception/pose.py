@@ -130,6 +130,7 @@ class PoseEstimator:
     def __init__(self, part: Part, pcfg: PerceptionConfig) -> None:
         import open3d as o3d
 
+        o3d.utility.set_max_threads(pcfg.open3d_threads)  # 1: the same frame, the same poses
         self.part = part
         self.pcfg = pcfg
         rng = np.random.default_rng(0)  # model sampling only: fixed, deterministic
@@ -1065,14 +1066,16 @@ class FreeSpace:
         T = self.T_world_cam
         depth = self.nearest_depth
         H, n, _ = points.shape
-        h, w = depth.shape
         q = (np.asarray(points).reshape(-1, 3) - T[:3, 3]) @ T[:3, :3]
         z = np.maximum(q[:, 2], 1e-6)
-        # pixel coordinates, clipped before the cast (points at the camera's plane would overflow)
-        u = np.round(np.clip(np.nan_to_num(self.K[0, 0] * q[:, 0] / z + self.K[0, 2], nan=-1.0), -1, w))
-        v = np.round(np.clip(np.nan_to_num(self.K[1, 1] * q[:, 1] / z + self.K[1, 2], nan=-1.0), -1, h))
-        u, v = u.astype(np.int64), v.astype(np.int64)
-        inside = (u >= 0) & (u < w) & (v >= 0) & (v < h) & (q[:, 2] > 1e-6) & mask.reshape(-1)
+        with np.errstate(invalid="ignore", over="ignore"):
+            uf = self.K[0, 0] * q[:, 0] / z + self.K[0, 2]
+            vf = self.K[1, 1] * q[:, 1] / z + self.K[1, 2]
+        front = (q[:, 2] > 1e-6) & np.isfinite(uf) & np.isfinite(vf) & (np.abs(uf) < 1e7) & (np.abs(vf) < 1e7)
+        u = np.where(front, np.round(uf), -1).astype(np.int64)  # behind the camera or off any image: -1
+        v = np.where(front, np.round(vf), -1).astype(np.int64)
+        h, w = depth.shape
+        inside = (u >= 0) & (u < w) & (v >= 0) & (v < h) & front & mask.reshape(-1)
         d = np.zeros(len(u))
         d[inside] = depth[v[inside], u[inside]]
         meas = (d > 0).reshape(H, n)
