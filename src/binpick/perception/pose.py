@@ -219,8 +219,9 @@ class PoseEstimator:
         so that at most ``max_rays`` are cast): counts ``(matched, seen through, occluded)`` of the
         pixels where the measurement lies within ``free_space_margin`` of the model's surface, behind
         it by more (the sensor saw through the model: it cannot be there) and in front of it by more.
-        Pixels without a measurement are not counted. One triple per image shift of the model by
-        ``(du, dv)`` steps, ``|du|, |dv| <= slack_px`` (the unshifted one first)."""
+        Pixels without a measurement (or off the image) are not counted. One triple per image shift
+        of the model by ``(du, dv)`` steps, ``|du|, |dv| <= slack_px`` (at most ``_RENDER_PAD``
+        pixels; the unshifted one first); ``[(0, 0, 0)]`` for a model at or behind the camera."""
         Tc = view.T_world_cam
         K = view.K
         h, w = view.depth.shape
