@@ -31,7 +31,7 @@ from scipy.spatial import cKDTree
 from binpick.config import Config
 from binpick.errors import KinematicsError
 from binpick.geometry import invert, make_pose, rotation_from_euler
-from binpick.grasping.hand import LEFT, LEFT_TIP, RIGHT, RIGHT_TIP, hand_boxes
+from binpick.grasping.hand import LEFT, LEFT_TIP, RIGHT, RIGHT_TIP, box_corners, hand_boxes
 from binpick.robot.chain import Chain
 
 FloatArray = NDArray[np.float64]
@@ -49,9 +49,6 @@ _ENV = ("bin_floor", "bin_wall_xn", "bin_wall_xp", "bin_wall_yn", "bin_wall_yp",
 # the left hand's finger collision boxes and their index in binpick.grasping.hand.hand_boxes
 _FINGER_BOX_NAMES = {"hand_finger_a": LEFT, "hand_finger_b": RIGHT,
                      "hand_finger_a_tip": LEFT_TIP, "hand_finger_b_tip": RIGHT_TIP}
-#: which way each finger box moves along the TCP's y as the hand opens
-_FINGER_SIDE = {"hand_finger_a": 1.0, "hand_finger_b": -1.0,
-                "hand_finger_a_tip": 1.0, "hand_finger_b_tip": -1.0}
 
 
 def model_path() -> Path:
@@ -178,9 +175,9 @@ class RobotModel:
         self._add_box("hand_palm", fl.parentJoint, F @ make_pose(t=np.array([0, 0, pz / 2])), h.palm_size)
         # fingers at the fully open stroke: the envelope of any preshape, used where the opening is
         # not known (reach maps); a grasp's check moves them to its preshape opening
-        # (_set_opening). The boxes are those of the planner's hand model (binpick.grasping.hand:
-        # body + chamfered tip per finger), given in the TCP frame, which is the palm base moved
-        # pz + L along z.
+        # (_set_opening: the same boxes at that opening). The boxes are those of the planner's hand
+        # model (binpick.grasping.hand: body + chamfered tip per finger), given in the TCP frame,
+        # which is the palm base moved pz + L along z.
         c, half = hand_boxes(h, h.stroke)
         T_tcp = F @ make_pose(t=np.array([0.0, 0.0, pz + h.finger_length]))
         for name, b in _FINGER_BOX_NAMES.items():
@@ -188,8 +185,7 @@ class RobotModel:
             if min(size) <= 0:  # a square finger's flat tip slice lies inside its body box
                 continue
             self._add_box(name, fl.parentJoint, T_tcp @ make_pose(t=c[0, b]), size)
-        # the TCP's y axis in the flange joint's frame: the direction a finger moves as it opens
-        self._tcp_y = T_tcp[:3, 1].copy()
+        self._T_joint_tcp = T_tcp  # the TCP in the flange joint's frame, where the fingers hang
         fr = self._flange("right")
         bx, by, bz = self.cfg.robot.sensor_box
         T_cam = fr.placement.homogeneous @ self.tool_in_flange("right")
@@ -245,19 +241,17 @@ class RobotModel:
         fl = self._flange("left").placement.homogeneous
         T_j5_tcp = fl @ self.tool_in_flange("left")
         signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1], indexing="ij")).reshape(3, -1).T
-        corners, side = [], []
-        for name in ("hand_mount", "hand_palm", *_FINGER_BOX_NAMES):
+        corners = []
+        for name in ("hand_mount", "hand_palm"):
             if name in self._boxes:
                 P, size = self._boxes[name]
                 local = signs * size / 2
                 corners.append((invert(T_j5_tcp) @ P @ np.c_[local, np.ones(8)].T).T[:, :3])
-                side.append(np.full(8, _FINGER_SIDE.get(name, 0.0)))
-        self._hand_corners = np.concatenate(corners)  # (m, 3) TCP frame, fingers at the stroke
-        self._corner_side = np.concatenate(side)  # (m,) +1 / -1: a +y / -y finger's corner, 0: fixed
+        self._fixed_corners = np.concatenate(corners)  # (m, 3) TCP frame: mount and palm
+        # the finger boxes the model has (a square finger has no tip box), by hand_boxes index
         self._finger_gids = {o.name: i for i, o in enumerate(self.geom_model.geometryObjects)
                              if o.name in _FINGER_BOX_NAMES}
-        self._finger_home = {n: self.geom_model.geometryObjects[i].placement.copy()
-                             for n, i in self._finger_gids.items()}
+        self._finger_boxes = [_FINGER_BOX_NAMES[n] for n in self._finger_gids]
         self._opening = float(self.cfg.hand.stroke)
         lo, hi = [], []
         for name in _ENV[:-1]:
@@ -279,10 +273,11 @@ class RobotModel:
         fingers' opening, m (scalar or ``(N,)``; None: the full stroke).
         """
         T, _ = _as_poses(T_world_tcp, "T_world_tcp")
-        C = np.broadcast_to(self._hand_corners, (len(T), *self._hand_corners.shape)).copy()
-        if opening is not None:
-            th = self._openings(opening, len(T))
-            C[..., 1] += self._corner_side * ((th[:, None] - self.cfg.hand.stroke) / 2)
+        th = np.full(len(T), self.cfg.hand.stroke) if opening is None else self._openings(opening, len(T))
+        c, half = hand_boxes(self.cfg.hand, th)
+        fingers = box_corners(c[:, self._finger_boxes], half[:, self._finger_boxes]).reshape(len(T), -1, 3)
+        C = np.concatenate([np.broadcast_to(self._fixed_corners, (len(T), *self._fixed_corners.shape)),
+                            fingers], axis=1)
         P = np.einsum("nij,nmj->nmi", T[:, :3, :3], C) + T[:, None, :3, 3]
         hit = (P[:, :, 2] < self._table_z).any(axis=1)
         inside = np.all((P[:, :, None, :] > self._env_lo) & (P[:, :, None, :] < self._env_hi), axis=-1)
@@ -586,11 +581,10 @@ class RobotModel:
         """Move the finger collision boxes to ``opening`` (m) between the inner finger faces."""
         if opening == self._opening:
             return
-        shift = (opening - self.cfg.hand.stroke) / 2
+        c, _half = hand_boxes(self.cfg.hand, opening)
         for name, gid in self._finger_gids.items():
-            P = self._finger_home[name].copy()
-            P.translation = P.translation + _FINGER_SIDE[name] * shift * self._tcp_y
-            self.geom_model.geometryObjects[gid].placement = P
+            placement = self._T_joint_tcp @ make_pose(t=c[0, _FINGER_BOX_NAMES[name]])
+            self.geom_model.geometryObjects[gid].placement = pin.SE3(placement)
         self._opening = opening
 
     # --- tasks ------------------------------------------------------------------------------------
