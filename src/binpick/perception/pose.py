@@ -589,25 +589,32 @@ class PoseEstimator:
         if not rotations:
             return []
         Rs = np.asarray(rotations)
-        pts, nrm = self.model_points, self.model_normals
-        c_obj = np.einsum("kji,j->ki", Rs, cam_rel)  # the camera in each rotated part frame
-        d = c_obj[:, None, :] - pts[None]  # (K, n, 3)
-        dist = np.linalg.norm(d, axis=2)
-        facing = np.einsum("nj,knj->kn", nrm, d) > 0.1 * dist
-        k, i = np.nonzero(facing)
+        pts = self.model_points
+        facing, seen = self._seen_from(np.einsum("kji,j->ki", Rs, cam_rel))
         out = []
-        if len(k):
-            dirs = -d[k, i] / dist[k, i, None]
-            rays = np.hstack([c_obj[k], dirs]).astype(np.float32)
-            hit = self.scene.cast_rays(self._o3d.core.Tensor(rays))["t_hit"].numpy()  # type: ignore[call-overload]
-            seen = hit > dist[k, i] - 0.001
         for r, R in enumerate(Rs):
-            sel = (k == r) & seen if len(k) else np.zeros(0, bool)
-            q = pts[i[sel]] if sel.sum() >= 10 else pts[facing[r]]
+            q = pts[seen[r]] if seen[r].sum() >= 10 else pts[facing[r]]
             if len(q) < 10:
                 q = self.model_points
             out.append(np.asarray(q.mean(0) @ R.T))
         return out
+
+    def _seen_from(self, c_obj: FloatArray) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+        """Which model points cameras at ``c_obj (K, 3)`` (part frame) see: ``(K, n)`` masks of the
+        points facing each camera, and of those among them that are not hidden by the part itself
+        (the first hit of the ray from the camera; one batch of rays)."""
+        pts, nrm = self.model_points, self.model_normals
+        d = c_obj[:, None, :] - pts[None]  # (K, n, 3)
+        dist = np.linalg.norm(d, axis=2)
+        facing = np.einsum("nj,knj->kn", nrm, d) > 0.1 * dist
+        seen = np.zeros_like(facing)
+        k, i = np.nonzero(facing)
+        if len(k):
+            dirs = -d[k, i] / dist[k, i, None]
+            rays = np.hstack([c_obj[k], dirs]).astype(np.float32)
+            hit = self.scene.cast_rays(self._o3d.core.Tensor(rays))["t_hit"].numpy()  # type: ignore[call-overload]
+            seen[k, i] = hit > dist[k, i] - 0.001
+        return facing, seen
 
     def _pca_guesses(self, P: FloatArray) -> list[FloatArray]:
         c = P.mean(0)
@@ -923,20 +930,8 @@ class PoseEstimator:
     def visible_model_points(self, T: NDArray[np.floating], camera: NDArray[np.floating]) -> FloatArray:
         """World points of the posed model that the camera sees (facing it and not hidden by the
         part itself: the first hit of the ray from the camera)."""
-        mp = self.model_points @ T[:3, :3].T + T[:3, 3]
-        mn = self.model_normals @ T[:3, :3].T
-        d = np.asarray(camera) - mp
-        dist = np.linalg.norm(d, axis=1)
-        facing = np.einsum("ij,ij->i", mn, d) > 0.1 * dist
-        if not facing.any():
-            return mp[facing]
-        c_obj = (np.asarray(camera) - T[:3, 3]) @ T[:3, :3]
-        q = self.model_points[facing]
-        dirs = (q - c_obj) / dist[facing, None]
-        rays = np.hstack([np.broadcast_to(c_obj, q.shape), dirs]).astype(np.float32)
-        hit = self.scene.cast_rays(self._o3d.core.Tensor(rays))["t_hit"].numpy()  # type: ignore[call-overload]
-        seen = hit > dist[facing] - 0.001
-        return mp[facing][seen]
+        _facing, seen = self._seen_from(((np.asarray(camera) - T[:3, 3]) @ T[:3, :3])[None])
+        return np.asarray(self.model_points[seen[0]] @ T[:3, :3].T + T[:3, 3])
 
     def _polish(self, src: object, T: FloatArray, cam: FloatArray) -> FloatArray:
         """Against ICP's slide along flat faces: the model's visible points are registered
