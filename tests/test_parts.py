@@ -26,6 +26,25 @@ def test_symmetry_errors():
     assert abs(cyl.symmetry.rotation_error(Rz, np.eye(3)) - 0.1) < 1e-9
 
 
+def test_resting_poses_are_counted_modulo_symmetry(tmp_path):
+    from binpick.shapes import write_example
+
+    # a box: one resting pose per pair of opposite faces, largest face most probable
+    Ts, p = get_part("rect").resting_poses
+    assert len(get_part("rect").stable_poses[0]) == 6  # every face its own pose there
+    assert len(Ts) == 3 and abs(p.sum() - 1.0) < 1e-6 and np.all(np.diff(p) <= 0)
+    np.testing.assert_allclose(np.abs(Ts[0][2, :3]), [0, 0, 1], atol=1e-6)  # on a 60 x 30 face
+    # a ring: lying on a face (either) or on its mantle (any of the 64 facets, 0.4 % each alone,
+    # which would be dropped): two resting poses
+    ring = get_part(write_example("ring", tmp_path))
+    Ts, p = ring.resting_poses
+    assert len(Ts) == 2 and abs(p.sum() - 1.0) < 1e-6
+    assert abs(Ts[0][2, :3] @ ring.symmetry.axis) > 0.99 and abs(Ts[1][2, :3] @ ring.symmetry.axis) < 0.01
+    assert 0.1 < p[1] < 0.4
+    raw = ring.mesh.compute_stable_poses(n_samples=1, threshold=0.0)[1]
+    assert len(raw) > 60 and np.max(np.sort(raw)[:-2]) < 0.01
+
+
 def test_unknown_part():
     with pytest.raises(PartError, match="unknown part 'bolt'"):
         get_part("bolt")

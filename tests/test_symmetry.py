@@ -85,3 +85,23 @@ def test_rotation_errors_match_the_scalar_version():
     Rs = Rotation.random(20, random_state=np.random.default_rng(0)).as_matrix()
     R0 = Rotation.random(random_state=np.random.default_rng(1)).as_matrix()
     np.testing.assert_allclose(s.rotation_errors(Rs, R0), [s.rotation_error(R, R0) for R in Rs], atol=1e-9)
+
+
+def test_directions_modulo_the_group():
+    box = find_symmetry(_centred(trimesh.creation.box(extents=(0.06, 0.03, 0.02))))  # D2
+    z, x = np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0])
+    assert box.same_direction(z, -z) and not box.same_direction(z, x)
+    tilted = _rot("y", np.radians(10)) @ z
+    assert not box.same_direction(z, tilted)
+    ang, w = box.closest_direction(z, -tilted)
+    assert abs(np.degrees(ang) - 10) < 1e-6 and w @ z > 0
+    # a cylinder (axis z, with flips): every direction square to the axis is one direction, and a
+    # tilted one is closest to u after a turn about the axis: only the tilt is left
+    cyl = find_symmetry(_centred(trimesh.creation.cylinder(radius=0.015, height=0.06, sections=48)))
+    side = np.array([np.cos(1.0), np.sin(1.0), 0.0])
+    assert cyl.same_direction(x, side) and cyl.same_direction(z, -z) and not cyl.same_direction(x, z)
+    ang, w = cyl.closest_direction(side, _rot("x", np.radians(7)) @ np.array([0.0, -1.0, 0.0]))
+    assert abs(np.degrees(ang) - 7) < 1e-3 and abs(w @ cyl.axis) > 0.1
+    # no symmetry: only the direction itself
+    bracket = find_symmetry(_l_bracket())
+    assert bracket.same_direction(z, z) and not bracket.same_direction(z, -z)

@@ -68,11 +68,37 @@ class Part:
     def stable_poses(self) -> tuple[FloatArray, FloatArray]:
         """The part's stable resting poses on a horizontal plane (trimesh's quasi-static estimate):
         ``(K, 4, 4)`` transforms placing the part frame with the part resting on z = 0, and their
-        ``(K,)`` probabilities, most probable first (poses of probability below 1 % dropped)."""
+        ``(K,)`` probabilities, most probable first (poses of probability below 1 % dropped). Each
+        facet of the convex hull is its own pose here, symmetric ones too (the grasp database
+        shares its top-down grasps over them); see :attr:`resting_poses` for them modulo symmetry."""
         T, p = self.mesh.compute_stable_poses(n_samples=1, threshold=0.0)
         T, p = np.asarray(T, np.float64), np.asarray(p, np.float64)
         order = np.argsort(-p, kind="stable")
         T, p = T[order], p[order]
+        keep = p >= 0.01
+        keep[0] = True
+        return T[keep], p[keep]
+
+    @cached_property
+    def resting_poses(self) -> tuple[FloatArray, FloatArray]:
+        """:attr:`stable_poses` modulo the part's symmetry, as :attr:`stable_poses` gives them: poses
+        that are one pose turned about the vertical (a ring's 64 mantle facets, 0.4 % each and
+        dropped alone; a triangular prism's three sides; a box's opposite faces) are one pose whose
+        probability is their sum; poses below 1 % are then dropped."""
+        T, p = self.mesh.compute_stable_poses(n_samples=1, threshold=0.0)
+        T, p = np.asarray(T, np.float64), np.asarray(p, np.float64)
+        reps: list[int] = []
+        sums: list[float] = []
+        for i in np.argsort(-p, kind="stable"):
+            for k, j in enumerate(reps):  # T[:, 2, :3]: the world's up in the part frame
+                if self.symmetry.same_direction(T[i, 2, :3], T[j, 2, :3]):
+                    sums[k] += float(p[i])
+                    break
+            else:
+                reps.append(int(i))
+                sums.append(float(p[i]))
+        order = np.argsort(-np.asarray(sums), kind="stable")
+        T, p = T[np.asarray(reps)[order]], np.asarray(sums)[order]
         keep = p >= 0.01
         keep[0] = True
         return T[keep], p[keep]

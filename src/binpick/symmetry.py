@@ -99,6 +99,42 @@ class Symmetry:
             best = np.minimum(best, np.arccos(np.clip(c, -1.0, 1.0)))
         return best
 
+    def same_direction(self, u: NDArray[np.floating], v: NDArray[np.floating],
+                       tol: float = np.radians(1.0)) -> bool:
+        """Whether the part-frame unit directions ``u`` and ``v (3,)`` are one direction modulo the
+        group (an element maps ``v`` within ``tol`` radians of ``u``): two resting poses whose world up
+        they are are one resting pose, turned about the vertical."""
+        u, v = np.asarray(u, np.float64), np.asarray(v, np.float64)
+        for S in self.discrete:
+            w = S @ v
+            if self.axis is None:
+                if float(np.clip(w @ u, -1.0, 1.0)) > np.cos(tol):
+                    return True
+            else:  # a turn about the axis keeps the angle to it, and only that
+                a = self.axis
+                if abs(np.arcsin(np.clip(w @ a, -1.0, 1.0)) - np.arcsin(np.clip(u @ a, -1.0, 1.0))) < tol:
+                    return True
+        return False
+
+    def closest_direction(self, u: NDArray[np.floating], v: NDArray[np.floating]) -> tuple[float, FloatArray]:
+        """The image of the part-frame unit direction ``v (3,)`` under the group that lies closest
+        to ``u (3,)``: ``(angle (rad) between them, that image (3,))``; for a body of revolution the
+        image turned about the axis towards ``u``."""
+        u, v = np.asarray(u, np.float64), np.asarray(v, np.float64)
+        best: tuple[float, FloatArray] = (np.inf, np.asarray(v, np.float64))
+        for S in self.discrete:
+            w = S @ v
+            if self.axis is not None:
+                a = self.axis
+                u_perp, w_perp = u - (u @ a) * a, w - (w @ a) * a
+                n = float(np.linalg.norm(u_perp))
+                if n > 1e-9:
+                    w = (w @ a) * a + float(np.linalg.norm(w_perp)) * u_perp / n
+            ang = float(np.arccos(np.clip(w @ u, -1.0, 1.0)))
+            if ang < best[0]:
+                best = (ang, w)
+        return best
+
     def equivalents(self, steps: int = 12) -> FloatArray:
         """``(M, 3, 3)`` rotations standing for the whole group: the discrete elements, and for a
         body of revolution each combined with ``steps`` turns about the axis (for comparing or

@@ -56,7 +56,7 @@ def check_part(cfg: Config, mesh: str | Path, out: Path, scenes: int = 5) -> dic
 
 
 def _mesh_info(part: Part) -> dict[str, Any]:
-    Ts, probs = part.stable_poses
+    Ts, probs = part.resting_poses  # modulo symmetry: a ring lies on a face or on its mantle
     poses = []
     for T, p in zip(Ts[:6], probs[:6], strict=True):
         down = T[:3, :3].T @ np.array([0.0, 0.0, -1.0])  # the part-frame direction facing the floor

@@ -16,12 +16,15 @@ For each segment whose bounding box matches the part's (``bbox_tolerance``):
   along the axis, and a least-squares circle of the known radius the centre across it.
   Other meshes take the **general path**: hypotheses from the part's stable resting poses
   (trimesh's quasi-static estimate; each turned about the vertical so the top-view principal axes
-  meet, or in 10-degree yaw steps over one symmetry period when the top view has none), each
+  meet, or in 10-degree yaw steps over one symmetry period when the top view has none or the
+  segment is well short of the resting part, a piece of a partly hidden part), each
   placed by its visible centroid (and also at its resting height on the floor), and from the
   segment's principal axes in every assignment to the model's and every sign (those that would
   make the segment longer than the part along an axis left out), each placed by the centroid of
   the model points the camera would see, the part's own occlusion included (a ray cast); all
-  distinct modulo the part's symmetry and tried at 25 shifts of up to 8 mm. All are pre-scored
+  distinct modulo the part's symmetry and tried at 25 shifts of up to 16 mm across the view (the
+  best ``6 refine_hypotheses`` then at 4 and 2 mm steps around their best, along the view too:
+  the visible centroid misplaces a part whose segment lost a piece). All are pre-scored
   in one batch by the truncated mean distance of the segment to the model (a 1 mm distance field)
   plus the free-space violation (model points in front of the measured depth, or below the
   floor); the best ``3 refine_hypotheses`` get a short ICP, the best ``refine_hypotheses`` a full
@@ -37,10 +40,11 @@ For each segment whose bounding box matches the part's (``bbox_tolerance``):
   ``FINALIST_MARGIN`` are each refined: polished (the model's visible points registered
   point-to-point onto the segment, against ICP's slide along flat faces; kept when it costs
   nothing, since in a pile it can tilt a part), and, lying on the floor within ``rest_snap_deg``
-  of a resting pose, tilted onto it and placed horizontally by the middle of its top face's
-  measured extents (``top_face_centre``: point-to-plane ICP lets a flat top slide by 1-3 mm);
-  the refinement's own test allows one pixel of slack (``REFINE_SLACK_PX``). The best refined
-  finalist wins. FPFH + RANSAC is the fallback. A box or cylinder segment that fails its gate but
+  of a resting pose (modulo the part's symmetry: a ring on its mantle rests so at any turn),
+  tilted onto it and placed horizontally by the middle of its top face's measured extents
+  (``top_face_centre``: point-to-plane ICP lets a flat top slide by 1-3 mm); the refinement's own
+  test allows one pixel of slack (``REFINE_SLACK_PX``). The best refined finalist wins. FPFH +
+  RANSAC is the fallback. A box or cylinder segment that fails its gate but
   is no larger than the part (a part on its end) is re-tried on this path.
 * **Refinement.** Open3D point-to-plane ICP of the downsampled segment against a model cloud
   with normals. The best candidate by fitness, then RMS error, wins; when its fitness is below
@@ -66,6 +70,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import multiprocessing as mp
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -91,6 +96,20 @@ FINALIST_MARGIN = 0.1
 #: general path: the refinement steps' visible-surface test lets the model's image move by one pixel
 #: (a silhouette's ragged pixels must not decide a 1-2 mm step; ours, measured on pose_timing's piles)
 REFINE_SLACK_PX = 1
+#: general path: a segment shorter than this share of a resting pose's top-view extent (along
+#: either axis) is a partly hidden part, whose own principal axis says nothing of the part's: that
+#: resting pose is tried at every 10 degree yaw (ours, measured on pose_timing's piles)
+PARTIAL_EXTENT = 0.8
+#: general path: the shifts (m, along both directions across the view) at which every rotation
+#: is pre-scored, then the finer levels (across and along the view: the visible centroid also
+#: misplaces the depth) around the best shift of the most promising rotations
+#: (ours: in pose_timing's piles a bracket whose upright leg the segmentation cut off had its
+#: visible centroid 15 mm off the part's)
+#: general path: the coarse shifts' free-space term looks at every 20th model point (40-50 of the
+#: example shapes' 700-1000), the finer levels at every 5th (ours: the term took 90 % of the
+#: general path's time once partly hidden parts were tried at every yaw)
+COARSE_MODEL_STRIDE = 20
+SHIFT_LEVELS = ((-0.016, -0.008, 0.0, 0.008, 0.016), (-0.004, 0.0, 0.004), (-0.002, 0.0, 0.002))
 
 
 @dataclass(frozen=True)
@@ -154,10 +173,10 @@ class PoseEstimator:
         self.model_center = c
         qm = (self.model_points - c) @ self.model_axes
         self.model_extents = qm.max(0) - qm.min(0)  # along the model's principal axes, m
-        # General meshes: the part's stable resting orientations (most probable first, at most
+        # General meshes: the part's resting orientations modulo symmetry (most probable first, at most
         # ``max_rest_poses``), and for each the top-view principal angle and anisotropy of the points
         # a camera above would see (upward normals).
-        Ts, probs = part.stable_poses
+        Ts, probs = part.resting_poses
         self.rest_rotations = np.asarray(Ts[: pcfg.max_rest_poses, :3, :3])
         self.rest_heights = np.asarray(Ts[: pcfg.max_rest_poses, 2, 3])  # part origin above the floor
         self.rest_probabilities = np.asarray(probs[: pcfg.max_rest_poses])
@@ -538,7 +557,10 @@ class PoseEstimator:
                                             self.rest_heights, strict=True):
             if np.any(ext < 0.75 * seg_ext):
                 continue  # resting so, the part would look smaller from above than the segment does
-            if aniso < 0.75 and seg_aniso < 0.85:
+            # a segment well short of the resting part's top-view extents shows a piece of it (a
+            # neighbour hides the rest), whose principal axis need not be the part's
+            partial = bool(np.any(seg_ext < PARTIAL_EXTENT * ext))
+            if aniso < 0.75 and seg_aniso < 0.85 and not partial:
                 yaws = [seg_angle - ang, seg_angle - ang + np.pi]
             else:
                 period = 360.0 / self._order_about(R0.T[:, 2])
@@ -700,20 +722,22 @@ class PoseEstimator:
         cap = 2.0 * pc.icp_max_distance
         guesses = self._general_guesses(P, cam, None if view is None else view.floor_z)
         # a cheap look at every hypothesis (truncated mean distance), a short ICP on the best few
-        def costs(Ts: list[FloatArray]) -> FloatArray:  # truncated mean distance (0-1) + violation
-            return self._costs(sub, np.asarray(Ts), cam, view, cap)
+        def costs(Ts: list[FloatArray], stride: int = 5) -> FloatArray:  # mean distance (0-1) + violation
+            return self._costs(sub, np.asarray(Ts), cam, view, cap, stride)
+
+        def coarse_costs(Ts: list[FloatArray]) -> FloatArray:
+            return costs(Ts, COARSE_MODEL_STRIDE)
 
         # the visible centroid misplaces a partly hidden part: every rotation also tries the
-        # position moved by up to 8 mm across the view (4 mm steps) and keeps its best
-        e1, e2 = _rotation_about(cam - P.mean(0))[:, 1:].T
-        steps = (-0.008, -0.004, 0.0, 0.004, 0.008)
-        offs = np.array([a * e1 + b * e2 for a in steps for b in steps])
-        G = np.repeat(np.asarray(guesses), len(offs), axis=0)
-        G[:, :3, 3] += np.tile(offs, (len(guesses), 1))
-        c = costs(list(G)).reshape(len(guesses), len(offs))
-        j = np.argmin(c, axis=1)
-        shifted = [G[i * len(offs) + j[i]] for i in range(len(guesses))]
-        order = np.argsort(c[np.arange(len(guesses)), j], kind="stable")[: 3 * pc.refine_hypotheses]
+        # position moved across the view (SHIFT_LEVELS[0]) and keeps its best; the best
+        # 6 refine_hypotheses rotations then try the finer levels around it, along the view too
+        E = _rotation_about(cam - P.mean(0))
+        shifted, c = self._best_shifts(np.asarray(guesses), _shifts(E[:, 1:], SHIFT_LEVELS[0]), coarse_costs)
+        top = np.argsort(c, kind="stable")[: 6 * pc.refine_hypotheses]
+        c[top] = costs(list(shifted[top]))
+        for steps in SHIFT_LEVELS[1:]:
+            shifted[top], c[top] = self._best_shifts(shifted[top], _shifts(E, steps), costs)
+        order = np.argsort(c, kind="stable")[: 3 * pc.refine_hypotheses]
         refined = [self._icp(src, shifted[i], cap, 10, cam) for i in order]
         c2 = costs(refined)
         coarse = [(-float(c2[i]), refined[i]) for i in np.argsort(c2, kind="stable")]
@@ -751,6 +775,18 @@ class PoseEstimator:
                 best = (val, T, fit, rmse)
         assert best is not None
         return best[1], best[2], best[3]
+
+    @staticmethod
+    def _best_shifts(Ts: FloatArray, offs: FloatArray, costs: Callable[[list[FloatArray]], FloatArray],
+                     ) -> tuple[FloatArray, FloatArray]:
+        """Each pose of ``Ts (H, 4, 4)`` moved by the offset of ``offs (K, 3)`` (metres, world)
+        that costs least: ``(H, 4, 4)`` poses and ``(H,)`` their costs, one batch of ``costs``."""
+        G = np.repeat(Ts, len(offs), axis=0)
+        G[:, :3, 3] += np.tile(offs, (len(Ts), 1))
+        c = costs(list(G)).reshape(len(Ts), len(offs))
+        j = np.argmin(c, axis=1)
+        rows = np.arange(len(Ts))
+        return G.reshape(len(Ts), len(offs), 4, 4)[rows, j], c[rows, j]
 
     def _verified(self, scored: list[tuple[float, FloatArray]], view: FreeSpace | None, slack: int,
                   ) -> list[tuple[float, FloatArray]]:
@@ -862,9 +898,10 @@ class PoseEstimator:
 
     def _rest_snap(self, T: FloatArray, floor_z: float) -> FloatArray | None:
         """A pose on the floor lies in a stable resting pose: when ``T`` tilts less than
-        ``rest_snap_deg`` from one and its lowest point is within 3 mm of the floor, the pose tilted
-        onto it (yaw and horizontal position kept, resting height), else None. ICP holds a flat
-        part's tilt by little more than its top face's noise."""
+        ``rest_snap_deg`` from one (modulo the part's symmetry) and its lowest point is within 3 mm
+        of the floor, the pose tilted onto it by the least rotation (yaw and horizontal position
+        kept, resting height), else None. ICP holds a flat part's tilt by little more than its top
+        face's noise, and a ring on its mantle's by less (ring piles: 5-11 deg)."""
         R = T[:3, :3]
         u = R.T @ np.array([0.0, 0.0, 1.0])  # world up in the part frame
         low = float((self.model_points @ R.T)[:, 2].min() + T[2, 3])
@@ -872,8 +909,9 @@ class PoseEstimator:
             return None
         best: tuple[float, FloatArray, float] | None = None
         for R0, h in zip(self.rest_rotations, self.rest_heights, strict=True):
-            u0 = R0.T @ np.array([0.0, 0.0, 1.0])
-            ang = float(np.degrees(np.arccos(np.clip(u @ u0, -1.0, 1.0))))
+            # the resting pose's up modulo the symmetry: a ring on its mantle rests so at any turn
+            rad, u0 = self.part.symmetry.closest_direction(u, R0.T @ np.array([0.0, 0.0, 1.0]))
+            ang = float(np.degrees(rad))
             if ang < self.pcfg.rest_snap_deg and (best is None or ang < best[0]):
                 best = (ang, u0, float(h))
         if best is None:
@@ -905,10 +943,10 @@ class PoseEstimator:
         return np.asarray(ndimage.map_coordinates(grid, idx, order=1, mode="constant", cval=cap), np.float64)
 
     def _costs(self, sub: FloatArray, Ts: NDArray[np.floating], cam: FloatArray, view: FreeSpace | None,
-               cap: float) -> FloatArray:
+               cap: float, stride: int = 5) -> FloatArray:
         """``(H,)`` cheap scores of poses ``Ts (H, 4, 4)`` (lower is better): the mean distance of
         ``sub`` to the posed surface, truncated at ``cap`` and divided by it, plus the free-space
-        violation of every fifth model point (one distance-field look-up for all poses)."""
+        violation of every ``stride``-th model point (one distance-field look-up for all poses)."""
         H = len(Ts)
         if H == 0:
             return np.zeros(0)
@@ -918,8 +956,8 @@ class PoseEstimator:
         out = np.minimum(d, cap).mean(1) / cap
         if view is not None:
             Rt = R.transpose(0, 2, 1)
-            mp = np.matmul(self.model_points[None, ::5], Rt) + t[:, None]
-            mn = np.matmul(self.model_normals[None, ::5], Rt)
+            mp = np.matmul(self.model_points[None, ::stride], Rt) + t[:, None]
+            mn = np.matmul(self.model_normals[None, ::stride], Rt)
             dv = cam - mp
             facing = (mn * dv).sum(2) > 0.1 * np.linalg.norm(dv, axis=2)
             out += view.violations(mp, facing, self.pcfg.free_space_margin)
@@ -987,6 +1025,13 @@ class PoseEstimator:
         if best is None or best[1] < self.pcfg.min_fitness:
             return None
         return best
+
+
+def _shifts(E: FloatArray, steps: tuple[float, ...]) -> FloatArray:
+    """``(len(steps) ** k, 3)`` offsets: every combination of ``steps`` (metres) along the ``k``
+    columns of ``E (3, k)``."""
+    grids = np.meshgrid(*([np.asarray(steps)] * E.shape[1]), indexing="ij")
+    return np.asarray(np.stack([g.ravel() for g in grids], axis=1) @ E.T)
 
 
 def _axis_angle(axis: FloatArray, angle: float) -> FloatArray:
