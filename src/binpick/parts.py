@@ -65,19 +65,22 @@ class Part:
         return h.hexdigest()[:16]
 
     @cached_property
+    def _hull_rests(self) -> tuple[FloatArray, FloatArray]:
+        """Every resting pose trimesh's quasi-static estimate gives (one per convex-hull facet the
+        centre of mass projects into) and its probability, most probable first."""
+        T, p = self.mesh.compute_stable_poses(n_samples=1, threshold=0.0)
+        T, p = np.asarray(T, np.float64), np.asarray(p, np.float64)
+        order = np.argsort(-p, kind="stable")
+        return T[order], p[order]
+
+    @cached_property
     def stable_poses(self) -> tuple[FloatArray, FloatArray]:
         """The part's stable resting poses on a horizontal plane (trimesh's quasi-static estimate):
         ``(K, 4, 4)`` transforms placing the part frame with the part resting on z = 0, and their
         ``(K,)`` probabilities, most probable first (poses of probability below 1 % dropped). Each
         facet of the convex hull is its own pose here, symmetric ones too (the grasp database
         shares its top-down grasps over them); see :attr:`resting_poses` for them modulo symmetry."""
-        T, p = self.mesh.compute_stable_poses(n_samples=1, threshold=0.0)
-        T, p = np.asarray(T, np.float64), np.asarray(p, np.float64)
-        order = np.argsort(-p, kind="stable")
-        T, p = T[order], p[order]
-        keep = p >= 0.01
-        keep[0] = True
-        return T[keep], p[keep]
+        return _drop_rare(*self._hull_rests)
 
     @cached_property
     def resting_poses(self) -> tuple[FloatArray, FloatArray]:
@@ -85,23 +88,19 @@ class Part:
         that are one pose turned about the vertical (a ring's 64 mantle facets, 0.4 % each and
         dropped alone; a triangular prism's three sides; a box's opposite faces) are one pose whose
         probability is their sum; poses below 1 % are then dropped."""
-        T, p = self.mesh.compute_stable_poses(n_samples=1, threshold=0.0)
-        T, p = np.asarray(T, np.float64), np.asarray(p, np.float64)
+        T, p = self._hull_rests
         reps: list[int] = []
         sums: list[float] = []
-        for i in np.argsort(-p, kind="stable"):
+        for i in range(len(p)):
             for k, j in enumerate(reps):  # T[:, 2, :3]: the world's up in the part frame
                 if self.symmetry.same_direction(T[i, 2, :3], T[j, 2, :3]):
                     sums[k] += float(p[i])
                     break
             else:
-                reps.append(int(i))
+                reps.append(i)
                 sums.append(float(p[i]))
         order = np.argsort(-np.asarray(sums), kind="stable")
-        T, p = T[np.asarray(reps)[order]], np.asarray(sums)[order]
-        keep = p >= 0.01
-        keep[0] = True
-        return T[keep], p[keep]
+        return _drop_rare(T[np.asarray(reps)[order]], np.asarray(sums)[order])
 
     @cached_property
     def view_areas(self) -> FloatArray:
@@ -140,6 +139,14 @@ class Part:
         """``(n, 3)`` points sampled uniformly on the surface (part frame), drawn from ``rng``."""
         pts, _ = trimesh.sample.sample_surface(self.mesh, n, seed=int(rng.integers(2**31)))
         return np.asarray(pts, dtype=np.float64)
+
+
+def _drop_rare(T: FloatArray, p: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Resting poses ``T (K, 4, 4)`` and probabilities ``p (K,)`` (most probable first) without
+    those below 1 % (the most probable one always kept)."""
+    keep = p >= 0.01
+    keep[0] = True
+    return T[keep], p[keep]
 
 
 def make_rect() -> Part:

@@ -104,17 +104,7 @@ class Symmetry:
         """Whether the part-frame unit directions ``u`` and ``v (3,)`` are one direction modulo the
         group (an element maps ``v`` within ``tol`` radians of ``u``): two resting poses whose world up
         they are are one resting pose, turned about the vertical."""
-        u, v = np.asarray(u, np.float64), np.asarray(v, np.float64)
-        for S in self.discrete:
-            w = S @ v
-            if self.axis is None:
-                if float(np.clip(w @ u, -1.0, 1.0)) > np.cos(tol):
-                    return True
-            else:  # a turn about the axis keeps the angle to it, and only that
-                a = self.axis
-                if abs(np.arcsin(np.clip(w @ a, -1.0, 1.0)) - np.arcsin(np.clip(u @ a, -1.0, 1.0))) < tol:
-                    return True
-        return False
+        return self.closest_direction(u, v)[0] < tol
 
     def closest_direction(self, u: NDArray[np.floating], v: NDArray[np.floating]) -> tuple[float, FloatArray]:
         """The image of the part-frame unit direction ``v (3,)`` under the group that lies closest

@@ -100,15 +100,15 @@ REFINE_SLACK_PX = 1
 #: either axis) is a partly hidden part, whose own principal axis says nothing of the part's: that
 #: resting pose is tried at every 10 degree yaw (ours, measured on pose_timing's piles)
 PARTIAL_EXTENT = 0.8
+#: general path: the coarse shifts' free-space term looks at every 20th model point (40-50 of the
+#: example shapes' 700-1000), the finer levels at every 5th (ours: the term took 90 % of the
+#: general path's time once partly hidden parts were tried at every yaw)
+COARSE_MODEL_STRIDE = 20
 #: general path: the shifts (m, along both directions across the view) at which every rotation
 #: is pre-scored, then the finer levels (across and along the view: the visible centroid also
 #: misplaces the depth) around the best shift of the most promising rotations
 #: (ours: in pose_timing's piles a bracket whose upright leg the segmentation cut off had its
 #: visible centroid 15 mm off the part's)
-#: general path: the coarse shifts' free-space term looks at every 20th model point (40-50 of the
-#: example shapes' 700-1000), the finer levels at every 5th (ours: the term took 90 % of the
-#: general path's time once partly hidden parts were tried at every yaw)
-COARSE_MODEL_STRIDE = 20
 SHIFT_LEVELS = ((-0.016, -0.008, 0.0, 0.008, 0.016), (-0.004, 0.0, 0.004), (-0.002, 0.0, 0.002))
 
 
@@ -722,10 +722,10 @@ class PoseEstimator:
         cap = 2.0 * pc.icp_max_distance
         guesses = self._general_guesses(P, cam, None if view is None else view.floor_z)
         # a cheap look at every hypothesis (truncated mean distance), a short ICP on the best few
-        def costs(Ts: list[FloatArray], stride: int = 5) -> FloatArray:  # mean distance (0-1) + violation
-            return self._costs(sub, np.asarray(Ts), cam, view, cap, stride)
+        def costs(Ts: NDArray[np.floating] | list[FloatArray], stride: int = 5) -> FloatArray:
+            return self._costs(sub, np.asarray(Ts), cam, view, cap, stride)  # mean distance + violation
 
-        def coarse_costs(Ts: list[FloatArray]) -> FloatArray:
+        def coarse_costs(Ts: NDArray[np.floating]) -> FloatArray:
             return costs(Ts, COARSE_MODEL_STRIDE)
 
         # the visible centroid misplaces a partly hidden part: every rotation also tries the
@@ -734,7 +734,7 @@ class PoseEstimator:
         E = _rotation_about(cam - P.mean(0))
         shifted, c = self._best_shifts(np.asarray(guesses), _shifts(E[:, 1:], SHIFT_LEVELS[0]), coarse_costs)
         top = np.argsort(c, kind="stable")[: 6 * pc.refine_hypotheses]
-        c[top] = costs(list(shifted[top]))
+        c[top] = costs(shifted[top])
         for steps in SHIFT_LEVELS[1:]:
             shifted[top], c[top] = self._best_shifts(shifted[top], _shifts(E, steps), costs)
         order = np.argsort(c, kind="stable")[: 3 * pc.refine_hypotheses]
@@ -777,13 +777,13 @@ class PoseEstimator:
         return best[1], best[2], best[3]
 
     @staticmethod
-    def _best_shifts(Ts: FloatArray, offs: FloatArray, costs: Callable[[list[FloatArray]], FloatArray],
+    def _best_shifts(Ts: FloatArray, offs: FloatArray, costs: Callable[[FloatArray], FloatArray],
                      ) -> tuple[FloatArray, FloatArray]:
         """Each pose of ``Ts (H, 4, 4)`` moved by the offset of ``offs (K, 3)`` (metres, world)
         that costs least: ``(H, 4, 4)`` poses and ``(H,)`` their costs, one batch of ``costs``."""
         G = np.repeat(Ts, len(offs), axis=0)
         G[:, :3, 3] += np.tile(offs, (len(Ts), 1))
-        c = costs(list(G)).reshape(len(Ts), len(offs))
+        c = costs(G).reshape(len(Ts), len(offs))
         j = np.argmin(c, axis=1)
         rows = np.arange(len(Ts))
         return G.reshape(len(Ts), len(offs), 4, 4)[rows, j], c[rows, j]
