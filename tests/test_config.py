@@ -53,3 +53,17 @@ def test_replace_validates():
     assert cfg.scene.count == 3
     with pytest.raises(ConfigError, match=r"scene\.count"):
         replace(cfg, **{"scene.count": 0})
+
+
+def test_replace_refuses_keys_outside_the_schema_and_non_finite_numbers():
+    for key in ("nosuch.key", "scene.count.x", ".", "scene.", "nosuch"):
+        with pytest.raises(ConfigError, match="unknown key"):
+            replace(Config(), **{key: 1})
+    for key, value in (("grasping.alpha", float("inf")), ("grasping.alpha", float("nan")),
+                       ("bin.inner_size", (0.3, float("nan"), 0.06))):
+        with pytest.raises(ConfigError, match="finite"):
+            replace(Config(), **{key: value})
+    with pytest.raises(ConfigError, match=r"grid_cell 1e-07 m gives a grid of 4.32e\+18 cells") as err:
+        replace(Config(), **{"perception.grid_cell": 1e-7})
+    assert "got" not in str(err.value)  # not the whole config echoed back
+    assert replace(Config(), **{"perception.grid_cell": 0.001}).perception.grid_cell == 0.001

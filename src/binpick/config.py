@@ -21,8 +21,14 @@ from binpick.errors import ConfigError
 Vec3 = tuple[float, float, float]
 
 
+MAX_GRID_CELLS = 2**24  # (ours) the occupancy grid's cells at most (16 MiB of states; the default 0.01 m
+# over the default bin is 4,320 cells, 1 mm is 4.3 million): a smaller grid_cell is refused, not allocated
+
+
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+    # every number finite: an inf or nan (TOML and JSON both spell them) would reach the planner
+    # as a score of nan, or an unbounded loop
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False)
 
 
 class BinConfig(_Section):
@@ -446,6 +452,17 @@ class Config(_Section):
     discriminator: DiscriminatorConfig = DiscriminatorConfig()
     views: ViewsConfig = ViewsConfig()
 
+    @model_validator(mode="after")
+    def _check_grid_size(self) -> Config:
+        size = np.asarray(self.bin.inner_size, dtype=np.float64)
+        cells = float(np.prod(np.maximum(1.0, np.ceil(size / self.perception.grid_cell - 1e-9))))
+        if cells > MAX_GRID_CELLS:
+            raise ValueError(f"perception.grid_cell {self.perception.grid_cell} m gives a grid of "
+                             f"{cells:.3g} cells over the bin, over the cap of {MAX_GRID_CELLS} (a cell "
+                             f"of about {float(np.cbrt(np.prod(size) / MAX_GRID_CELLS)) * 1000:.2f} mm at "
+                             "least)")
+        return self
+
 
 def _format_validation(exc: ValidationError, source: str) -> str:
     lines = [f"invalid config ({source}):"]
@@ -454,7 +471,8 @@ def _format_validation(exc: ValidationError, source: str) -> str:
         msg = err["msg"]
         if err["type"] == "extra_forbidden":
             msg = "unknown key"
-        lines.append(f"  {loc}: {msg} (got {err.get('input')!r})")
+        got = f" (got {err.get('input')!r})" if err["loc"] else ""  # the root's input is the whole config
+        lines.append(f"  {loc}: {msg}{got}")
     return "\n".join(lines)
 
 
@@ -492,13 +510,20 @@ def load_config(path: str | Path | None = None, **overrides: Any) -> Config:
 
 
 def replace(cfg: Config, **overrides: Any) -> Config:
-    """A copy of ``cfg`` with dotted overrides applied and validated again."""
+    """A copy of ``cfg`` with dotted overrides applied and validated again. A key that is not a
+    field of the schema (``nosuch.key``, ``scene.count.x``, ``.``) is a ConfigError naming it."""
     data = cfg.model_dump()
     for key, value in overrides.items():
-        node = data
-        parts = key.split(".")
-        for part in parts[:-1]:
-            node = node[part]
+        node: Any = data
+        parts = str(key).split(".")
+        for k, part in enumerate(parts):
+            if not isinstance(node, dict) or part not in node:
+                where = ".".join(parts[:k]) or "the config"
+                what = "has no key" if isinstance(node, dict) else "is a value, not a section: no key"
+                raise ConfigError(f"invalid config (override): unknown key {key!r} ({where} {what} "
+                                  f"{part!r})")
+            if k < len(parts) - 1:
+                node = node[part]
         node[parts[-1]] = value
     return config_from_dict(data, "override")
 

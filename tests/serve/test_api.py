@@ -146,3 +146,60 @@ def test_cell_limit(make_client):
     assert c.post("/cells", json={}, headers=auth()).status_code == 201
     r = c.post("/cells", json={}, headers=auth())
     assert r.status_code == 409 and r.json()["error"] == "cell limit reached"
+
+
+def _tiff_claiming(width: int, height: int) -> bytes:
+    """A real 4x4 float32 TIFF whose header then claims ``width`` x ``height`` (tags 256, 257)."""
+    import io
+    import struct
+
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(np.zeros((4, 4), np.float32)).save(buf, "TIFF")
+    raw = bytearray(buf.getvalue())
+    (ifd,) = struct.unpack_from("<I", raw, 4)
+    (n,) = struct.unpack_from("<H", raw, ifd)
+    for k in range(n):
+        e = ifd + 2 + 12 * k
+        tag, typ = struct.unpack_from("<HH", raw, e)
+        if tag in (256, 257):
+            struct.pack_into("<H" if typ == 3 else "<I", raw, e + 8, width if tag == 256 else height)
+    return bytes(raw)
+
+
+def test_every_bad_request_is_a_json_error_never_a_500(make_client, frame):
+    c = make_client()
+    cid = c.post("/cells", json={"policy": "naive"}, headers=auth()).json()["id"]
+
+    def refused(r, status: int, *words: str) -> None:
+        assert r.status_code == status, r.text
+        body = r.json()
+        assert set(body) == {"error", "detail"}, body
+        for w in words:
+            assert w in str(body), (w, body)
+
+    # config overrides: keys checked against the schema, numbers finite, the grid bounded
+    for key, word in (("nosuch.key", "'nosuch'"), ("scene.count.x", "scene.count is a value"), (".", "''")):
+        refused(c.post("/cells", json={"config": {key: 1}}, headers=auth()), 422, "unknown key", word)
+    for raw in (b'{"config": {"grasping.alpha": Infinity}}', b'{"config": {"grasping.alpha": NaN}}',
+                b'{"config": {"grasping.alpha": "inf"}}'):
+        refused(c.post("/cells", content=raw, headers={**auth(), "content-type": "application/json"}), 422,
+                "grasping.alpha", "finite")
+    refused(c.post("/cells", json={"config": {"perception.grid_cell": 1e-7}}, headers=auth()), 422,
+            "grid_cell", "cap")
+    # an image header claiming 30000 x 30000 is refused by its size, before any decoding
+    files = {"depth": ("depth.tiff", _tiff_claiming(30000, 30000)), "camera": upload(frame)["camera"]}
+    refused(c.post(f"/cells/{cid}/frames", files=files, headers=auth()), 413, "30000x30000", "pixel cap")
+    files["depth"] = ("depth.tiff", _tiff_claiming(30000, 30000)[:12])
+    refused(c.post(f"/cells/{cid}/frames", files=files, headers=auth()), 422, "damaged TIFF")
+    # the framework's own answers in the same shape
+    refused(c.get("/no/such/path", headers=auth()), 404, "no such endpoint")
+    r = c.put("/cells", headers=auth())
+    refused(r, 405, "method not allowed")
+    assert "allow" in r.headers
+    multipart = {**auth(), "content-type": "multipart/form-data"}
+    refused(c.post(f"/cells/{cid}/frames", content=b"x", headers=multipart), 400, "bad request")
+    refused(c.post("/cells", content=b"{bad", headers={**auth(), "content-type": "application/json"}), 422,
+            "invalid request")
+    assert len(c.get("/cells", headers=auth()).json()["cells"]) == 1  # nothing was registered

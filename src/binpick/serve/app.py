@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
 
-from fastapi import Depends, FastAPI, File, HTTPException, Request, UploadFile
+from fastapi import Depends, FastAPI, File, Request, UploadFile
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 from prometheus_client import (
@@ -35,6 +35,7 @@ from prometheus_client import (
     generate_latest,
 )
 from pydantic import BaseModel, ConfigDict, Field
+from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from binpick.config import Config
@@ -344,9 +345,16 @@ def create_app(settings: ServeSettings, restore: bool = True) -> FastAPI:
                   for e in exc.errors()][:20]
         return JSONResponse({"error": "invalid request", "detail": detail}, 422)
 
-    @app.exception_handler(HTTPException)
+    @app.exception_handler(HTTPException)  # the framework's own: 404 no route, 405, 400 bad multipart
     async def _http(request: Request, exc: HTTPException) -> JSONResponse:
-        return JSONResponse({"error": str(exc.detail), "detail": None}, exc.status_code)
+        import http
+
+        try:
+            text = {404: "no such endpoint"}.get(exc.status_code, http.HTTPStatus(exc.status_code).phrase)
+        except ValueError:
+            text = "http error"
+        detail = None if str(exc.detail).lower() == text.lower() else _scrub(str(exc.detail))
+        return JSONResponse({"error": text.lower(), "detail": detail}, exc.status_code, headers=exc.headers)
 
     @app.exception_handler(Exception)
     async def _internal(request: Request, exc: Exception) -> JSONResponse:

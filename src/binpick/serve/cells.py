@@ -73,17 +73,31 @@ def _image_size(depth: bytes) -> tuple[str, int, int]:
             raise DepthError(f"depth: the .npy array must be (H, W) float metres (got shape {shape})")
         return "depth.npy", int(shape[1]), int(shape[0])
     if depth[:4] in (b"II*\x00", b"MM\x00*"):
-        import io
-
-        from PIL import Image, UnidentifiedImageError
-
-        try:
-            with Image.open(io.BytesIO(depth)) as im:
-                w, h = im.size
-        except (UnidentifiedImageError, OSError, ValueError) as exc:
-            raise DepthError(f"depth: a damaged TIFF: {exc}") from None
-        return "depth.tiff", int(w), int(h)
+        w, h = _tiff_size(depth)
+        return "depth.tiff", w, h
     raise DepthError("depth: not a 16-bit PNG, a float32 .npy or a TIFF file (checked from its first bytes)")
+
+
+def _tiff_size(depth: bytes) -> tuple[int, int]:
+    """(width, height) from a classic TIFF's first image directory (tags 256 and 257), read by
+    hand: no image library looks at a header that may claim a size it would refuse to open."""
+    import struct
+
+    order = "<" if depth[:2] == b"II" else ">"
+    try:
+        (ifd,) = struct.unpack_from(order + "I", depth, 4)
+        (n,) = struct.unpack_from(order + "H", depth, ifd)
+        size: dict[int, int] = {}
+        for k in range(min(n, 4096)):
+            tag, typ, count = struct.unpack_from(order + "HHI", depth, ifd + 2 + 12 * k)
+            if tag in (256, 257) and count == 1 and typ in (3, 4):
+                fmt = order + ("H" if typ == 3 else "I")
+                (size[tag],) = struct.unpack_from(fmt, depth, ifd + 10 + 12 * k)
+    except struct.error:
+        raise DepthError("depth: a damaged TIFF (its image directory lies outside the file)") from None
+    if 256 not in size or 257 not in size:
+        raise DepthError("depth: a damaged TIFF (no ImageWidth/ImageLength in its first directory)")
+    return size[256], size[257]
 
 
 def frame_from_upload(depth: bytes, camera: bytes, cfg: Config) -> DepthFrame:
