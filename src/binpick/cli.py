@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -487,6 +488,12 @@ def serve_cmd(
     max_cells: Annotated[int, typer.Option("--max-cells", help="Cells at most.")] = 16,
     max_frames: Annotated[int, typer.Option("--max-frames", help="Frames a cell holds before a plan.")] = 8,
     max_body_mib: Annotated[float, typer.Option("--max-body-mib", help="Request body cap, MiB.")] = 16.0,
+    idle_hours: Annotated[float, typer.Option("--idle-hours", help="A cell without a request for this long "
+                                              "is removed (0: never).")] = 24.0,
+    ssl_certfile: Annotated[Path | None, typer.Option("--ssl-certfile", help="TLS certificate (PEM): serve "
+                                                      "HTTPS.")] = None,
+    ssl_keyfile: Annotated[Path | None, typer.Option("--ssl-keyfile", help="TLS private key (PEM) of "
+                                                     "--ssl-certfile.")] = None,
     config: ConfigOpt = None,
 ) -> None:
     """Run the planner as an HTTP service (cells, frames, plans, outcomes; operator page at /)."""
@@ -506,17 +513,34 @@ def serve_cmd(
         raise BinPickError(f"model file not found: {model}")
     if state_dir.exists() and not state_dir.is_dir():
         raise BinPickError(f"--state-dir {state_dir} exists and is not a folder")
+    if not idle_hours >= 0:
+        raise BinPickError(f"--idle-hours must be >= 0 (got {idle_hours})")
+    if (ssl_certfile is None) != (ssl_keyfile is None):
+        raise BinPickError("--ssl-certfile and --ssl-keyfile go together")
+    for tls in (ssl_certfile, ssl_keyfile):
+        if tls is not None and not tls.is_file():
+            raise BinPickError(f"TLS file not found: {tls}")
     token = read_token_file(token_file if token_file is not None else state_dir / "token")
     cfg = get_config(config)
     import uvicorn
 
     from binpick.serve.app import ServeSettings, create_app
+    from binpick.serve.cells import private_dir
+    from binpick.serve.security import plain_http_warning
 
-    state_dir.mkdir(parents=True, exist_ok=True)
+    os.umask(0o077)  # every file the service writes is its owner's only (state 0600, folders 0700)
+    private_dir(state_dir)
     settings = ServeSettings(cfg, token, state_dir, model, workers, int(max_body_mib * 2**20), max_cells,
-                             max_frames)
-    typer.echo(f"binpick serve: http://{host}:{port}/ (state in {state_dir}; operator page at /)", err=True)
-    uvicorn.run(create_app(settings), host=host, port=port, log_level="warning", access_log=False)
+                             max_frames, idle_hours)
+    app_ = create_app(settings)  # reads the stored cells: one made under another config stops here
+    scheme = "https" if ssl_certfile is not None else "http"
+    if scheme == "http" and (warning := plain_http_warning(host)):
+        typer.echo(f"binpick serve: warning: {warning}", err=True)
+    typer.echo(f"binpick serve: {scheme}://{host}:{port}/ (state in {state_dir}; operator page at /)",
+               err=True)
+    uvicorn.run(app_, host=host, port=port, log_level="warning", access_log=False,
+                ssl_certfile=None if ssl_certfile is None else str(ssl_certfile),
+                ssl_keyfile=None if ssl_keyfile is None else str(ssl_keyfile))
 
 
 # --- grasping commands (grasps, collect, train) ----------------------------------------------

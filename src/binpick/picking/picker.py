@@ -173,13 +173,15 @@ class Picker:
         return PickRecord(tuple(views), best, outcome, best.predicted_success, first_failed, "",
                           tuple(rounds), timings)
 
-    def report_outcome(self, grasp: ScoredGrasp, success: bool, valid: bool = True) -> None:
+    def report_outcome(self, grasp: ScoredGrasp | FloatArray, success: bool, valid: bool = True) -> None:
         """The executed ``grasp``'s outcome (:meth:`pick_once` calls it; a caller driving the cell
-        itself, e.g. ``binpick serve``, calls it after ``robot.execute``): a grasp that failed is
-        not chosen again in this bin (see ``grasping.retry_distance``). An attempt that does not
-        count (``valid`` False: nothing was executed, or the run broke) is not held against it."""
+        itself, e.g. ``binpick serve``, calls it after ``robot.execute``, with the grasp or its
+        (4, 4) ``T_world_tcp`` as it was kept on disk): a grasp that failed is not chosen again in
+        this bin (see ``grasping.retry_distance``). An attempt that does not count (``valid``
+        False: nothing was executed, or the run broke) is not held against it."""
+        T = grasp.candidate.T_world_tcp if isinstance(grasp, ScoredGrasp) else grasp
         if valid and not success:
-            self.failed_grasps.append(np.asarray(grasp.candidate.T_world_tcp, dtype=np.float64).copy())
+            self.failed_grasps.append(np.asarray(T, dtype=np.float64).reshape(4, 4).copy())
 
     # ------------------------------------------------- the view rule, for callers driving a cell
     def begin_pick(self) -> None:

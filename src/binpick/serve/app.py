@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
 
-from fastapi import Depends, FastAPI, File, Request, UploadFile
+from fastapi import Depends, FastAPI, File, Query, Request, UploadFile
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 from prometheus_client import (
@@ -40,7 +40,16 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from binpick.config import Config
 from binpick.errors import BinPickError, ConfigError
-from binpick.serve.cells import Cell, ConflictError, LimitError, frame_from_upload, remove_cell_files
+from binpick.serve.cells import (
+    CELL_FORMAT,
+    HISTORY_SHOWN,
+    Cell,
+    ConflictError,
+    LimitError,
+    brief_of,
+    frame_from_upload,
+    remove_cell_files,
+)
 from binpick.serve.security import digest, new_cell_id, new_token, same_digest, same_token
 
 log = logging.getLogger("binpick.serve")
@@ -53,7 +62,8 @@ class ServeSettings:
     """What ``binpick serve`` runs with. token: the operator's; state_dir: one folder per cell;
     model: the discriminator for ``"learned"`` cells (None: cells plan with the naive policy);
     workers: planning threads (default: the cores); max_body: bytes per request; max_cells;
-    max_frames: frames a cell holds before a plan."""
+    max_frames: frames a cell holds before a plan; idle_hours: a cell without a request for this
+    long is removed (0: never)."""
 
     cfg: Config
     token: str
@@ -63,6 +73,7 @@ class ServeSettings:
     max_body: int = 16 * 2**20
     max_cells: int = 16
     max_frames: int = 8
+    idle_hours: float = 24.0
 
 
 # ------------------------------------------------------------------------------- requests
@@ -70,6 +81,9 @@ class CellCreate(BaseModel):
     """POST /cells: the part (built-in name), the policy and config overrides for this cell."""
 
     model_config = ConfigDict(extra="forbid")
+    name: str | None = Field(None, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$",
+                             description="the controller's name for the cell: registering it again returns "
+                             "the same cell (with a new token), so a controller may register at every boot")
     part: Literal["rect", "cyl"] = Field("rect", description="built-in part")
     policy: Literal["learned", "naive"] | None = Field(
         None, description="learned: the service's --model; naive: highest stability index (default: learned "
@@ -199,17 +213,56 @@ class Guard:
 
 
 # ------------------------------------------------------------------------------- service
+class StaleCellError(BinPickError):
+    """A stored cell made under another config or model than this start's (refused at start-up)."""
+
+
+def model_identity(path: Path | None) -> dict[str, str] | None:
+    """The discriminator file's name and SHA-256 (what a learned cell records it planned with)."""
+    if path is None:
+        return None
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(2**20), b""):
+            h.update(block)
+    return {"file": path.name, "sha256": h.hexdigest()}
+
+
+def _flat(d: Any, prefix: str = "") -> dict[str, Any]:
+    if not isinstance(d, dict):
+        return {prefix: d}
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        out.update(_flat(v, f"{prefix}.{k}" if prefix else str(k)))
+    return out
+
+
+def config_differences(stored: dict[str, Any], now: dict[str, Any], most: int = 3) -> list[str]:
+    """``key: stored X, now Y`` for the first ``most`` dotted keys that differ."""
+    a, b = _flat(stored), _flat(now)
+    keys = sorted(k for k in set(a) | set(b) if a.get(k, "<absent>") != b.get(k, "<absent>"))
+    return [f"{k}: stored {a.get(k, '<absent>')!r}, now {b.get(k, '<absent>')!r}" for k in keys[:most]]
+
+
 class Service:
-    """The cells, their locks, the planning pool and the files (module doc)."""
+    """The cells, their locks, the planning pool and the files (module doc).
+
+    At the start the cells' ``cell.json`` are read (not their Pickers: :meth:`scan`), so /health
+    answers at once; a cell's Picker is built and restored at its first request (:meth:`load`)."""
 
     def __init__(self, settings: ServeSettings) -> None:
         self.s = settings
-        self.cells: dict[str, Cell] = {}
+        self.cells: dict[str, Cell] = {}  # loaded
+        self.stored: dict[str, dict[str, Any]] = {}  # cell.json of the cells not loaded since the start
+        self.broken: dict[str, str] = {}  # cells whose files could not be restored, and why
         self.locks: dict[str, asyncio.Lock] = {}
         self.pool = ThreadPoolExecutor(max_workers=settings.workers or os.cpu_count() or 1,
                                        thread_name_prefix="binpick-plan")
         self.metrics = Metrics()
         self.root = settings.state_dir / "cells"
+        self.model = model_identity(settings.model)
         self._forests: dict[tuple[str, str], Any] = {}
         self.creating = 0
 
@@ -217,6 +270,16 @@ class Service:
         return await asyncio.get_running_loop().run_in_executor(self.pool, fn)
 
     # ----------------------------------------------------------------------- cells
+    def ids(self) -> list[str]:
+        return [*self.cells, *self.stored]
+
+    def meta_of(self, cid: str) -> dict[str, Any]:
+        cell = self.cells.get(cid)
+        return cell.meta() if cell is not None else self.stored[cid]
+
+    def by_name(self, name: str) -> str | None:
+        return next((cid for cid in self.ids() if self.meta_of(cid).get("name") == name), None)
+
     def _forest(self, cfg: Config, part: Any) -> Any:
         from binpick.grasping.discriminator import Discriminator
         from binpick.grasping.swept import FeatureParams
@@ -228,48 +291,137 @@ class Service:
             self._forests[key] = Discriminator.load(self.s.model, params, part.name)
         return self._forests[key]
 
-    def build_cell(self, cell_id: str, token_digest: str, part_name: str, policy: str | None,
-                   overrides: dict[str, Any]) -> Cell:
-        """A new Cell with its own Picker and robot model (in a worker thread)."""
+    def cell_config(self, overrides: dict[str, Any]) -> Config:
         from binpick.config import replace
+
+        return replace(self.s.cfg, **overrides) if overrides else self.s.cfg
+
+    def resolve_policy(self, policy: str | None) -> str:
+        return policy or ("learned" if self.s.model is not None else "naive")
+
+    def build_cell(self, cell_id: str, token_digest: str, part_name: str, policy: str | None,
+                   overrides: dict[str, Any], name: str | None = None) -> Cell:
+        """A new Cell with its own Picker and robot model (in a worker thread)."""
         from binpick.io.frames import check_part
         from binpick.parts import get_part
         from binpick.picking import Picker
         from binpick.robot import RobotModel
 
-        cfg = replace(self.s.cfg, **overrides) if overrides else self.s.cfg
+        cfg = self.cell_config(overrides)
         part = get_part(part_name)
         check_part(part, cfg.bin)
-        policy = policy or ("learned" if self.s.model is not None else "naive")
+        policy = self.resolve_policy(policy)
         if policy == "learned" and self.s.model is None:
             raise ConfigError("policy 'learned' needs a discriminator: start binpick serve with "
                               "--model M.skops")
         forest = self._forest(cfg, part) if policy == "learned" else None
         picker = Picker.from_config(cfg, part, forest, robot_model=RobotModel.from_config(cfg))
-        return Cell(cell_id, token_digest, part, policy, dict(overrides), cfg, picker)
+        return Cell(cell_id, token_digest, part, policy, dict(overrides), cfg, picker, name=name,
+                    model=self.model if policy == "learned" else None)
 
-    def restore_all(self) -> list[str]:
-        """Every cell in the state folder as it was after its last change; messages for the
-        cells that could not be restored (their folders are left as they are)."""
-        problems: list[str] = []
+    def mismatch(self, meta: dict[str, Any]) -> str | None:
+        """Why a stored cell cannot continue under this start's config and model, or None."""
+        try:
+            now = self.cell_config(dict(meta.get("overrides", {}))).model_dump(mode="json")
+        except BinPickError as exc:
+            return f"its overrides do not apply to this config: {_scrub(str(exc))}"
+        diff = config_differences(meta["config"], now) if "config" in meta else []
+        if diff:
+            return "it was made with another config (" + "; ".join(diff) + ")"
+        if meta.get("policy") == "learned":
+            was = meta.get("model") or {}
+            if self.model is None:
+                return (f"it plans with the learned policy of --model {was.get('file', '?')} (sha256 "
+                        f"{str(was.get('sha256', '?'))[:12]}), and this start has no --model")
+            if was and was.get("sha256") != self.model["sha256"]:
+                return (f"model: stored {was.get('file')} (sha256 {str(was.get('sha256'))[:12]}), now "
+                        f"{self.model['file']} (sha256 {self.model['sha256'][:12]})")
+        return None
+
+    def scan(self) -> list[str]:
+        """Read every stored ``cell.json`` (the Pickers are built later, :meth:`load`); remove the
+        cells idle longer than the expiry. A cell made under another config or model stops the
+        start with a StaleCellError naming it and the first fields that differ. Returns messages."""
+        msgs: list[str] = []
+        stale: list[str] = []
         if not self.root.is_dir():
-            return problems
+            return msgs
         for d in sorted(self.root.iterdir()):
             f = d / "cell.json"
             if not f.is_file():
                 continue
             try:
                 meta = json.loads(f.read_text())
-                cell = self.build_cell(str(meta["id"]), str(meta["token_digest"]), str(meta["part"]),
-                                       str(meta["policy"]), dict(meta.get("overrides", {})))
-                cell.restore(d, meta)
-            except (BinPickError, OSError, ValueError, KeyError, TypeError) as exc:
-                problems.append(f"cell {d.name} not restored: {_scrub(str(exc))}")
+                cid, _ = str(meta["id"]), str(meta["token_digest"])
+                if cid != d.name or meta.get("format") != CELL_FORMAT:
+                    raise ValueError(f"not a {CELL_FORMAT} file of cell {d.name}")
+            except (OSError, ValueError, KeyError, TypeError) as exc:
+                msgs.append(f"cell {d.name} not restored: {_scrub(str(exc))}")
                 continue
-            self.cells[cell.id] = cell
-            self.locks[cell.id] = asyncio.Lock()
-        self.metrics.cells.set(len(self.cells))
-        return problems
+            who = f"cell {cid}" + (f" ({meta['name']!r})" if meta.get("name") else "")
+            if self.idle_expired(meta):
+                remove_cell_files(self.root, cid)
+                since = time.strftime("%Y-%m-%d %H:%M", time.gmtime(float(meta.get("used", 0))))
+                msgs.append(f"{who} expired (idle since {since} UTC): removed")
+                continue
+            why = self.mismatch(meta)
+            if why is not None:
+                stale.append(f"{who}: {why}")
+                continue
+            self.stored[cid] = meta
+            self.locks[cid] = asyncio.Lock()
+        if stale:
+            raise StaleCellError("stored cells do not match this start (start with their --config and "
+                                 "--model, or DELETE them first / remove their folders under "
+                                 "STATE_DIR/cells): " + " | ".join(stale))
+        self.metrics.cells.set(len(self.ids()))
+        return msgs
+
+    def load(self, cid: str) -> Cell:
+        """Build and restore a stored cell's Picker (in a worker thread; under the cell's lock)."""
+        meta = self.stored[cid]
+        try:
+            cell = self.build_cell(cid, str(meta["token_digest"]), str(meta["part"]), str(meta["policy"]),
+                                   dict(meta.get("overrides", {})), meta.get("name"))
+            cell.restore(self.root / cid, meta)
+        except (BinPickError, OSError, ValueError, KeyError, TypeError) as exc:
+            self.broken[cid] = _scrub(str(exc))
+            raise ApiError(409, "cell not restored", self.broken[cid]) from None
+        self.cells[cid] = cell
+        del self.stored[cid]
+        return cell
+
+    def idle_expired(self, meta: dict[str, Any], now: float | None = None) -> bool:
+        ttl = self.s.idle_hours * 3600.0
+        used = float(meta.get("used", meta.get("created", 0.0)))
+        return ttl > 0 and (time.time() if now is None else now) - used > ttl
+
+    async def expire(self) -> list[str]:
+        """Forget the cells idle longer than ``idle_hours`` (not one in use)."""
+        gone = []
+        for cid in self.ids():
+            lock = self.locks.get(cid)
+            if lock is None or lock.locked() or not self.idle_expired(self.meta_of(cid)):
+                continue
+            await self.forget(cid)
+            gone.append(cid)
+        return gone
+
+    async def forget(self, cid: str) -> None:
+        async with self.locks[cid]:
+            cell = self.cells.pop(cid, None)
+            if cell is None and self.stored.pop(cid, None) is None:
+                raise ApiError(404, "unknown cell", "the cell was deleted")
+            self.broken.pop(cid, None)
+
+            def remove() -> None:
+                remove_cell_files(self.root, cid)
+                if cell is not None:
+                    cell.picker.close()
+
+            await self.run(remove)
+        self.locks.pop(cid, None)
+        self.metrics.cells.set(len(self.ids()))
 
     def save(self, cell: Cell) -> None:
         cell.save(self.root)
@@ -284,19 +436,30 @@ class Service:
             raise ApiError(401, "missing token", "send 'Authorization: Bearer <token>'")
         if same_token(token, self.s.token):
             return "operator"
-        for cid, cell in list(self.cells.items()):
-            if same_digest(token, cell.token_digest):
+        for cid in self.ids():
+            if same_digest(token, str(self.meta_of(cid)["token_digest"])):
                 return cid
         raise ApiError(401, "wrong token", "the token is neither the service's nor a cell's")
 
-    def cell_for(self, request: Request, cell_id: str) -> Cell:
+    def known(self, request: Request, cell_id: str) -> str:
         who = self.caller(request)
         if who != "operator" and who != cell_id:
             raise ApiError(403, "forbidden", "this token belongs to another cell")
-        cell = self.cells.get(cell_id)
-        if cell is None:
+        if cell_id not in self.locks:
             raise ApiError(404, "unknown cell", "no cell with this id")
-        return cell
+        return cell_id
+
+    async def cell(self, cid: str) -> Cell:
+        """The loaded cell ``cid`` (loaded now if it was not since the start)."""
+        if cid not in self.cells:
+            async with self.locks[cid]:
+                if cid in self.broken:
+                    raise ApiError(409, "cell not restored", self.broken[cid])
+                if cid not in self.cells:
+                    if cid not in self.stored:
+                        raise ApiError(404, "unknown cell", "the cell was deleted")
+                    await self.run(lambda: self.load(cid))
+        return self.cells[cid]
 
 
 def _status_of(exc: BinPickError) -> int:
@@ -307,18 +470,133 @@ def _status_of(exc: BinPickError) -> int:
     return 422
 
 
+# ------------------------------------------------------------------------------- answers
+class _Open(BaseModel):
+    model_config = ConfigDict(extra="allow")
+
+
+class Health(BaseModel):
+    status: Literal["ok"]
+    cells: int = Field(description="cells registered (loaded or not)")
+    loaded: int = Field(description="cells whose Picker is in memory (a stored cell loads at its first "
+                        "request)")
+    broken: int = Field(description="stored cells whose files could not be restored (GET /cells lists them)")
+    version: str
+
+
+class CellBrief(_Open):
+    id: str
+    name: str | None = None
+    part: str
+    policy: str
+    phase: str
+    picks: int
+    successes: int
+    failures: int
+    failed_grasps: int = Field(description="grasps that failed in this bin (not proposed again)")
+    last_action: str | None = None
+    last_score: float | None = None
+    last_reason: str | None = Field(None, description="the last pick's reported reason or why it stopped")
+    last_pick_time: float | None = Field(None, description="the last pick's end, Unix seconds")
+    used: float = Field(description="the cell's last request, Unix seconds (the idle expiry counts from it)")
+    loaded: bool = True
+    broken: str | None = Field(None, description="why the cell's files could not be restored")
+
+
+class CellList(BaseModel):
+    cells: list[CellBrief]
+    max_cells: int
+    idle_hours: float
+
+
+class View(_Open):
+    index: int
+    T_world_cam: list[list[float]]
+    rule: str
+    score: int
+
+
+class CellView(_Open):
+    id: str
+    name: str | None = None
+    phase: str
+    picks: int
+    next_view: View | None = None
+    last_plan: dict[str, Any] | None = None
+    history: list[dict[str, Any]] = Field(description=f"the last {HISTORY_SHOWN} picks (all: .../history)")
+    history_total: int
+
+
+class CellCreated(BaseModel):
+    id: str
+    token: str = Field(description="the cell's own token (shown once; registering the name again gives a "
+                       "new one)")
+    existing: bool = Field(description="the name was registered already: the same cell, its state kept")
+    cell: CellView
+
+
+class FrameAck(BaseModel):
+    cell: str
+    pending_frames: int
+    width: int
+    height: int
+
+
+class Plan(_Open):
+    cell: str
+    action: Literal["execute", "capture", "skip", "stop"]
+    grasp: dict[str, Any] | None
+    views_used: int
+    views_left: int
+    next_view: View | None = None
+    repeated: bool = Field(False, description="the plan of the grasp waiting for its outcome, given again")
+
+
+class OutcomeAck(BaseModel):
+    cell: str
+    picks: int
+    phase: str
+    next_view: View | None = None
+
+
+class HistoryPage(BaseModel):
+    total: int
+    offset: int
+    limit: int
+    items: list[dict[str, Any]]
+
+
+class Deleted(BaseModel):
+    deleted: str
+
+
+KEY_HEADER = "Idempotency-Key"
+
+
 def create_app(settings: ServeSettings, restore: bool = True) -> FastAPI:
-    """The service's app (module doc); with ``restore`` the cells in ``state_dir`` come back first."""
+    """The service's app (module doc); with ``restore`` the stored cells are read first (a
+    StaleCellError when one does not match this config or model)."""
     from binpick import __version__
 
     svc = Service(settings)
+    if restore:
+        for msg in svc.scan():
+            print(f"binpick serve: {msg}", file=sys.stderr, flush=True)
+
+    async def expiry_loop() -> None:
+        period = min(max(settings.idle_hours * 360.0, 1.0), 600.0)
+        while True:
+            await asyncio.sleep(period)
+            for cid in await svc.expire():
+                print(f"binpick serve: cell {cid} expired (idle over {settings.idle_hours:g} h): removed",
+                      file=sys.stderr, flush=True)
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        if restore:
-            for msg in await svc.run(svc.restore_all):
-                print(f"binpick serve: {msg}", file=sys.stderr, flush=True)
+        task = asyncio.create_task(expiry_loop()) if settings.idle_hours > 0 else None
         yield
+        if task is not None:
+            task.cancel()
         svc.pool.shutdown(wait=False, cancel_futures=True)
 
     app = FastAPI(title="binpick serve", version=__version__, lifespan=lifespan, docs_url=None,
@@ -326,7 +604,9 @@ def create_app(settings: ServeSettings, restore: bool = True) -> FastAPI:
                   description="The binpick planner as a service: a cell controller registers a cell, posts "
                   "depth frames, asks for the next grasp (or the next sensor pose) and reports each pick's "
                   "outcome. Every endpoint but /health and the operator page's shell needs "
-                  "'Authorization: Bearer <token>'.")
+                  "'Authorization: Bearer <token>'. Every error is JSON {error, detail}. A POST with an "
+                  f"'{KEY_HEADER}' header that is sent again gets its first answer again; each change is "
+                  "on disk before its answer is sent.")
     app.state.service = svc
     app.add_middleware(Guard, max_body=settings.max_body, metrics=svc.metrics)
 
@@ -365,6 +645,7 @@ def create_app(settings: ServeSettings, restore: bool = True) -> FastAPI:
         async with svc.locks[cell.id]:
             if svc.cells.get(cell.id) is not cell:
                 raise ApiError(404, "unknown cell", "the cell was deleted")
+            cell.used = time.time()
             return await svc.run(fn)
 
     def operator(who: str = Depends(svc.caller)) -> None:
@@ -373,10 +654,19 @@ def create_app(settings: ServeSettings, restore: bool = True) -> FastAPI:
 
     Op = Depends(operator)
 
+    def idem_key(request: Request) -> str | None:
+        key = request.headers.get(KEY_HEADER)
+        if key is not None and not 1 <= len(key) <= 128:
+            raise ApiError(422, "invalid request", f"{KEY_HEADER} must be 1 to 128 characters")
+        return key
+
+    Key = Depends(idem_key)
+
     # ------------------------------------------------------------------------- public
-    @app.get("/health", summary="Liveness (no token)")
+    @app.get("/health", summary="Liveness (no token)", response_model=Health)
     async def health() -> dict[str, Any]:
-        return {"status": "ok", "cells": len(svc.cells), "version": __version__}
+        return {"status": "ok", "cells": len(svc.ids()), "loaded": len(svc.cells), "broken": len(svc.broken),
+                "version": __version__}
 
     @app.get("/", response_class=HTMLResponse, summary="The operator page (its data needs the token)")
     async def page() -> HTMLResponse:
@@ -395,19 +685,44 @@ def create_app(settings: ServeSettings, restore: bool = True) -> FastAPI:
     @app.get("/metrics", dependencies=[Op], summary="Prometheus metrics", response_class=Response,
              responses={**ERRORS, 200: {"content": {"text/plain": {}}}})
     async def metrics() -> Response:
-        svc.metrics.cells.set(len(svc.cells))
+        svc.metrics.cells.set(len(svc.ids()))
         return Response(generate_latest(svc.metrics.registry), media_type=CONTENT_TYPE_LATEST)
 
-    @app.post("/cells", dependencies=[Op], status_code=201, responses=ERRORS, summary="Register a cell")
-    async def create_cell(body: CellCreate) -> dict[str, Any]:
-        if len(svc.cells) + svc.creating >= settings.max_cells:
+    def created(cell: Cell, token: str, existing: bool) -> JSONResponse:
+        body = {"id": cell.id, "token": token, "existing": existing, "cell": cell.summary()}
+        return JSONResponse(body, 200 if existing else 201)
+
+    @app.post("/cells", dependencies=[Op], status_code=201, responses={**ERRORS, 200: {
+              "model": CellCreated, "description": "the name was registered already: the same cell"}},
+              response_model=CellCreated, summary="Register a cell (or, by its name, find it again)")
+    async def create_cell(body: CellCreate) -> JSONResponse:
+        token = new_token()
+        if body.name is not None and (cid := svc.by_name(body.name)) is not None:
+            cell = await svc.cell(cid)
+            want = (body.part, svc.resolve_policy(body.policy), dict(body.config))
+            if want != (cell.part.name, cell.policy, cell.overrides):
+                raise ApiError(409, "name taken", f"cell {body.name!r} exists with part {cell.part.name}, "
+                               f"policy {cell.policy}, config {cell.overrides}: DELETE it first to register "
+                               "it anew")
+
+            def rotate() -> None:  # the first token was shown once: a new one, the old one stops working
+                cell.token_digest = digest(token)
+                svc.save(cell)
+
+            await locked(cell, rotate)
+            return created(cell, token, True)
+        if len(svc.ids()) + svc.creating >= settings.max_cells:
+            await svc.expire()
+        if len(svc.ids()) + svc.creating >= settings.max_cells:
             raise ApiError(409, "cell limit reached",
-                           f"the service holds {settings.max_cells} cells at most: DELETE one first")
-        cid, token = new_cell_id(), new_token()
+                           f"the service holds {settings.max_cells} cells at most: DELETE one first (or give "
+                           "cells a name: registering a name again returns its cell)")
+        cid = new_cell_id()
         svc.creating += 1
         try:
             def build() -> Cell:
-                cell = svc.build_cell(cid, digest(token), body.part, body.policy, dict(body.config))
+                cell = svc.build_cell(cid, digest(token), body.part, body.policy, dict(body.config),
+                                      body.name)
                 cell.start()
                 svc.save(cell)
                 return cell
@@ -417,74 +732,89 @@ def create_app(settings: ServeSettings, restore: bool = True) -> FastAPI:
             svc.creating -= 1
         svc.cells[cid] = cell
         svc.locks[cid] = asyncio.Lock()
-        svc.metrics.cells.set(len(svc.cells))
-        return {"id": cid, "token": token, "cell": cell.summary()}
+        svc.metrics.cells.set(len(svc.ids()))
+        return created(cell, token, False)
 
-    @app.get("/cells", dependencies=[Op], responses=ERRORS, summary="List the cells")
+    @app.get("/cells", dependencies=[Op], responses=ERRORS, response_model=CellList, summary="List the cells")
     async def list_cells() -> dict[str, Any]:
-        return {"cells": [c.brief() for c in svc.cells.values()], "max_cells": settings.max_cells}
+        cells = [brief_of(svc.meta_of(cid)) | {"loaded": cid in svc.cells, "broken": svc.broken.get(cid)}
+                 for cid in svc.ids()]
+        return {"cells": cells, "max_cells": settings.max_cells, "idle_hours": settings.idle_hours}
 
     # ------------------------------------------------------------------------- one cell
-    def cell_dep(request: Request, cell_id: str) -> Cell:
-        return svc.cell_for(request, cell_id)
+    async def cell_dep(request: Request, cell_id: str) -> Cell:
+        return await svc.cell(svc.known(request, cell_id))
 
     CellDep = Depends(cell_dep)
 
-    @app.get("/cells/{cell_id}", responses=ERRORS, summary="A cell: phase, next sensor pose, last plan, "
-             "poses, history")
+    @app.get("/cells/{cell_id}", responses=ERRORS, response_model=CellView,
+             summary="A cell: phase, next sensor pose, last plan, poses, the last picks")
     async def get_cell(cell: Cell = CellDep) -> dict[str, Any]:
         return await locked(cell, cell.summary)
 
-    @app.delete("/cells/{cell_id}", responses=ERRORS, summary="Forget a cell and its files")
-    async def delete_cell(cell: Cell = CellDep) -> dict[str, Any]:
-        async with svc.locks[cell.id]:
-            if svc.cells.pop(cell.id, None) is None:
-                raise ApiError(404, "unknown cell", "the cell was deleted")
-            def forget() -> None:
-                remove_cell_files(svc.root, cell.id)
-                cell.picker.close()
+    @app.get("/cells/{cell_id}/history", responses=ERRORS, response_model=HistoryPage,
+             summary="The cell's picks, oldest first, a page at a time")
+    async def history(cell: Cell = CellDep, offset: Annotated[int, Query(ge=0)] = 0,
+                      limit: Annotated[int, Query(ge=1, le=500)] = 50) -> dict[str, Any]:
+        return {"total": len(cell.history), "offset": offset, "limit": limit,
+                "items": cell.history[offset:offset + limit]}
 
-            await svc.run(forget)
-        svc.locks.pop(cell.id, None)
-        svc.metrics.cells.set(len(svc.cells))
-        return {"deleted": cell.id}
+    @app.delete("/cells/{cell_id}", responses=ERRORS, response_model=Deleted,
+                summary="Forget a cell and its files")
+    async def delete_cell(request: Request, cell_id: str) -> dict[str, Any]:
+        await svc.forget(svc.known(request, cell_id))
+        return {"deleted": cell_id}
 
-    @app.post("/cells/{cell_id}/frames", responses=ERRORS, summary="Post one depth frame (16-bit PNG with "
-              "depth_scale, float32 NPY or TIFF, and camera.json)")
+    @app.post("/cells/{cell_id}/frames", responses=ERRORS, response_model=FrameAck,
+              summary="Post one depth frame (16-bit PNG with depth_scale, float32 NPY or TIFF, and "
+              "camera.json)")
     async def post_frame(depth: Annotated[UploadFile, File(description="depth image")],
                          camera: Annotated[UploadFile, File(description="camera.json: K, T_world_cam, width, "
                                                             "height, depth_scale")],
-                         cell: Cell = CellDep) -> dict[str, Any]:
+                         cell: Cell = CellDep, key: str | None = Key) -> dict[str, Any]:
         raw_depth, raw_cam = await depth.read(), await camera.read()
 
         def add() -> dict[str, Any]:
+            if (got := cell.replay(key, "frames")) is not None:
+                return got
             frame = frame_from_upload(raw_depth, raw_cam, cell.cfg)
             cell.add_frame(frame, settings.max_frames)
+            doc = cell.remember(key, "frames", {"cell": cell.id, "pending_frames": len(cell.pending),
+                                                "width": frame.width, "height": frame.height})
             svc.save(cell)
-            return {"cell": cell.id, "pending_frames": len(cell.pending), "width": frame.width,
-                    "height": frame.height}
+            return doc
 
         return await locked(cell, add)
 
-    @app.post("/cells/{cell_id}/plan", responses=ERRORS, summary="Plan on the posted frames: the best grasp "
-              "(binpick plan's JSON) and the action: execute, capture (next_view), skip or stop")
-    async def plan(cell: Cell = CellDep) -> dict[str, Any]:
+    @app.post("/cells/{cell_id}/plan", responses=ERRORS, response_model=Plan,
+              summary="Plan on the posted frames: the best grasp (binpick plan's JSON) and the action: "
+              "execute, capture (next_view), skip or stop. While a grasp waits for its outcome: that plan "
+              "again")
+    async def plan(cell: Cell = CellDep, key: str | None = Key) -> dict[str, Any]:
         def run() -> dict[str, Any]:
+            if (got := cell.replay(key, "plan")) is not None:
+                return got
             t0 = time.perf_counter()
             doc = cell.plan()
-            svc.metrics.plan.observe(time.perf_counter() - t0)
-            svc.save(cell)
+            if not doc.get("repeated"):
+                svc.metrics.plan.observe(time.perf_counter() - t0)
+            cell.remember(key, "plan", doc)
+            svc.save(cell)  # the round, the kept state and this answer: on disk before it is sent
             return doc
 
         return await locked(cell, run)
 
-    @app.post("/cells/{cell_id}/outcome", responses=ERRORS, summary="Report the executed grasp's outcome")
-    async def outcome(body: Outcome, cell: Cell = CellDep) -> dict[str, Any]:
+    @app.post("/cells/{cell_id}/outcome", responses=ERRORS, response_model=OutcomeAck,
+              summary="Report the executed grasp's outcome")
+    async def outcome(body: Outcome, cell: Cell = CellDep, key: str | None = Key) -> dict[str, Any]:
         def run() -> dict[str, Any]:
+            if (got := cell.replay(key, "outcome")) is not None:
+                return got
             cell.outcome(body.success, body.valid, body.reason, body.finger_contact)
-            svc.save(cell)
-            return {"cell": cell.id, "picks": cell.picks, "phase": cell.phase,
-                    "next_view": cell.summary()["next_view"]}
+            doc = cell.remember(key, "outcome", {"cell": cell.id, "picks": cell.picks, "phase": cell.phase,
+                                                 "next_view": cell.summary()["next_view"]})
+            svc.save(cell)  # applied and on disk before it is acknowledged
+            return doc
 
         return await locked(cell, run)
 
@@ -495,7 +825,8 @@ def create_app(settings: ServeSettings, restore: bool = True) -> FastAPI:
 
         if cell.last_frame is None:
             raise ApiError(404, "no frame yet", "POST .../frames first")
-        return Response(await locked(cell, lambda: render(cell)), media_type="image/png")
+        return Response(await locked(cell, lambda: render(cell)), media_type="image/png",
+                        headers={"Cache-Control": "private, max-age=0", "ETag": f'"{cell.gen}"'})
 
     @app.get("/cells/{cell_id}/scene.png", responses={**ERRORS, 200: {"content": {"image/png": {}}}},
              response_class=Response,
@@ -503,7 +834,8 @@ def create_app(settings: ServeSettings, restore: bool = True) -> FastAPI:
     async def scene_png(cell: Cell = CellDep) -> Response:
         from binpick.serve.page import scene_png as render
 
-        return Response(await locked(cell, lambda: render(cell)), media_type="image/png")
+        return Response(await locked(cell, lambda: render(cell)), media_type="image/png",
+                        headers={"Cache-Control": "private, max-age=0", "ETag": f'"{cell.gen}"'})
 
     def schema() -> dict[str, Any]:
         if app.openapi_schema is None:
@@ -522,5 +854,3 @@ def create_app(settings: ServeSettings, restore: bool = True) -> FastAPI:
 
     app.openapi = schema  # type: ignore[method-assign]
     return app
-
-

@@ -39,6 +39,8 @@ from binpick.views import ViewChoice
 Phase = Literal["capture", "outcome"]
 CELL_FORMAT = "binpick-cell/1"
 MAX_PIXELS = 4096 * 4096  # (ours) depth images larger than this are refused before decoding
+MAX_REPLIES = 16  # (ours) Idempotency-Keys a cell remembers (a controller retries its last request)
+HISTORY_SHOWN = 20  # (ours) picks in GET /cells/{id}; the rest through GET /cells/{id}/history
 POSE_MATCH_M = 0.01  # (ours) a frame within 1 cm and
 POSE_MATCH_RAD = 0.05  # 0.05 rad of a view candidate counts as captured from it
 
@@ -171,7 +173,10 @@ class Cell:
     next_view: ViewChoice | None = None
     history: list[dict[str, Any]] = field(default_factory=list)
     gen: int = 0
-    last_round: Any = None  # in memory only: the latest PlanRound
+    name: str | None = None  # chosen by the controller; registering it again returns this cell
+    model: dict[str, str] | None = None  # the discriminator a learned cell plans with (file, sha256)
+    replies: dict[str, dict[str, Any]] = field(default_factory=dict)  # Idempotency-Key -> first answer
+    used: float = field(default_factory=time.time)  # last request (the idle expiry counts from it)
 
     # ---------------------------------------------------------------------------- the pick
     def start(self) -> None:
@@ -181,7 +186,7 @@ class Cell:
     def add_frame(self, frame: DepthFrame, max_frames: int) -> None:
         if self.phase == "outcome":
             raise ConflictError("the cell is waiting for the outcome of the executed grasp: POST .../outcome "
-                                "first")
+                                "first (POST .../plan answers that grasp's plan again)")
         if len(self.pending) >= max_frames:
             raise LimitError(f"the cell holds {len(self.pending)} frames not planned yet (cap {max_frames}): "
                              "POST .../plan first")
@@ -193,11 +198,15 @@ class Cell:
 
     def plan(self) -> dict[str, Any]:
         """Plan on the frames posted (one round each, merged in order): the ``binpick plan`` JSON
-        with ``cell``, ``action``, ``views_used``, ``views_left`` and ``next_view``."""
+        with ``cell``, ``action``, ``views_used``, ``views_left`` and ``next_view``.
+
+        While a grasp waits for its outcome nothing in the cell has changed since that plan, so a
+        plan request (its reply was lost, or the controller restarted) gets that plan again, marked
+        ``"repeated": true``: the cell never answers 409 for a grasp it is waiting on."""
         from binpick.io.plan import plan_document, plan_rounds
 
-        if self.phase == "outcome":
-            raise ConflictError("the cell is waiting for the outcome of the executed grasp: POST .../outcome")
+        if self.phase == "outcome" and self.last_doc is not None:
+            return {**self.last_doc, "repeated": True}
         if not self.pending:
             raise ConflictError("no frame to plan on: POST .../frames first")
         t0 = time.perf_counter()
@@ -206,7 +215,6 @@ class Cell:
         self.pending = []
         self.pick_views += len(rounds)
         rnd = rounds[-1]
-        self.last_round = rnd
         views_left = max(self.picker.max_views - self.pick_views, 0)
         nxt: ViewChoice | None = None
         if rnd.predicted_success:
@@ -237,9 +245,10 @@ class Cell:
         if self.phase != "outcome":
             raise ConflictError("no grasp is waiting for an outcome: POST .../plan until its action is "
                                 "'execute'")
-        if self.last_round is not None and self.last_round.best is not None:
-            best = self.last_round.best  # not to be tried again when it failed
-            self.picker.report_outcome(best, bool(success), bool(valid))
+        g = (self.last_doc or {}).get("grasp")
+        if g is not None:  # the executed grasp as kept on disk: not to be tried again when it failed
+            self.picker.report_outcome(np.asarray(g["T_world_tcp"], dtype=np.float64), bool(success),
+                                       bool(valid))
         self._end_pick({"success": bool(success), "valid": bool(valid), "reason": reason,
                         "finger_contact": finger_contact}, "")
 
@@ -263,30 +272,58 @@ class Cell:
         per = self.picker.perceiver
         hyps = [{"segment": int(h.segment), "T_world_obj": np.asarray(h.T_world_obj, dtype=float).tolist(),
                  "fitness": float(h.fitness), "reused": bool(h.reused)} for h in per.hypotheses]
-        return {"id": self.id, "part": self.part.name, "policy": self.policy, "overrides": self.overrides,
+        return {"id": self.id, "name": self.name, "part": self.part.name, "policy": self.policy,
+                "overrides": self.overrides, "failed_grasps": len(self.picker.failed_grasps),
                 "phase": self.phase, "picks": self.picks, "pick_views": self.pick_views,
                 "max_views": self.picker.max_views, "captures": int(self.picker.captures),
                 "pending_frames": len(self.pending), "next_view": _view_json(self.next_view),
-                "last_plan": self.last_doc, "hypotheses": hyps, "history": self.history,
-                "created": round(self.created, 3)}
+                "last_plan": self.last_doc, "hypotheses": hyps, "history": self.history[-HISTORY_SHOWN:],
+                "history_total": len(self.history), "created": round(self.created, 3),
+                "last_used": round(self.used, 3)}
 
     def brief(self) -> dict[str, Any]:
-        g = (self.last_doc or {}).get("grasp")
-        return {"id": self.id, "part": self.part.name, "policy": self.policy, "phase": self.phase,
-                "picks": self.picks, "successes": sum(bool(h["outcome"] and h["outcome"]["success"])
-                                                      for h in self.history),
-                "last_action": (self.last_doc or {}).get("action"),
-                "last_score": None if g is None else g.get("score")}
+        return brief_of(self.meta())
 
     # ------------------------------------------------------------------------------- files
+    def meta(self, gen: int | None = None) -> dict[str, Any]:
+        """What ``cell.json`` holds (generation ``gen``, default the present one): all that is not
+        arrays, and the effective config and model, checked at the next start."""
+        return {"format": CELL_FORMAT, "id": self.id, "name": self.name, "token_digest": self.token_digest,
+                "part": self.part.name, "policy": self.policy, "overrides": self.overrides,
+                "config": self.cfg.model_dump(mode="json"), "model": self.model,
+                "created": self.created, "used": self.used,
+                "picks": self.picks, "pick_views": self.pick_views, "phase": self.phase,
+                "used_views": list(self.picker.used_views), "next_view": _view_json(self.next_view),
+                "last_doc": self.last_doc, "history": self.history, "replies": self.replies,
+                "failed_grasps": len(self.picker.failed_grasps), "gen": self.gen if gen is None else gen}
+
+    def remember(self, key: str | None, route: str, body: dict[str, Any]) -> dict[str, Any]:
+        """Keep ``body`` as the answer to Idempotency-Key ``key`` (the last :data:`MAX_REPLIES`),
+        saved with the change it answers."""
+        if key:
+            self.replies[key] = {"route": route, "body": body}
+            for old in list(self.replies)[:-MAX_REPLIES]:
+                del self.replies[old]
+        return body
+
+    def replay(self, key: str | None, route: str) -> dict[str, Any] | None:
+        """The first answer given to ``key``, or None; a key reused for another request: 422."""
+        got = self.replies.get(key) if key else None
+        if got is None:
+            return None
+        if got["route"] != route:
+            raise DataError(f"Idempotency-Key {key!r} was used for {got['route']}, not {route}: send a new "
+                            "key for each new request")
+        body: dict[str, Any] = got["body"]
+        return body
+
     def save(self, root: Path) -> None:
         """Write the cell's next generation and switch ``cell.json`` to it (module doc)."""
         from binpick.io.state import save_state
 
-        d = root / self.id
-        d.mkdir(parents=True, exist_ok=True)
+        d = private_dir(root / self.id)
         gen = self.gen + 1
-        save_state(d / f"picker-{gen}.npz", self.picker, self.cfg, self.part, self.picks)
+        synced(save_state(d / f"picker-{gen}.npz", self.picker, self.cfg, self.part, self.picks))
         frames = list(self.pending) + ([self.last_frame] if self.last_frame is not None else [])
         arrays: dict[str, Any] = {"n_pending": np.array(len(self.pending)),
                                   "has_last": np.array(self.last_frame is not None)}
@@ -294,14 +331,8 @@ class Cell:
             arrays[f"depth_{k}"], arrays[f"K_{k}"], arrays[f"T_{k}"] = f.depth, f.K, f.T_world_cam
         tmp = d / f".frames-{gen}.tmp.npz"
         np.savez(tmp, **arrays)
-        os.replace(tmp, d / f"frames-{gen}.npz")
-        meta = {"format": CELL_FORMAT, "id": self.id, "token_digest": self.token_digest,
-                "part": self.part.name, "policy": self.policy, "overrides": self.overrides,
-                "created": self.created,
-                "picks": self.picks, "pick_views": self.pick_views, "phase": self.phase,
-                "used_views": list(self.picker.used_views), "next_view": _view_json(self.next_view),
-                "last_doc": self.last_doc, "history": self.history, "gen": gen}
-        write_atomic(d / "cell.json", json.dumps(meta, sort_keys=True))
+        os.replace(synced(tmp), d / f"frames-{gen}.npz")
+        write_atomic(d / "cell.json", json.dumps(self.meta(gen), sort_keys=True))
         self.gen = gen
         for old in d.glob("*.npz"):
             if old.name not in (f"picker-{gen}.npz", f"frames-{gen}.npz"):
@@ -328,11 +359,52 @@ class Cell:
         self.next_view = _view_from_json(meta.get("next_view"))
         self.last_doc, self.history = meta.get("last_doc"), list(meta.get("history", []))
         self.created, self.gen = float(meta.get("created", time.time())), gen
+        self.used = float(meta.get("used", self.created))
+        self.replies = dict(meta.get("replies", {}))
+
+
+def brief_of(meta: dict[str, Any]) -> dict[str, Any]:
+    """A cell's line in ``GET /cells`` and on the page, from its ``cell.json`` (so a cell not
+    loaded since the start is listed without building its Picker)."""
+    doc = meta.get("last_doc") or {}
+    g = doc.get("grasp")
+    hist = meta.get("history", [])
+    outcomes = [h["outcome"] for h in hist if h.get("outcome")]
+    last = hist[-1] if hist else None
+    reason = None if last is None else (last.get("outcome") or {}).get("reason") or last["stop"]
+    return {"id": meta["id"], "name": meta.get("name"), "part": meta["part"], "policy": meta["policy"],
+            "phase": meta["phase"], "picks": meta["picks"],
+            "successes": sum(bool(o["success"]) for o in outcomes),
+            "failures": sum(bool(o["valid"] and not o["success"]) for o in outcomes),
+            "failed_grasps": int(meta.get("failed_grasps", 0)),
+            "last_action": doc.get("action"), "last_score": None if g is None else g.get("score"),
+            "last_reason": reason,
+            "last_pick_time": None if last is None else last.get("time"),
+            "used": round(float(meta.get("used", meta.get("created", 0.0))), 3), "gen": int(meta["gen"])}
+
+
+def private_dir(path: Path) -> Path:
+    """``path`` made (with its parents) and set to owner-only (0700)."""
+    path.mkdir(parents=True, exist_ok=True, mode=0o700)
+    os.chmod(path, 0o700)
+    return path
+
+
+def synced(path: Path) -> Path:
+    """``path`` made owner-only (0600) and flushed to the disk (before it is renamed into place)."""
+    os.chmod(path, 0o600)
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+    return path
 
 
 def write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file in the same folder and a rename."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    """Write ``text`` to ``path`` (0600) through a temporary file in the same folder, an fsync and
+    a rename, then fsync the folder: on disk when this returns."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")  # 0600
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)
@@ -342,6 +414,11 @@ def write_atomic(path: Path, text: str) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    dfd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dfd)
+    finally:
+        os.close(dfd)
 
 
 def remove_cell_files(root: Path, cell_id: str) -> None:

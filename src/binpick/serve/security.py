@@ -68,3 +68,19 @@ def same_token(given: str, expected: str) -> bool:
 def same_digest(given: str, expected_digest: str) -> bool:
     """Constant-time check of ``given`` against a stored SHA-256 digest."""
     return hmac.compare_digest(digest(given), expected_digest)
+
+
+def plain_http_warning(host: str) -> str | None:
+    """The warning for serving plain HTTP on ``host``, or None when it is a loopback address (the
+    tokens then never leave the machine)."""
+    import ipaddress
+
+    if host == "localhost":
+        return None
+    try:
+        if ipaddress.ip_address(host).is_loopback:
+            return None
+    except ValueError:
+        pass
+    return (f"serving plain HTTP on {host}: bearer tokens and frames cross the network readable by anyone on "
+            "it; give --ssl-certfile and --ssl-keyfile (or put a TLS proxy in front)")
