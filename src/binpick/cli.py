@@ -532,10 +532,10 @@ def serve_cmd(
     private_dir(state_dir)
     settings = ServeSettings(cfg, token, state_dir, model, workers, int(max_body_mib * 2**20), max_cells,
                              max_frames, idle_hours)
-    app_ = create_app(settings)  # reads the stored cells: one made under another config stops here
     scheme = "https" if ssl_certfile is not None else "http"
     if scheme == "http" and (warning := plain_http_warning(host)):
         typer.echo(f"binpick serve: warning: {warning}", err=True)
+    app_ = create_app(settings)  # reads the stored cells: one made under another config stops here
     typer.echo(f"binpick serve: {scheme}://{host}:{port}/ (state in {state_dir}; operator page at /)",
                err=True)
     uvicorn.run(app_, host=host, port=port, log_level="warning", access_log=False,

@@ -58,12 +58,13 @@ def start_server(state_dir: Path, port: int, *extra: str) -> subprocess.Popen:
     proc = subprocess.Popen([sys.executable, "-m", "binpick", "serve", "--port", str(port), "--state-dir",
                              str(state_dir), *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, env=env)
+    scheme = "https" if "--ssl-certfile" in extra else "http"
     t0 = time.monotonic()
     while time.monotonic() - t0 < 120:
         if proc.poll() is not None:
             return proc
         try:
-            if httpx.get(f"http://127.0.0.1:{port}/health", timeout=1).status_code == 200:
+            if httpx.get(f"{scheme}://127.0.0.1:{port}/health", timeout=1, verify=False).status_code == 200:
                 return proc
         except httpx.HTTPError:
             time.sleep(0.2)

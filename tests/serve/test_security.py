@@ -72,3 +72,34 @@ def test_binds_to_localhost_by_default(tmp_path, servers):
 
     conns = [c for c in psutil.Process(proc.pid).net_connections("tcp") if c.status == "LISTEN"]
     assert conns and all(c.laddr.ip == "127.0.0.1" for c in conns)
+
+
+def test_tls(tmp_path, servers):
+    import shutil
+    import subprocess
+
+    import httpx
+
+    if shutil.which("openssl") is None:
+        pytest.skip("openssl is not installed")
+    cert, key = tmp_path / "cert.pem", tmp_path / "key.pem"
+    subprocess.run(["openssl", "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "1", "-subj",
+                    "/CN=127.0.0.1", "-addext", "subjectAltName=IP:127.0.0.1", "-keyout", str(key), "-out",
+                    str(cert)], check=True, capture_output=True)
+    port = free_port()
+    proc = start_server(tmp_path / "s", port, "--token-file", str(token_file(tmp_path)), "--ssl-certfile",
+                        str(cert), "--ssl-keyfile", str(key))
+    servers.append(proc)
+    assert proc.poll() is None
+    assert httpx.get(f"https://127.0.0.1:{port}/health", verify=str(cert)).json()["status"] == "ok"
+    with pytest.raises(httpx.HTTPError):
+        httpx.get(f"http://127.0.0.1:{port}/health", timeout=5)  # no plain HTTP beside it
+
+
+def test_plain_http_warning():
+    from binpick.serve.security import plain_http_warning
+
+    for host in ("127.0.0.1", "::1", "localhost", "127.0.0.2"):
+        assert plain_http_warning(host) is None, host
+    for host in ("0.0.0.0", "192.168.1.5", "::", "cell-pc.local"):
+        assert "plain HTTP" in (plain_http_warning(host) or ""), host

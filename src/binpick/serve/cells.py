@@ -321,7 +321,7 @@ class Cell:
         """Write the cell's next generation and switch ``cell.json`` to it (module doc)."""
         from binpick.io.state import save_state
 
-        d = private_dir(root / self.id)
+        d = private_dir(private_dir(root) / self.id)
         gen = self.gen + 1
         synced(save_state(d / f"picker-{gen}.npz", self.picker, self.cfg, self.part, self.picks))
         frames = list(self.pending) + ([self.last_frame] if self.last_frame is not None else [])

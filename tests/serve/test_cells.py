@@ -1,0 +1,112 @@
+"""Cells and their files: names, idle expiry, lazy restore, owner-only files, a start under another
+config or model refused naming the cell, paged history."""
+
+from __future__ import annotations
+
+import json
+import stat
+import time
+from pathlib import Path
+
+import pytest
+from serve_helpers import TOKEN, auth, free_port, token_file
+
+from binpick.config import Config, replace
+from binpick.serve.app import ServeSettings, StaleCellError, create_app
+
+
+def _cell(c, **body) -> dict:
+    r = c.post("/cells", json={"policy": "naive", **body}, headers=auth())
+    assert r.status_code in (200, 201), r.text
+    return r.json()
+
+
+def test_a_name_returns_its_cell_with_a_new_token(make_client):
+    c = make_client(max_cells=2)
+    a = _cell(c, name="line-1")
+    assert a["existing"] is False and a["cell"]["name"] == "line-1"
+    for _ in range(3):  # a controller registering at every boot: the same cell, never the cap
+        b = c.post("/cells", json={"policy": "naive", "name": "line-1"}, headers=auth())
+        assert b.status_code == 200 and b.json()["id"] == a["id"] and b.json()["existing"] is True
+    assert c.get(f"/cells/{a['id']}", headers=auth(a["token"])).status_code == 401  # the old token stops
+    assert c.get(f"/cells/{a['id']}", headers=auth(b.json()["token"])).status_code == 200
+    r = c.post("/cells", json={"policy": "naive", "name": "line-1", "part": "cyl"}, headers=auth())
+    assert r.status_code == 409 and "DELETE it first" in r.json()["detail"]
+    assert c.post("/cells", json={"name": "../x"}, headers=auth()).status_code == 422
+    assert len(c.get("/cells", headers=auth()).json()["cells"]) == 1
+
+
+def test_restore_is_lazy_files_are_private_and_idle_cells_expire(make_client, tmp_path):
+    state = tmp_path / "state"
+    c = make_client(state_dir=state, max_cells=2, idle_hours=1.0)
+    a, b = _cell(c, name="a"), _cell(c)
+    cells = state / "cells"
+    for p in [cells, *cells.rglob("*")]:
+        want = 0o700 if p.is_dir() else 0o600
+        assert stat.S_IMODE(p.stat().st_mode) == want, p.name
+    # an idle cell makes room at the cap
+    c.app.state.service.cells[b["id"]].used = time.time() - 7200
+    assert _cell(c)["existing"] is False
+    ids = {x["id"] for x in c.get("/cells", headers=auth()).json()["cells"]}
+    assert a["id"] in ids and b["id"] not in ids and not (cells / b["id"]).exists()
+    # a restart reads the cells' files only: /health at once, the Picker built at the first request
+    c2 = make_client(state_dir=state, max_cells=2, idle_hours=1.0)
+    h = c2.get("/health").json()
+    assert h["cells"] == 2 and h["loaded"] == 0
+    listed = {x["id"]: x for x in c2.get("/cells", headers=auth()).json()["cells"]}
+    assert listed[a["id"]]["loaded"] is False and listed[a["id"]]["name"] == "a"
+    assert c2.get(f"/cells/{a['id']}", headers=auth()).json()["name"] == "a"
+    assert c2.get("/health").json()["loaded"] == 1
+    # a stored cell idle past the expiry is removed at the start
+    meta = json.loads((cells / a["id"] / "cell.json").read_text())
+    meta["used"] = time.time() - 7200
+    (cells / a["id"] / "cell.json").write_text(json.dumps(meta))
+    c3 = make_client(state_dir=state, max_cells=2, idle_hours=1.0)
+    assert c3.get(f"/cells/{a['id']}", headers=auth()).status_code == 404 and not (cells / a["id"]).exists()
+
+
+def _stored(tmp_path: Path) -> tuple[Path, str]:
+    from fastapi.testclient import TestClient
+
+    state = tmp_path / "state"
+    with TestClient(create_app(ServeSettings(Config(), TOKEN, state))) as c:
+        cid = _cell(c, name="line-2", config={"views.max_views": 2})["id"]
+    return state, cid
+
+
+def test_a_start_under_another_config_or_without_the_model_is_refused_naming_the_cell(tmp_path):
+    state, cid = _stored(tmp_path)
+    other = replace(Config(), **{"perception.grid_cell": 0.02})
+    with pytest.raises(StaleCellError, match=rf"cell {cid} \('line-2'\).*perception.grid_cell: stored 0.01, "
+                       "now 0.02"):
+        create_app(ServeSettings(other, TOKEN, state))
+    f = state / "cells" / cid / "cell.json"
+    meta = json.loads(f.read_text())
+    learned = {"policy": "learned", "model": {"file": "m.skops", "sha256": "ab" * 32}}
+    f.write_text(json.dumps(meta | learned))
+    with pytest.raises(StaleCellError, match=r"learned policy of --model m.skops .*this start has no --model"):
+        create_app(ServeSettings(Config(), TOKEN, state))
+    assert f.is_file()  # refused, never dropped
+
+
+def test_the_cli_refuses_to_start_on_a_stale_cell_and_warns_about_plain_http(tmp_path, run_cli):
+    state, cid = _stored(tmp_path)
+    toml = tmp_path / "other.toml"
+    toml.write_text("[perception]\ngrid_cell = 0.02\n")
+    r = run_cli("serve", "--state-dir", str(state), "--token-file", str(token_file(tmp_path)), "--config",
+                str(toml), "--host", "0.0.0.0", "--port", str(free_port()), timeout=120)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert f"cell {cid}" in r.stderr and "perception.grid_cell" in r.stderr
+    assert "warning: serving plain HTTP on 0.0.0.0" in r.stderr and "--ssl-certfile" in r.stderr
+
+
+def test_history_is_paged(make_client):
+    c = make_client()
+    cid = _cell(c)["id"]
+    cell = c.app.state.service.cells[cid]
+    cell.history = [{"pick": k + 1} for k in range(45)]
+    page = c.get(f"/cells/{cid}/history?offset=40&limit=10", headers=auth()).json()
+    assert page["total"] == 45 and [h["pick"] for h in page["items"]] == [41, 42, 43, 44, 45]
+    got = c.get(f"/cells/{cid}", headers=auth()).json()
+    assert got["history_total"] == 45 and len(got["history"]) == 20 and got["history"][-1]["pick"] == 45
+    assert c.get(f"/cells/{cid}/history?limit=0", headers=auth()).status_code == 422
