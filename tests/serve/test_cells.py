@@ -84,7 +84,7 @@ def test_a_start_under_another_config_or_without_the_model_is_refused_naming_the
     meta = json.loads(f.read_text())
     learned = {"policy": "learned", "model": {"file": "m.skops", "sha256": "ab" * 32}}
     f.write_text(json.dumps(meta | learned))
-    with pytest.raises(StaleCellError, match=r"learned policy of --model m.skops .*this start has no --model"):
+    with pytest.raises(StaleCellError, match=r"learned policy of --model m.skops .*start has no --model"):
         create_app(ServeSettings(Config(), TOKEN, state))
     assert f.is_file()  # refused, never dropped
 
