@@ -52,6 +52,7 @@ def test_operator_page_shows_the_cell_and_its_grasp(tmp_path, servers):
     assert f"cell {cid}" in dom.stdout
     assert "latest grasp: action" in dom.stdout and f"score {doc['grasp']['score']:.3f}" in dom.stdout
     assert "blob:" in dom.stdout  # the depth and scene pictures were fetched with the token
+    assert "picks 0: 0 successes, 0 failures" in dom.stdout and "last request" in dom.stdout
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     shot = ARTIFACTS / "operator-page.png"
     r = _chromium(url, f"--screenshot={shot}", tmp=tmp_path / "p2")
@@ -59,3 +60,51 @@ def test_operator_page_shows_the_cell_and_its_grasp(tmp_path, servers):
     # without the token the page shows the form and no cell
     dom = _chromium(base + "/", "--dump-dom", tmp=tmp_path / "p3")
     assert "give the service's token" in dom.stdout and cid not in dom.stdout
+
+
+def test_pictures_are_drawn_once_per_change(make_client, monkeypatch):
+    """The page's pictures: drawn when what they show changed, else kept; 304 to a page holding them."""
+    from binpick.serve import page
+
+    cfg = replace(Config(), seed=3, **{"scene.count": 3})
+    with SimWorld.build(cfg, "rect") as world:
+        from binpick.picking.picker import shared_view_planner
+
+        pose = shared_view_planner(cfg).first_view().T_world_cam
+        frame = world.sensor.capture(world.robot.move_sensor(pose))
+    drawn: list[str] = []
+    for name in ("depth_png", "scene_png"):
+        real = getattr(page, name)
+        monkeypatch.setattr(page, name, lambda v, real=real, name=name: drawn.append(name) or real(v))
+    c = make_client(cfg=cfg)
+    cid = c.post("/cells", json={"policy": "naive"}, headers=auth()).json()["id"]
+    assert c.post(f"/cells/{cid}/frames", files=upload(frame), headers=auth()).status_code == 200
+    tags = {}
+    for what in ("depth", "scene", "depth", "scene"):
+        r = c.get(f"/cells/{cid}/{what}.png", headers=auth())
+        assert r.status_code == 200 and r.content[:4] == b"\x89PNG"
+        tags[what] = r.headers["etag"]
+    assert drawn == ["depth_png", "scene_png"]  # the second GETs were the kept pictures
+    for what in ("depth", "scene"):
+        r = c.get(f"/cells/{cid}/{what}.png", headers={**auth(), "If-None-Match": tags[what]})
+        assert r.status_code == 304 and not r.content
+    assert c.post(f"/cells/{cid}/plan", headers=auth()).status_code == 200  # the scene changes, not the depth
+    r = c.get(f"/cells/{cid}/depth.png", headers={**auth(), "If-None-Match": tags["depth"]})
+    assert r.status_code == 304
+    r = c.get(f"/cells/{cid}/scene.png", headers={**auth(), "If-None-Match": tags["scene"]})
+    assert r.status_code == 200 and r.headers["etag"] != tags["scene"]
+    assert drawn == ["depth_png", "scene_png", "scene_png"]
+    # the page is built once and updated in place: no rebuild of a cell's box on every poll
+    html = c.get("/").text
+    assert "replaceChildren" not in html and "If-None-Match" in html
+
+
+@pytest.mark.skipif(shutil.which("node") is None, reason="node is not installed")
+def test_the_page_script_parses(tmp_path):
+    from binpick.serve.page import page_html
+
+    html = page_html()
+    script = html[html.index("<script>") + len("<script>"):html.index("</script>")]
+    (tmp_path / "page.js").write_text(script)
+    r = subprocess.run(["node", "--check", str(tmp_path / "page.js")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr

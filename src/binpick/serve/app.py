@@ -641,11 +641,14 @@ def create_app(settings: ServeSettings, restore: bool = True) -> FastAPI:
         log.exception("internal error on %s %s", request.method, request.url.path)
         return JSONResponse({"error": "internal error", "detail": "see the service's log"}, 500)
 
-    async def locked(cell: Cell, fn: Callable[[], T]) -> T:
+    async def locked(cell: Cell, fn: Callable[[], T], touch: bool = False) -> T:
+        """``fn`` in a worker under the cell's lock; ``touch``: a controller's request (the idle
+        expiry counts from it; the operator's reads do not)."""
         async with svc.locks[cell.id]:
             if svc.cells.get(cell.id) is not cell:
                 raise ApiError(404, "unknown cell", "the cell was deleted")
-            cell.used = time.time()
+            if touch:
+                cell.used = time.time()
             return await svc.run(fn)
 
     def operator(who: str = Depends(svc.caller)) -> None:
@@ -709,7 +712,7 @@ def create_app(settings: ServeSettings, restore: bool = True) -> FastAPI:
                 cell.token_digest = digest(token)
                 svc.save(cell)
 
-            await locked(cell, rotate)
+            await locked(cell, rotate, touch=True)
             return created(cell, token, True)
         if len(svc.ids()) + svc.creating >= settings.max_cells:
             await svc.expire()
@@ -784,7 +787,7 @@ def create_app(settings: ServeSettings, restore: bool = True) -> FastAPI:
             svc.save(cell)
             return doc
 
-        return await locked(cell, add)
+        return await locked(cell, add, touch=True)
 
     @app.post("/cells/{cell_id}/plan", responses=ERRORS, response_model=Plan,
               summary="Plan on the posted frames: the best grasp (binpick plan's JSON) and the action: "
@@ -802,7 +805,7 @@ def create_app(settings: ServeSettings, restore: bool = True) -> FastAPI:
             svc.save(cell)  # the round, the kept state and this answer: on disk before it is sent
             return doc
 
-        return await locked(cell, run)
+        return await locked(cell, run, touch=True)
 
     @app.post("/cells/{cell_id}/outcome", responses=ERRORS, response_model=OutcomeAck,
               summary="Report the executed grasp's outcome")
@@ -816,26 +819,44 @@ def create_app(settings: ServeSettings, restore: bool = True) -> FastAPI:
             svc.save(cell)  # applied and on disk before it is acknowledged
             return doc
 
-        return await locked(cell, run)
+        return await locked(cell, run, touch=True)
 
-    @app.get("/cells/{cell_id}/depth.png", responses={**ERRORS, 200: {"content": {"image/png": {}}}},
-             response_class=Response, summary="The latest depth frame, false colour")
-    async def depth_png(cell: Cell = CellDep) -> Response:
-        from binpick.serve.page import depth_png as render
+    async def picture(request: Request, cell: Cell, what: str, version: int, view: Callable[[Cell], Any],
+                      render: Callable[[Any], bytes]) -> Response:
+        """A cell's picture, drawn once per version (what it shows is copied under the cell's lock,
+        drawn without it); 304 to a client that holds this version."""
+        from binpick.serve.page import keep, kept_picture
+
+        tag = f'"{cell.id[-8:]}-{what}-{version}"'
+        headers = {"Cache-Control": "private, no-cache", "ETag": tag}
+        if request.headers.get("if-none-match") == tag:
+            return Response(status_code=304, headers=headers)
+        key = str(version)
+        got = await locked(cell, lambda: kept_picture(cell, what, key) or (key, view(cell)))
+        if not isinstance(got, bytes):
+            key, seen = got
+            got = keep(cell, what, key, await svc.run(lambda: render(seen)))
+        return Response(got, media_type="image/png", headers=headers)
+
+    PNG = {**ERRORS, 200: {"content": {"image/png": {}}},
+           304: {"description": "the client's copy is current"}}
+
+    @app.get("/cells/{cell_id}/depth.png", responses=PNG, response_class=Response,
+             summary="The latest depth frame, false colour (ETag: 304 while it has not changed)")
+    async def depth_png(request: Request, cell: Cell = CellDep) -> Response:
+        from binpick.serve.page import depth_png, depth_view
 
         if cell.last_frame is None:
             raise ApiError(404, "no frame yet", "POST .../frames first")
-        return Response(await locked(cell, lambda: render(cell)), media_type="image/png",
-                        headers={"Cache-Control": "private, max-age=0", "ETag": f'"{cell.gen}"'})
+        return await picture(request, cell, "depth", cell.frame_no, depth_view, depth_png)
 
-    @app.get("/cells/{cell_id}/scene.png", responses={**ERRORS, 200: {"content": {"image/png": {}}}},
-             response_class=Response,
-             summary="Top view: merged cloud by segment, estimated poses, chosen grasp")
-    async def scene_png(cell: Cell = CellDep) -> Response:
-        from binpick.serve.page import scene_png as render
+    @app.get("/cells/{cell_id}/scene.png", responses=PNG, response_class=Response,
+             summary="Top view: merged cloud by segment, estimated poses, chosen grasp (ETag: 304 while it "
+             "has not changed)")
+    async def scene_png(request: Request, cell: Cell = CellDep) -> Response:
+        from binpick.serve.page import scene_png, scene_view
 
-        return Response(await locked(cell, lambda: render(cell)), media_type="image/png",
-                        headers={"Cache-Control": "private, max-age=0", "ETag": f'"{cell.gen}"'})
+        return await picture(request, cell, "scene", cell.plan_no, scene_view, scene_png)
 
     def schema() -> dict[str, Any]:
         if app.openapi_schema is None:

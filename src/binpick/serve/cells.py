@@ -177,6 +177,9 @@ class Cell:
     model: dict[str, str] | None = None  # the discriminator a learned cell plans with (file, sha256)
     replies: dict[str, dict[str, Any]] = field(default_factory=dict)  # Idempotency-Key -> first answer
     used: float = field(default_factory=time.time)  # last request (the idle expiry counts from it)
+    frame_no: int = 0  # frames posted so far (the depth picture's version)
+    plan_no: int = 0  # plans made so far (the scene picture's version)
+    pictures: dict[str, tuple[str, bytes]] = field(default_factory=dict)  # in memory: the last drawn
 
     # ---------------------------------------------------------------------------- the pick
     def start(self) -> None:
@@ -195,6 +198,7 @@ class Cell:
             self.picker.mark_used(idx)
         self.pending.append(frame)
         self.last_frame = frame
+        self.frame_no += 1
 
     def plan(self) -> dict[str, Any]:
         """Plan on the frames posted (one round each, merged in order): the ``binpick plan`` JSON
@@ -212,6 +216,7 @@ class Cell:
         t0 = time.perf_counter()
         rounds = plan_rounds(self.picker, self.pending)
         plan_s = time.perf_counter() - t0
+        self.plan_no += 1
         self.pending = []
         self.pick_views += len(rounds)
         rnd = rounds[-1]
@@ -295,7 +300,8 @@ class Cell:
                 "picks": self.picks, "pick_views": self.pick_views, "phase": self.phase,
                 "used_views": list(self.picker.used_views), "next_view": _view_json(self.next_view),
                 "last_doc": self.last_doc, "history": self.history, "replies": self.replies,
-                "failed_grasps": len(self.picker.failed_grasps), "gen": self.gen if gen is None else gen}
+                "failed_grasps": len(self.picker.failed_grasps), "frame_no": self.frame_no,
+                "plan_no": self.plan_no, "gen": self.gen if gen is None else gen}
 
     def remember(self, key: str | None, route: str, body: dict[str, Any]) -> dict[str, Any]:
         """Keep ``body`` as the answer to Idempotency-Key ``key`` (the last :data:`MAX_REPLIES`),
@@ -361,6 +367,7 @@ class Cell:
         self.created, self.gen = float(meta.get("created", time.time())), gen
         self.used = float(meta.get("used", self.created))
         self.replies = dict(meta.get("replies", {}))
+        self.frame_no, self.plan_no = int(meta.get("frame_no", 0)), int(meta.get("plan_no", 0))
 
 
 def brief_of(meta: dict[str, Any]) -> dict[str, Any]:
@@ -380,7 +387,9 @@ def brief_of(meta: dict[str, Any]) -> dict[str, Any]:
             "last_action": doc.get("action"), "last_score": None if g is None else g.get("score"),
             "last_reason": reason,
             "last_pick_time": None if last is None else last.get("time"),
-            "used": round(float(meta.get("used", meta.get("created", 0.0))), 3), "gen": int(meta["gen"])}
+            "used": round(float(meta.get("used", meta.get("created", 0.0))), 3), "gen": int(meta["gen"]),
+            "frame_no": int(meta.get("frame_no", 0)), "plan_no": int(meta.get("plan_no", 0)),
+            "created": round(float(meta.get("created", 0.0)), 3)}
 
 
 def private_dir(path: Path) -> Path:

@@ -1,4 +1,10 @@
-"""The operator page (a plain HTML template, polling the API) and the two pictures it shows."""
+"""The operator page (a plain HTML template, polling the API) and the two pictures it shows.
+
+The pictures are drawn with PIL, not matplotlib (a few ms against ~0.2 s of CPU taken from the
+planner), and each is drawn once per change of what it shows: :func:`picture` keeps the last one
+per cell under a key (the depth image changes with each frame, the scene with each plan), and the
+endpoints answer ``304 Not Modified`` to a page that already holds it.
+"""
 
 from __future__ import annotations
 
@@ -9,7 +15,14 @@ from typing import Any
 
 import numpy as np
 
-POLL_MS = 2000  # (ours) how often the page refreshes
+POLL_MS = 2000  # (ours) how often the page asks for the cell list (one small request)
+DEPTH_PX = 420  # (ours) the depth picture's width at most, px (the page shows it at most this wide)
+SCENE_PX = (560, 450)  # (ours) the scene picture's size, px
+_TAB20 = np.array([(31, 119, 180), (174, 199, 232), (255, 127, 14), (255, 187, 120), (44, 160, 44),
+                   (152, 223, 138), (214, 39, 40), (255, 152, 150), (148, 103, 189), (197, 176, 213),
+                   (140, 86, 75), (196, 156, 148), (227, 119, 194), (247, 182, 210), (127, 127, 127),
+                   (199, 199, 199), (188, 189, 34), (219, 219, 141), (23, 190, 207), (158, 218, 229)],
+                  dtype=np.uint8)
 
 
 @functools.lru_cache(maxsize=1)
@@ -19,62 +32,105 @@ def page_html() -> str:
     return text.replace("__POLL_MS__", str(POLL_MS))
 
 
-def depth_png(cell: Any) -> bytes:
-    """The cell's latest depth frame as a false-colour PNG (near = bright, invalid = black)."""
-    from matplotlib import colormaps
+def kept_picture(cell: Any, what: str, key: str) -> bytes | None:
+    """The cell's picture ``what`` if it was drawn for ``key`` (else None: draw it, :func:`keep`)."""
+    kept = cell.pictures.get(what)
+    return kept[1] if kept is not None and kept[0] == key else None
+
+
+def keep(cell: Any, what: str, key: str, data: bytes) -> bytes:
+    cell.pictures[what] = (key, data)
+    return data
+
+
+def depth_view(cell: Any) -> Any:
+    """What :func:`depth_png` draws (taken under the cell's lock; the drawing runs without it)."""
+    return cell.last_frame.depth
+
+
+def scene_view(cell: Any) -> dict[str, Any]:
+    """What :func:`scene_png` draws, copied (under the cell's lock; the drawing runs without it)."""
+    per = cell.picker.perceiver
+    return {"points": np.array(per.points, dtype=np.float64).reshape(-1, 3),
+            "labels": np.array(per.labels, dtype=np.int64).reshape(-1),
+            "poses": [(np.array(h.T_world_obj, dtype=np.float64), int(h.segment)) for h in per.hypotheses],
+            "half": (cell.cfg.bin.inner_size[0] / 2, cell.cfg.bin.inner_size[1] / 2),
+            "finger": float(cell.cfg.hand.finger_thickness), "grasp": (cell.last_doc or {}).get("grasp")}
+
+
+def _png(rgb: np.ndarray) -> bytes:
     from PIL import Image
 
-    d = np.asarray(cell.last_frame.depth, dtype=np.float64)
+    buf = io.BytesIO()
+    Image.fromarray(rgb).save(buf, format="PNG", compress_level=1)
+    return buf.getvalue()
+
+
+@functools.lru_cache(maxsize=1)
+def _viridis() -> np.ndarray:
+    from matplotlib import colormaps
+
+    return (colormaps["viridis"](np.linspace(0, 1, 256))[:, :3] * 255).astype(np.uint8)
+
+
+def depth_png(depth: Any) -> bytes:
+    """A depth image (H, W) m as a false-colour PNG at most :data:`DEPTH_PX` wide (near = bright,
+    invalid = black)."""
+    d = np.asarray(depth)
+    step = max(1, -(-d.shape[1] // DEPTH_PX))
+    d = d[::step, ::step].astype(np.float32)
     ok = d > 0
     rgb = np.zeros((*d.shape, 3), dtype=np.uint8)
     if ok.any():
         lo, hi = np.percentile(d[ok], [1, 99])
-        t = np.clip((hi - d) / max(hi - lo, 1e-6), 0, 1)
-        rgb[ok] = (colormaps["viridis"](t[ok])[:, :3] * 255).astype(np.uint8)
-    buf = io.BytesIO()
-    Image.fromarray(rgb).save(buf, format="PNG")
-    return buf.getvalue()
+        t = np.clip((hi - d[ok]) / max(hi - lo, 1e-6), 0, 1)
+        rgb[ok] = _viridis()[np.rint(t * 255).astype(np.int64)]
+    return _png(rgb)
 
 
-def scene_png(cell: Any) -> bytes:
-    """Top view of what the cell's Picker keeps: the merged cloud coloured by segment, each
-    estimated pose (its position and x axis, numbered by segment), and the latest chosen grasp
-    (fingers in red)."""
-    import matplotlib
+def scene_png(view: dict[str, Any]) -> bytes:
+    """Top view (world x right, y up) of what a cell's Picker keeps (:func:`scene_view`): the
+    merged cloud coloured by segment, each estimated pose (its position and x axis, numbered by
+    segment), the bin's inner outline, and the latest chosen grasp (fingers in red)."""
+    from PIL import Image, ImageDraw
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    P, labels, poses = view["points"], view["labels"], view["poses"]
+    W, H = SCENE_PX
+    lx, ly = view["half"]
+    top = 22  # the title's band, px
+    scale = min((W - 20) / (2 * lx), (H - top - 10) / (2 * ly))
 
-    per = cell.picker.perceiver
-    P = np.asarray(per.points)
-    labels = np.asarray(per.labels)
-    cfg = cell.cfg
-    fig, ax = plt.subplots(figsize=(5.6, 4.5), dpi=80)
+    def px(x: np.ndarray | float, y: np.ndarray | float) -> tuple[Any, Any]:
+        return W / 2 + np.asarray(x) * scale, top + (H - top) / 2 - np.asarray(y) * scale
+
+    rgb = np.full((H, W, 3), 255, dtype=np.uint8)
     if len(P):
-        ax.scatter(P[:, 0], P[:, 1], c=np.where(labels >= 0, labels % 20, -1), s=0.6, cmap="tab20",
-                   vmin=-1, vmax=19)
-    for h in per.hypotheses:
-        o, x = h.T_world_obj[:3, 3], h.T_world_obj[:3, 0]
-        ax.plot([o[0], o[0] + 0.02 * x[0]], [o[1], o[1] + 0.02 * x[1]], "k-", lw=1.5)
-        ax.annotate(str(h.segment), o[:2], fontsize=8)
-    lx, ly = cfg.bin.inner_size[0] / 2, cfg.bin.inner_size[1] / 2
-    ax.plot([-lx, lx, lx, -lx, -lx], [-ly, -ly, ly, ly, -ly], "k-", lw=1)
-    g = (cell.last_doc or {}).get("grasp")
+        u, v = px(P[:, 0], P[:, 1])
+        iu, iv = np.rint(u).astype(np.int64), np.rint(v).astype(np.int64)
+        inside = (iu >= 0) & (iu < W) & (iv >= 0) & (iv < H)
+        colour = np.where(labels[:, None] >= 0, _TAB20[labels % len(_TAB20)], 160).astype(np.uint8)
+        rgb[iv[inside], iu[inside]] = colour[inside]
+    im = Image.fromarray(rgb)
+    draw = ImageDraw.Draw(im)
+    corners = [px(sx * lx, sy * ly) for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1), (-1, -1))]
+    draw.line([(float(a), float(b)) for a, b in corners], fill=(0, 0, 0), width=1)
+    for T_obj, segment in poses:
+        o, x = T_obj[:3, 3], T_obj[:3, 0]
+        a, b = px(o[0], o[1]), px(o[0] + 0.02 * x[0], o[1] + 0.02 * x[1])
+        draw.line([(float(a[0]), float(a[1])), (float(b[0]), float(b[1]))], fill=(0, 0, 0), width=2)
+        draw.text((float(a[0]) + 3, float(a[1]) + 2), str(segment), fill=(0, 0, 0))
+    g = view["grasp"]
     if g is not None:
-        T = np.asarray(g["T_world_tcp"])
+        T = np.asarray(g["T_world_tcp"], dtype=np.float64)
         o, y = T[:3, 3], T[:3, 1]
-        half, t = g["opening"] / 2, cfg.hand.finger_thickness
+        half, t = g["opening"] / 2, view["finger"]
         for s in (-1, 1):
             a, b = o + s * half * y, o + s * (half + t) * y
-            ax.plot([a[0], b[0]], [a[1], b[1]], "r-", lw=3)
-        ax.set_title(f"{len(per.hypotheses)} poses; grasp score {g['score']:.3f}", fontsize=9)
+            pa, pb = px(a[0], a[1]), px(b[0], b[1])
+            draw.line([(float(pa[0]), float(pa[1])), (float(pb[0]), float(pb[1]))], fill=(220, 0, 0), width=4)
+        score = g.get("score")
+        title = f"{len(poses)} poses; grasp score {'-' if score is None else format(score, '.3f')}"
     else:
-        ax.set_title(f"{len(per.hypotheses)} poses; no grasp", fontsize=9)
-    ax.set_aspect("equal")
-    ax.set_xlabel("world x (m)")
-    ax.set_ylabel("world y (m)")
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    plt.close(fig)
-    return buf.getvalue()
+        title = f"{len(poses)} poses; no grasp"
+    draw.text((8, 5), title + " (top view, world x right, y up)", fill=(0, 0, 0))
+    return _png(np.asarray(im))
