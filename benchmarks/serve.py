@@ -9,8 +9,18 @@ throughput with 1, 2 and 4 cells, errors, and memory after 1,000 requests agains
    outcome reported): ``plans_per_s`` per N and the latency under load.
 3. Light requests (GET a cell, the list, /metrics, an unknown id): the server's resident memory
    after 100 and after 1,000 of them.
+4. The operator page open: the pick sequence replayed by one cell with and without a client that
+   polls as ``operator.html`` does (the cell list every 2 s; a cell's details when its files
+   changed; a picture when what it shows changed, with If-None-Match), alternately, twice each:
+   ``page_open_slowdown`` = plan p50 page open / page closed (target <= 1.1).
+5. Restart: N cells registered (16), the server SIGKILLed and started again on their folder:
+   ``restart_s`` from the process start to /health answering (target <= 2 s), against
+   ``start_empty_s``, the first start of this run (on an empty folder); ``first_request_s``: a stored
+   cell's first request (its Picker built then).
 
-Prints the figures, then one JSON object as the last line. ``--quick``: 3 parts in the bin.
+Prints the figures, then one JSON object as the last line. ``--quick``: 3 parts in the bin;
+``--smoke``: 2 parts, one pick, no throughput runs, 1 cell restarted (CI runs it; the server's two starts are
+most of its time).
 """
 
 from __future__ import annotations
@@ -142,14 +152,120 @@ def replay(base: str, steps: list, errors: Errors, lat: list[float], lock: threa
         c.delete(f"/cells/{cid}")
 
 
+class Page(threading.Thread):
+    """A client polling as ``operator.html`` does (module doc, 4) until :meth:`stop`."""
+
+    def __init__(self, base: str, errors: Errors, poll_s: float = 2.0) -> None:
+        super().__init__(daemon=True)
+        self.base, self.errors, self.poll_s = base, errors, poll_s
+        self.done = threading.Event()
+        self.seen: dict[str, dict] = {}
+        self.requests = 0
+
+    def run(self) -> None:
+        auth = {"Authorization": f"Bearer {TOKEN}"}
+        with httpx.Client(base_url=self.base, timeout=300, headers=auth) as c:
+            while not self.done.is_set():
+                for cell in self.errors.check(c.get("/cells")).json()["cells"]:
+                    was = self.seen.setdefault(cell["id"], {"tags": {}})
+                    self.requests += 1
+                    if not cell["loaded"]:
+                        continue
+                    if cell["gen"] != was.get("gen"):
+                        self.errors.check(c.get(f"/cells/{cell['id']}"))
+                        was["gen"] = cell["gen"]
+                        self.requests += 1
+                    for what, no in (("depth", "frame_no"), ("scene", "plan_no")):
+                        if cell[no] != was.get(no) and (what == "scene" or cell[no]):
+                            tag = was["tags"].get(what)
+                            r = c.get(f"/cells/{cell['id']}/{what}.png",
+                                      headers={"If-None-Match": tag} if tag else {})
+                            if r.status_code not in (200, 304):
+                                self.errors.check(r)
+                            was["tags"][what], was[no] = r.headers.get("etag"), cell[no]
+                            self.requests += 1
+                self.done.wait(self.poll_s)
+
+    def stop(self) -> None:
+        self.done.set()
+        self.join()
+
+
+def replay_one(base: str, steps: list, errors: Errors) -> list[float]:
+    """The pick sequence replayed by one new cell: plan latencies."""
+    lat: list[float] = []
+    ready = threading.Barrier(1)
+    replay(base, steps, errors, lat, threading.Lock(), ready)
+    return lat
+
+
+def start_server(state: Path, tf: Path, port: int, max_cells: int) -> tuple[subprocess.Popen, float]:
+    """``binpick serve`` on ``state``; returns it and the seconds from its start to /health."""
+    base = f"http://127.0.0.1:{port}"
+    env = dict(os.environ, PYTHONPATH=str(ROOT / "src"))
+    t0 = time.monotonic()
+    proc = subprocess.Popen([sys.executable, "-m", "binpick", "serve", "--host", "127.0.0.1", "--port",
+                             str(port), "--state-dir", str(state), "--token-file", str(tf),
+                             "--max-cells", str(max_cells)], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    while True:
+        try:
+            if httpx.get(base + "/health", timeout=1).status_code == 200:
+                return proc, time.monotonic() - t0
+        except httpx.HTTPError:
+            pass
+        if proc.poll() is not None or time.monotonic() - t0 > 180:
+            proc.kill()
+            why = proc.communicate()[1]
+            raise SystemExit(f"binpick serve did not start: {why}")
+        time.sleep(0.02)
+
+
+def restart(tmp: Path, tf: Path, n: int, errors: Errors) -> dict[str, float]:
+    """Phase 5: ``n`` cells registered, SIGKILL, the start again timed (its figure against an
+    empty start is made in :func:`main`)."""
+    state = tmp / "restart"
+    port = _port()
+    proc, _ = start_server(state, tf, port, n)
+    try:
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=300,
+                          headers={"Authorization": f"Bearer {TOKEN}"}) as c:
+            ids = [errors.check(c.post("/cells", json={"policy": "naive", "name": f"line-{k}"}), 201)
+                   .json()["id"] for k in range(n)]
+    finally:
+        proc.kill()  # SIGKILL
+        proc.communicate()
+    port = _port()
+    proc, restart_s = start_server(state, tf, port, n)
+    try:
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=300,
+                          headers={"Authorization": f"Bearer {TOKEN}"}) as c:
+            health = c.get("/health").json()
+            t0 = time.perf_counter()
+            errors.check(c.get(f"/cells/{ids[0]}"))
+            first = time.perf_counter() - t0
+    finally:
+        proc.kill()
+        proc.communicate()
+    if health["cells"] != n:
+        errors.n += 1
+        errors.what.append(f"restart: {health['cells']} cells back of {n}")
+    return {"restart_s": round(restart_s, 3), "first_request_s": round(first, 3), "restart_cells": n}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="3 parts in the bin (default 9)")
+    ap.add_argument("--smoke", action="store_true",
+                    help="2 parts, one pick, no throughput runs, 1 cell restarted")
     ap.add_argument("--seed", type=int, default=4)
     ap.add_argument("--cells", default="1,2,4", help="concurrent cells per throughput run")
+    ap.add_argument("--restart-cells", type=int, default=16, help="cells registered before the restart")
     args = ap.parse_args()
-    counts = [int(x) for x in args.cells.split(",")]
-    cfg = replace(Config(), seed=args.seed, **{"scene.count": 3 if args.quick else 9})
+    counts = [] if args.smoke else [int(x) for x in args.cells.split(",")]  # smoke: phase 4 replays one
+    n_restart = 1 if args.smoke else args.restart_cells
+    parts = 2 if args.smoke else 3 if args.quick else 9
+    cfg = replace(Config(), seed=args.seed, **{"scene.count": parts})
     errors = Errors()
     with tempfile.TemporaryDirectory() as tmp:
         tf = Path(tmp) / "token"
@@ -157,25 +273,10 @@ def main() -> None:
         tf.chmod(0o600)
         port = _port()
         base = f"http://127.0.0.1:{port}"
-        env = dict(os.environ, PYTHONPATH=str(ROOT / "src"))
-        proc = subprocess.Popen([sys.executable, "-m", "binpick", "serve", "--host", "127.0.0.1", "--port",
-                                 str(port), "--state-dir", str(Path(tmp) / "state"), "--token-file", str(tf),
-                                 "--max-cells", str(max(counts) + 1)], env=env,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        # the first start, on an empty folder: restart_s's baseline
+        proc, empty_s = start_server(Path(tmp) / "state", tf, port, max(counts, default=1) + 2)
         try:
-            t0 = time.monotonic()
-            while True:
-                try:
-                    if httpx.get(base + "/health", timeout=1).status_code == 200:
-                        break
-                except httpx.HTTPError:
-                    pass
-                if proc.poll() is not None or time.monotonic() - t0 > 180:
-                    why = proc.stderr.read() if proc.stderr else ""
-                    raise SystemExit(f"binpick serve did not start: {why}")
-                time.sleep(0.3)
-
-            steps, lat1 = clear_bin(base, cfg, errors, 4 if args.quick else 12)
+            steps, lat1 = clear_bin(base, cfg, errors, 1 if args.smoke else 4 if args.quick else 12)
             inproc = in_process(cfg, steps)
             p50 = float(np.percentile(lat1, 50))
             ip50 = float(np.percentile(inproc, 50))
@@ -212,24 +313,50 @@ def main() -> None:
                          lambda: errors.check(c.get("/metrics")),
                          lambda: errors.check(c.get("/cells/c" + "0" * 32), 404)]
                 rss = {}
-                for k in range(1, 1001):
+                n_light = 100 if args.smoke else 1000
+                for k in range(1, n_light + 1):
                     light[k % len(light)]()
-                    if k in (100, 1000):
+                    if k in (n_light // 10, n_light):
                         rss[k] = ps.memory_info().rss
-            growth = rss[1000] / rss[100] - 1
-            print(f"memory: {rss[100] / 2**20:.0f} MiB after 100 requests, {rss[1000] / 2**20:.0f} MiB after "
-                  f"1000 ({growth:+.1%}); errors {errors.n}")
-            for w in errors.what[:5]:
-                print("  error:", w)
+                errors.check(c.delete(f"/cells/{cid}"))
+            growth = rss[n_light] / rss[n_light // 10] - 1
+            print(f"memory: {rss[n_light // 10] / 2**20:.0f} MiB after {n_light // 10} requests, "
+                  f"{rss[n_light] / 2**20:.0f} MiB after {n_light} ({growth:+.1%})")
+
+            closed: list[float] = []
+            opened: list[float] = []
+            page_requests = 0
+            for _ in range(1 if args.smoke else 2):  # alternately, so that drift hits both
+                closed += replay_one(base, steps, errors)
+                page = Page(base, errors, 0.1 if args.smoke else 2.0)  # smoke: poll often, to run it
+                page.start()
+                opened += replay_one(base, steps, errors)
+                page.stop()
+                page_requests += page.requests
+            slowdown = float(np.percentile(opened, 50)) / float(np.percentile(closed, 50))
+            print(f"page: plan p50 {np.percentile(closed, 50):.3f} s closed, {np.percentile(opened, 50):.3f} "
+                  f"s open ({page_requests} page requests) -> page_open_slowdown {slowdown:.3f} "
+                  "(target <= 1.1)")
         finally:
             proc.kill()
             proc.communicate()
+        rs = restart(Path(tmp), tf, n_restart, errors) | {"start_empty_s": round(empty_s, 3)}
+        print(f"restart with {n_restart} cells: /health after {rs['restart_s']:.2f} s (an empty start "
+              f"{rs['start_empty_s']:.2f} s; target <= 2 s); a stored cell's first request "
+              f"{rs['first_request_s']:.2f} s")
+        print(f"errors {errors.n}")
+        for w in errors.what[:5]:
+            print("  error:", w)
     print(json.dumps({"p50_s": round(p50, 4), "p99_s": round(float(np.percentile(lat1, 99)), 4),
                       "inprocess_p50_s": round(ip50, 4), "overhead_p50": round(p50 / ip50, 3),
                       "plans": len(lat1), "picks": len(steps), "plans_per_s": through, "under_load": loaded,
-                      "errors": errors.n, "rss_100_mib": round(rss[100] / 2**20, 1),
-                      "rss_1000_mib": round(rss[1000] / 2**20, 1), "memory_growth": round(growth, 4),
-                      "cores": os.cpu_count(), "quick": bool(args.quick)}, sort_keys=True))
+                      "errors": errors.n, "rss_first_mib": round(rss[n_light // 10] / 2**20, 1),
+                      "rss_last_mib": round(rss[n_light] / 2**20, 1), "light_requests": n_light,
+                      "memory_growth": round(growth, 4), "page_open_slowdown": round(slowdown, 3),
+                      "page_closed_p50_s": round(float(np.percentile(closed, 50)), 4),
+                      "page_open_p50_s": round(float(np.percentile(opened, 50)), 4), **rs,
+                      "cores": os.cpu_count(), "quick": bool(args.quick), "smoke": bool(args.smoke)},
+                     sort_keys=True))
 
 
 if __name__ == "__main__":

@@ -278,7 +278,11 @@ class Service:
         return cell.meta() if cell is not None else self.stored[cid]
 
     def by_name(self, name: str) -> str | None:
-        return next((cid for cid in self.ids() if self.meta_of(cid).get("name") == name), None)
+        return next((cid for cid in self.ids() if self._field(cid, "name") == name), None)
+
+    def _field(self, cid: str, key: str) -> Any:
+        cell = self.cells.get(cid)
+        return getattr(cell, key) if cell is not None else self.stored[cid].get(key)
 
     def _forest(self, cfg: Config, part: Any) -> Any:
         from binpick.grasping.discriminator import Discriminator
@@ -437,7 +441,7 @@ class Service:
         if same_token(token, self.s.token):
             return "operator"
         for cid in self.ids():
-            if same_digest(token, str(self.meta_of(cid)["token_digest"])):
+            if same_digest(token, str(self._field(cid, "token_digest"))):
                 return cid
         raise ApiError(401, "wrong token", "the token is neither the service's nor a cell's")
 

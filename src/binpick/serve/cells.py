@@ -10,15 +10,18 @@ failure after the last view, ``views.on_failure = "execute"``); ``"capture"`` wh
 failure and views remain (``next_view`` says where); ``"skip"`` (``on_failure = "skip"``) and
 ``"stop"`` (no grasp at all) end the pick without an outcome.
 
-Files: ``DIR/<id>/cell.json`` names the generation ``g`` of ``picker-g.npz`` (the Picker's kept
-state, :mod:`binpick.io.state`) and ``frames-g.npz`` (frames posted but not planned yet, and the
-latest frame). A change writes the new generation's arrays, then replaces ``cell.json`` atomically
-(temporary file, rename), then removes the older generation: a kill at any point leaves the cell
-as it was after its last completed change.
+Files: ``DIR/<id>/cell.json`` names the generations of ``picker-g.npz`` (the Picker's kept state,
+:mod:`binpick.io.state`) and ``frames-g.npz`` (the frames posted but not planned yet, or the latest
+frame). A change writes the arrays it changed (a frame: the frames; a plan or an outcome: the
+Picker's) as a new generation, flushed to the disk, then replaces ``cell.json`` atomically
+(temporary file, fsync, rename, fsync of the folder), then removes the files no longer named: a
+kill or a power cut at any point leaves the cell as it was after its last completed change, and
+a change is on disk before it is answered.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import shutil
@@ -180,6 +183,8 @@ class Cell:
     frame_no: int = 0  # frames posted so far (the depth picture's version)
     plan_no: int = 0  # plans made so far (the scene picture's version)
     pictures: dict[str, tuple[str, bytes]] = field(default_factory=dict)  # in memory: the last drawn
+    files: dict[str, int] = field(default_factory=dict)  # the generation of each array file
+    dirty: set[str] = field(default_factory=lambda: {"picker", "frames"})  # files to write at the next save
 
     # ---------------------------------------------------------------------------- the pick
     def start(self) -> None:
@@ -199,6 +204,7 @@ class Cell:
         self.pending.append(frame)
         self.last_frame = frame
         self.frame_no += 1
+        self.dirty.add("frames")
 
     def plan(self) -> dict[str, Any]:
         """Plan on the frames posted (one round each, merged in order): the ``binpick plan`` JSON
@@ -209,7 +215,9 @@ class Cell:
         ``"repeated": true``: the cell never answers 409 for a grasp it is waiting on."""
         from binpick.io.plan import plan_document, plan_rounds
 
-        if self.phase == "outcome" and self.last_doc is not None:
+        if self.phase == "outcome":
+            if self.last_doc is None:
+                raise ConflictError("the cell is waiting for an outcome: POST .../outcome")
             return {**self.last_doc, "repeated": True}
         if not self.pending:
             raise ConflictError("no frame to plan on: POST .../frames first")
@@ -217,6 +225,7 @@ class Cell:
         rounds = plan_rounds(self.picker, self.pending)
         plan_s = time.perf_counter() - t0
         self.plan_no += 1
+        self.dirty.add("picker")
         self.pending = []
         self.pick_views += len(rounds)
         rnd = rounds[-1]
@@ -258,6 +267,7 @@ class Cell:
                         "finger_contact": finger_contact}, "")
 
     def _end_pick(self, outcome: dict[str, Any] | None, stop: str) -> None:
+        self.dirty.add("picker")  # the failed grasps, the captures
         doc = self.last_doc or {}
         g = doc.get("grasp")
         self.history.append({
@@ -290,18 +300,23 @@ class Cell:
         return brief_of(self.meta())
 
     # ------------------------------------------------------------------------------- files
+    @functools.cached_property
+    def cfg_json(self) -> dict[str, Any]:
+        """The effective config as JSON values (the config is frozen: made once)."""
+        return self.cfg.model_dump(mode="json")
+
     def meta(self, gen: int | None = None) -> dict[str, Any]:
         """What ``cell.json`` holds (generation ``gen``, default the present one): all that is not
         arrays, and the effective config and model, checked at the next start."""
         return {"format": CELL_FORMAT, "id": self.id, "name": self.name, "token_digest": self.token_digest,
                 "part": self.part.name, "policy": self.policy, "overrides": self.overrides,
-                "config": self.cfg.model_dump(mode="json"), "model": self.model,
+                "config": self.cfg_json, "model": self.model,
                 "created": self.created, "used": self.used,
                 "picks": self.picks, "pick_views": self.pick_views, "phase": self.phase,
                 "used_views": list(self.picker.used_views), "next_view": _view_json(self.next_view),
                 "last_doc": self.last_doc, "history": self.history, "replies": self.replies,
                 "failed_grasps": len(self.picker.failed_grasps), "frame_no": self.frame_no,
-                "plan_no": self.plan_no, "gen": self.gen if gen is None else gen}
+                "plan_no": self.plan_no, "files": self.files, "gen": self.gen if gen is None else gen}
 
     def remember(self, key: str | None, route: str, body: dict[str, Any]) -> dict[str, Any]:
         """Keep ``body`` as the answer to Idempotency-Key ``key`` (the last :data:`MAX_REPLIES`),
@@ -324,24 +339,33 @@ class Cell:
         return body
 
     def save(self, root: Path) -> None:
-        """Write the cell's next generation and switch ``cell.json`` to it (module doc)."""
+        """Write what changed as the cell's next generation and switch ``cell.json`` to it
+        (module doc): the Picker's arrays after a plan or an outcome, the frames after a frame."""
         from binpick.io.state import save_state
 
         d = private_dir(private_dir(root) / self.id)
         gen = self.gen + 1
-        synced(save_state(d / f"picker-{gen}.npz", self.picker, self.cfg, self.part, self.picks))
-        frames = list(self.pending) + ([self.last_frame] if self.last_frame is not None else [])
-        arrays: dict[str, Any] = {"n_pending": np.array(len(self.pending)),
-                                  "has_last": np.array(self.last_frame is not None)}
-        for k, f in enumerate(frames):
-            arrays[f"depth_{k}"], arrays[f"K_{k}"], arrays[f"T_{k}"] = f.depth, f.K, f.T_world_cam
-        tmp = d / f".frames-{gen}.tmp.npz"
-        np.savez(tmp, **arrays)
-        os.replace(synced(tmp), d / f"frames-{gen}.npz")
+        files = dict(self.files)
+        if "picker" in self.dirty or not files:
+            synced(save_state(d / f"picker-{gen}.npz", self.picker, self.cfg, self.part, self.picks))
+            files["picker"] = gen
+        if "frames" in self.dirty or not files.get("frames"):
+            # pending frames, or the latest one alone: the latest is always the file's last
+            frames = list(self.pending) or ([self.last_frame] if self.last_frame is not None else [])
+            arrays: dict[str, Any] = {"n": np.array(len(frames))}
+            for k, f in enumerate(frames):
+                arrays[f"depth_{k}"], arrays[f"K_{k}"], arrays[f"T_{k}"] = f.depth, f.K, f.T_world_cam
+            tmp = d / f".frames-{gen}.tmp.npz"
+            np.savez(tmp, **arrays)
+            os.replace(synced(tmp), d / f"frames-{gen}.npz")
+            files["frames"], files["in_frames"] = gen, len(frames)
+        files["pending_from"] = files["in_frames"] - len(self.pending)  # pending: the file's last ones
+        self.files = files
         write_atomic(d / "cell.json", json.dumps(self.meta(gen), sort_keys=True))
-        self.gen = gen
+        self.gen, self.dirty = gen, set()
+        keep = (f"picker-{files['picker']}.npz", f"frames-{files['frames']}.npz")
         for old in d.glob("*.npz"):
-            if old.name not in (f"picker-{gen}.npz", f"frames-{gen}.npz"):
+            if old.name not in keep:
                 old.unlink(missing_ok=True)
 
     def restore(self, d: Path, meta: dict[str, Any]) -> None:
@@ -349,17 +373,25 @@ class Cell:
         from binpick.io.state import load_state
 
         gen = int(meta["gen"])
-        load_state(d / f"picker-{gen}.npz", self.picker, self.cfg, self.part)
+        files = dict(meta.get("files") or {"picker": gen, "frames": gen})
+        load_state(d / f"picker-{files['picker']}.npz", self.picker, self.cfg, self.part)
         self.picker.used_views = [int(i) for i in meta.get("used_views", [])]
         try:
-            with np.load(d / f"frames-{gen}.npz", allow_pickle=False) as z:
-                n, has_last = int(z["n_pending"]), bool(z["has_last"])
+            with np.load(d / f"frames-{files['frames']}.npz", allow_pickle=False) as z:
+                legacy = "n" not in z  # before files: n_pending frames, then the latest one
+                n = int(z["n_pending"]) + bool(z["has_last"]) if legacy else int(z["n"])
                 frames = [DepthFrame(z[f"depth_{k}"].astype(np.float32), z[f"K_{k}"].astype(np.float64),
-                                     z[f"T_{k}"].astype(np.float64)) for k in range(n + has_last)]
+                                     z[f"T_{k}"].astype(np.float64)) for k in range(n)]
+                start = int(z["n_pending"]) if legacy else int(files["pending_from"])
         except (OSError, KeyError, ValueError) as exc:
-            raise DataError(f"cell {self.id}: frames of generation {gen} are damaged: {exc}") from None
-        self.pending = frames[:n]
-        self.last_frame = frames[n] if has_last else None
+            raise DataError(f"cell {self.id}: frames of generation {files['frames']} are damaged: "
+                            f"{exc}") from None
+        if legacy:
+            self.pending, self.last_frame = frames[:start], (frames[-1] if len(frames) > start else None)
+            files = {}  # written anew at the next change
+        else:
+            self.pending, self.last_frame = frames[start:], (frames[-1] if frames else None)
+        self.files, self.dirty = files, set()
         self.picks, self.pick_views = int(meta["picks"]), int(meta["pick_views"])
         self.phase = "outcome" if meta.get("phase") == "outcome" else "capture"
         self.next_view = _view_from_json(meta.get("next_view"))
