@@ -62,16 +62,22 @@ def test_operator_page_shows_the_cell_and_its_grasp(tmp_path, servers):
     assert "give the service's token" in dom.stdout and cid not in dom.stdout
 
 
-def test_pictures_are_drawn_once_per_change(make_client, monkeypatch):
+@pytest.fixture(scope="module")
+def scene():
+    """A seeded 4-part bin's config and its first-trial frame."""
+    from binpick.picking.picker import shared_view_planner
+
+    cfg = replace(Config(), seed=3, **{"scene.count": 4})
+    with SimWorld.build(cfg, "rect") as world:
+        pose = shared_view_planner(cfg).first_view().T_world_cam
+        return cfg, world.sensor.capture(world.robot.move_sensor(pose))
+
+
+def test_pictures_are_drawn_once_per_change(make_client, monkeypatch, scene):
     """The page's pictures: drawn when what they show changed, else kept; 304 to a page holding them."""
     from binpick.serve import page
 
-    cfg = replace(Config(), seed=3, **{"scene.count": 3})
-    with SimWorld.build(cfg, "rect") as world:
-        from binpick.picking.picker import shared_view_planner
-
-        pose = shared_view_planner(cfg).first_view().T_world_cam
-        frame = world.sensor.capture(world.robot.move_sensor(pose))
+    cfg, frame = scene
     drawn: list[str] = []
     for name in ("depth_png", "scene_png"):
         real = getattr(page, name)
@@ -108,3 +114,35 @@ def test_the_page_script_parses(tmp_path):
     (tmp_path / "page.js").write_text(script)
     r = subprocess.run(["node", "--check", str(tmp_path / "page.js")], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
+
+
+@pytest.mark.skipif(shutil.which("node") is None, reason="node is not installed")
+def test_the_page_shows_counts_reasons_and_fetches_each_picture_once(make_client, tmp_path, scene):
+    """The page's own script (in node, a minimal DOM, the API's real answers): the counts and the
+    failure reason shown, each picture fetched once over several polls, the details once."""
+    import json
+
+    from binpick.serve.page import page_html
+
+    cfg, frame = scene
+    c = make_client(cfg=cfg)
+    cid = c.post("/cells", json={"policy": "naive", "name": "line-1"}, headers=auth()).json()["id"]
+    c.post(f"/cells/{cid}/frames", files=upload(frame), headers=auth())
+    assert c.post(f"/cells/{cid}/plan", headers=auth()).json()["action"] == "execute"
+    c.post(f"/cells/{cid}/outcome", json={"success": False, "reason": "dropped at lift"}, headers=auth())
+    data = {"/cells": c.get("/cells", headers=auth()).json(),
+            f"/cells/{cid}": c.get(f"/cells/{cid}", headers=auth()).json()}
+    (tmp_path / "data.json").write_text(json.dumps(data))
+    html = page_html()
+    (tmp_path / "page.js").write_text(html[html.index("<script>") + len("<script>"):html.index("</script>")])
+    r = subprocess.run(["node", str(Path(__file__).with_name("page_dom.js")), str(tmp_path / "page.js"),
+                        str(tmp_path / "data.json"), "4"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    status, text, *calls = r.stdout.strip().split("\n")
+    assert "1 of at most 16 cell(s); 0 successes in 1 picks" in status
+    assert f"cell {cid} 'line-1'" in text and "picks 1: 0 successes, 1 failures" in text
+    assert "failed grasps kept out: 1" in text and "dropped at lift" in text
+    assert "latest grasp: action" in text
+    assert calls.count("/cells") == 4  # one list per poll
+    assert calls.count(f"/cells/{cid}") == 1  # the details once: the cell did not change
+    assert calls.count(f"/cells/{cid}/depth.png") == 1 and calls.count(f"/cells/{cid}/scene.png") == 1
