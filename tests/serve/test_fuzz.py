@@ -1,5 +1,6 @@
 """Schemathesis fuzzes every endpoint from the served OpenAPI schema: never a 5xx, never a
-traceback or a server path, always a JSON error body on a 4xx. Bounded: a few examples per
+traceback or a server path, always a JSON error body on a 4xx, every status and body one the
+schema declares. Bounded: a few examples per
 operation, each also replayed on a real cell's id."""
 
 from __future__ import annotations
@@ -35,12 +36,16 @@ def api_schema(served):
     return schemathesis.openapi.from_asgi("/openapi.json", app, headers=auth())
 
 
-def _check(resp, where: str) -> None:
+def _check(case, resp, where: str) -> None:
+    from schemathesis.specs.openapi.checks import response_schema_conformance, status_code_conformance
+
     text = resp.content.decode("utf-8", errors="replace")
     assert resp.status_code < 500, f"{where}: {resp.status_code} {text[:300]}"
     assert "Traceback" not in text and "/work/" not in text and "site-packages" not in text, where
     if resp.status_code >= 400:
         assert set(json.loads(text)) == {"error", "detail"}, where
+    # the answer is one the schema declares, in the declared shape
+    case.validate_response(resp, checks=[status_code_conformance, response_schema_conformance])
 
 
 def test_fuzz_every_endpoint(served, api_schema):
@@ -53,9 +58,9 @@ def test_fuzz_every_endpoint(served, api_schema):
         @settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=list(HealthCheck),
                   derandomize=True, database=None)
         def run(case) -> None:
-            _check(case.call(headers=auth()), f"{case.method} {case.formatted_path}")
+            _check(case, case.call(headers=auth()), f"{case.method} {case.formatted_path}")
             if "cell_id" in (case.path_parameters or {}) and case.method != "DELETE":
                 case.path_parameters["cell_id"] = cid  # the same request on a real cell
-                _check(case.call(headers=auth()), f"{case.method} {case.formatted_path}")
+                _check(case, case.call(headers=auth()), f"{case.method} {case.formatted_path}")
 
         run()
