@@ -110,7 +110,8 @@ class ErrorBody(BaseModel):
 
 ERRORS: dict[int | str, dict[str, Any]] = {
     code: {"model": ErrorBody, "description": text} for code, text in (
-        (400, "a malformed body (e.g. a broken multipart upload)"), (401, "no or wrong token"), (403, "a token of another cell"), (404, "unknown cell"),
+        (400, "a malformed body (e.g. a broken multipart upload)"), (401, "no or wrong token"),
+        (403, "a token of another cell"), (404, "unknown cell"),
         (409, "not possible in the cell's present phase, or a cap reached"), (413, "request too large"),
         (422, "invalid input"))}
 
