@@ -110,3 +110,26 @@ def test_history_is_paged(make_client):
     got = c.get(f"/cells/{cid}", headers=auth()).json()
     assert got["history_total"] == 45 and len(got["history"]) == 20 and got["history"][-1]["pick"] == 45
     assert c.get(f"/cells/{cid}/history?limit=0", headers=auth()).status_code == 422
+
+
+def test_history_is_appended_and_what_a_kill_left_beyond_it_is_cut(make_client, tmp_path):
+    state = tmp_path / "state"
+    c = make_client(state_dir=state)
+    cid = _cell(c)["id"]
+    svc = c.app.state.service
+    cell = svc.cells[cid]
+    cell.history = [{"pick": k + 1, "outcome": {"success": k % 2 == 0, "valid": True}} for k in range(3)]
+    svc.save(cell)
+    f = state / "cells" / cid / "history.jsonl"
+    assert len(f.read_text().splitlines()) == 3
+    assert "history" not in json.loads(f.with_name("cell.json").read_text())  # not rewritten at each save
+    with open(f, "a") as out:
+        out.write('{"pick": 4, "outcome": nu')  # a kill in the middle of the next append
+    c2 = make_client(state_dir=state)
+    assert [h["pick"] for h in c2.get(f"/cells/{cid}/history", headers=auth()).json()["items"]] == [1, 2, 3]
+    brief = c2.get("/cells", headers=auth()).json()["cells"][0]
+    assert brief["successes"] == 2 and brief["failures"] == 1
+    cell2 = c2.app.state.service.cells[cid]
+    cell2.history.append({"pick": 4, "outcome": None})
+    c2.app.state.service.save(cell2)
+    assert [json.loads(line)["pick"] for line in f.read_text().splitlines()] == [1, 2, 3, 4]

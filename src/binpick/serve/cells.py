@@ -12,8 +12,10 @@ failure and views remain (``next_view`` says where); ``"skip"`` (``on_failure = 
 
 Files: ``DIR/<id>/cell.json`` names the generations of ``picker-g.npz`` (the Picker's kept state,
 :mod:`binpick.io.state`) and ``frames-g.npz`` (the frames posted but not planned yet, or the latest
-frame). A change writes the arrays it changed (a frame: the frames; a plan or an outcome: the
-Picker's) as a new generation, flushed to the disk, then replaces ``cell.json`` atomically
+frame); ``history.jsonl`` holds the finished picks, appended (``cell.json`` says how many of its
+bytes count, so what a kill left beyond them is cut). A change writes the arrays it changed (a
+frame: the frames; a plan or an outcome: the Picker's) as a new generation and the new picks,
+flushed to the disk, then replaces ``cell.json`` atomically
 (temporary file, fsync, rename, fsync of the folder), then removes the files no longer named: a
 kill or a power cut at any point leaves the cell as it was after its last completed change, and
 a change is on disk before it is answered.
@@ -184,6 +186,7 @@ class Cell:
     plan_no: int = 0  # plans made so far (the scene picture's version)
     pictures: dict[str, tuple[str, bytes]] = field(default_factory=dict)  # in memory: the last drawn
     files: dict[str, int] = field(default_factory=dict)  # the generation of each array file
+    history_file: dict[str, int] = field(default_factory=lambda: {"lines": 0, "bytes": 0})  # history.jsonl
     dirty: set[str] = field(default_factory=lambda: {"picker", "frames"})  # files to write at the next save
 
     # ---------------------------------------------------------------------------- the pick
@@ -314,7 +317,9 @@ class Cell:
                 "created": self.created, "used": self.used,
                 "picks": self.picks, "pick_views": self.pick_views, "phase": self.phase,
                 "used_views": list(self.picker.used_views), "next_view": _view_json(self.next_view),
-                "last_doc": self.last_doc, "history": self.history, "replies": self.replies,
+                "last_doc": self.last_doc, "history_tail": self.history[-HISTORY_SHOWN:],
+                "history_file": self.history_file, "outcomes": outcome_counts(self.history),
+                "replies": self.replies,
                 "failed_grasps": len(self.picker.failed_grasps), "frame_no": self.frame_no,
                 "plan_no": self.plan_no, "files": self.files, "gen": self.gen if gen is None else gen}
 
@@ -361,12 +366,30 @@ class Cell:
             files["frames"], files["in_frames"] = gen, len(frames)
         files["pending_from"] = files["in_frames"] - len(self.pending)  # pending: the file's last ones
         self.files = files
+        self._append_history(d / "history.jsonl")
         write_atomic(d / "cell.json", json.dumps(self.meta(gen), sort_keys=True))
         self.gen, self.dirty = gen, set()
         keep = (f"picker-{files['picker']}.npz", f"frames-{files['frames']}.npz")
         for old in d.glob("*.npz"):
             if old.name not in keep:
                 old.unlink(missing_ok=True)
+
+    def _append_history(self, path: Path) -> None:
+        """The picks not in ``history.jsonl`` yet appended to it (after cutting what a kill may
+        have left beyond the last completed save), flushed to the disk."""
+        done = self.history_file
+        if len(self.history) == done["lines"]:
+            return
+        text = "".join(json.dumps(h, sort_keys=True) + "\n" for h in self.history[done["lines"]:]).encode()
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT, 0o600)
+        try:
+            os.ftruncate(fd, done["bytes"])
+            os.lseek(fd, done["bytes"], os.SEEK_SET)
+            os.write(fd, text)
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        self.history_file = {"lines": len(self.history), "bytes": done["bytes"] + len(text)}
 
     def restore(self, d: Path, meta: dict[str, Any]) -> None:
         """Take the state of ``meta`` (``cell.json``) and its generation's arrays in ``d``."""
@@ -395,7 +418,23 @@ class Cell:
         self.picks, self.pick_views = int(meta["picks"]), int(meta["pick_views"])
         self.phase = "outcome" if meta.get("phase") == "outcome" else "capture"
         self.next_view = _view_from_json(meta.get("next_view"))
-        self.last_doc, self.history = meta.get("last_doc"), list(meta.get("history", []))
+        self.last_doc = meta.get("last_doc")
+        if "history_file" in meta:  # the picks of the last completed save: history.jsonl's first bytes
+            hf = {k: int(v) for k, v in meta["history_file"].items()}
+            try:
+                raw = b""
+                if hf["bytes"]:
+                    with open(d / "history.jsonl", "rb") as f:
+                        raw = f.read(hf["bytes"])
+                self.history = [json.loads(line) for line in raw.decode().splitlines()]
+            except (OSError, ValueError) as exc:
+                raise DataError(f"cell {self.id}: its history is damaged: {exc}") from None
+            if len(self.history) != hf["lines"]:
+                raise DataError(f"cell {self.id}: its history holds {len(self.history)} picks, not "
+                                f"{hf['lines']}")
+            self.history_file = hf
+        else:  # before history.jsonl: in cell.json, written to the file at the next save
+            self.history = list(meta.get("history", []))
         self.created, self.gen = float(meta.get("created", time.time())), gen
         self.used = float(meta.get("used", self.created))
         self.replies = dict(meta.get("replies", {}))
@@ -407,14 +446,13 @@ def brief_of(meta: dict[str, Any]) -> dict[str, Any]:
     loaded since the start is listed without building its Picker)."""
     doc = meta.get("last_doc") or {}
     g = doc.get("grasp")
-    hist = meta.get("history", [])
-    outcomes = [h["outcome"] for h in hist if h.get("outcome")]
+    hist = meta.get("history_tail", meta.get("history", []))
+    counts = meta.get("outcomes") or outcome_counts(hist)
     last = hist[-1] if hist else None
-    reason = None if last is None else (last.get("outcome") or {}).get("reason") or last["stop"]
+    reason = None if last is None else (last.get("outcome") or {}).get("reason") or last.get("stop")
     return {"id": meta["id"], "name": meta.get("name"), "part": meta["part"], "policy": meta["policy"],
             "phase": meta["phase"], "picks": meta["picks"],
-            "successes": sum(bool(o["success"]) for o in outcomes),
-            "failures": sum(bool(o["valid"] and not o["success"]) for o in outcomes),
+            "successes": counts["successes"], "failures": counts["failures"],
             "failed_grasps": int(meta.get("failed_grasps", 0)),
             "last_action": doc.get("action"), "last_score": None if g is None else g.get("score"),
             "last_reason": reason,
@@ -422,6 +460,13 @@ def brief_of(meta: dict[str, Any]) -> dict[str, Any]:
             "used": round(float(meta.get("used", meta.get("created", 0.0))), 3), "gen": int(meta["gen"]),
             "frame_no": int(meta.get("frame_no", 0)), "plan_no": int(meta.get("plan_no", 0)),
             "created": round(float(meta.get("created", 0.0)), 3)}
+
+
+def outcome_counts(history: list[dict[str, Any]]) -> dict[str, int]:
+    """Successes and (counted) failures among the reported outcomes of ``history``."""
+    outcomes = [h["outcome"] for h in history if h.get("outcome")]
+    return {"successes": sum(bool(o["success"]) for o in outcomes),
+            "failures": sum(bool(o["valid"] and not o["success"]) for o in outcomes)}
 
 
 def private_dir(path: Path) -> Path:

@@ -58,19 +58,29 @@ def scene_view(cell: Any) -> dict[str, Any]:
             "finger": float(cell.cfg.hand.finger_thickness), "grasp": (cell.last_doc or {}).get("grasp")}
 
 
-def _png(rgb: np.ndarray) -> bytes:
+def _png(index: np.ndarray, palette: np.ndarray) -> bytes:
+    """A palette PNG (one byte a pixel: 4x less to compress than RGB, a few ms)."""
     from PIL import Image
 
+    im = Image.fromarray(np.ascontiguousarray(index, dtype=np.uint8), mode="P")
+    im.putpalette(np.asarray(palette, dtype=np.uint8).reshape(-1).tolist())
     buf = io.BytesIO()
-    Image.fromarray(rgb).save(buf, format="PNG", compress_level=1)
+    im.save(buf, format="PNG", compress_level=1)
     return buf.getvalue()
 
 
 @functools.lru_cache(maxsize=1)
-def _viridis() -> np.ndarray:
+def _depth_palette() -> np.ndarray:
+    """Black (invalid), then viridis in 255 steps (far to near)."""
     from matplotlib import colormaps
 
-    return (colormaps["viridis"](np.linspace(0, 1, 256))[:, :3] * 255).astype(np.uint8)
+    lut = (colormaps["viridis"](np.linspace(0, 1, 255))[:, :3] * 255).astype(np.uint8)
+    return np.vstack([np.zeros((1, 3), np.uint8), lut])
+
+
+WHITE, BLACK, GREY, RED, SEGMENT0 = range(5)  # the scene's palette indices (then tab20 by segment)
+_SCENE_PALETTE = np.vstack([np.array([(255, 255, 255), (0, 0, 0), (160, 160, 160), (220, 0, 0)], np.uint8),
+                            _TAB20])
 
 
 def depth_png(depth: Any) -> bytes:
@@ -80,12 +90,12 @@ def depth_png(depth: Any) -> bytes:
     step = max(1, -(-d.shape[1] // DEPTH_PX))
     d = d[::step, ::step].astype(np.float32)
     ok = d > 0
-    rgb = np.zeros((*d.shape, 3), dtype=np.uint8)
+    index = np.zeros(d.shape, dtype=np.uint8)
     if ok.any():
         lo, hi = np.percentile(d[ok], [1, 99])
         t = np.clip((hi - d[ok]) / max(hi - lo, 1e-6), 0, 1)
-        rgb[ok] = _viridis()[np.rint(t * 255).astype(np.int64)]
-    return _png(rgb)
+        index[ok] = 1 + np.rint(t * 254).astype(np.uint8)
+    return _png(index, _depth_palette())
 
 
 def scene_png(view: dict[str, Any]) -> bytes:
@@ -103,22 +113,22 @@ def scene_png(view: dict[str, Any]) -> bytes:
     def px(x: np.ndarray | float, y: np.ndarray | float) -> tuple[Any, Any]:
         return W / 2 + np.asarray(x) * scale, top + (H - top) / 2 - np.asarray(y) * scale
 
-    rgb = np.full((H, W, 3), 255, dtype=np.uint8)
+    index = np.full((H, W), WHITE, dtype=np.uint8)
     if len(P):
         u, v = px(P[:, 0], P[:, 1])
         iu, iv = np.rint(u).astype(np.int64), np.rint(v).astype(np.int64)
         inside = (iu >= 0) & (iu < W) & (iv >= 0) & (iv < H)
-        colour = np.where(labels[:, None] >= 0, _TAB20[labels % len(_TAB20)], 160).astype(np.uint8)
-        rgb[iv[inside], iu[inside]] = colour[inside]
-    im = Image.fromarray(rgb)
+        colour = np.where(labels >= 0, SEGMENT0 + labels % len(_TAB20), GREY).astype(np.uint8)
+        index[iv[inside], iu[inside]] = colour[inside]
+    im = Image.fromarray(index, mode="P")
     draw = ImageDraw.Draw(im)
     corners = [px(sx * lx, sy * ly) for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1), (-1, -1))]
-    draw.line([(float(a), float(b)) for a, b in corners], fill=(0, 0, 0), width=1)
+    draw.line([(float(a), float(b)) for a, b in corners], fill=BLACK, width=1)
     for T_obj, segment in poses:
         o, x = T_obj[:3, 3], T_obj[:3, 0]
         a, b = px(o[0], o[1]), px(o[0] + 0.02 * x[0], o[1] + 0.02 * x[1])
-        draw.line([(float(a[0]), float(a[1])), (float(b[0]), float(b[1]))], fill=(0, 0, 0), width=2)
-        draw.text((float(a[0]) + 3, float(a[1]) + 2), str(segment), fill=(0, 0, 0))
+        draw.line([(float(a[0]), float(a[1])), (float(b[0]), float(b[1]))], fill=BLACK, width=2)
+        draw.text((float(a[0]) + 3, float(a[1]) + 2), str(segment), fill=BLACK)
     g = view["grasp"]
     if g is not None:
         T = np.asarray(g["T_world_tcp"], dtype=np.float64)
@@ -127,10 +137,10 @@ def scene_png(view: dict[str, Any]) -> bytes:
         for s in (-1, 1):
             a, b = o + s * half * y, o + s * (half + t) * y
             pa, pb = px(a[0], a[1]), px(b[0], b[1])
-            draw.line([(float(pa[0]), float(pa[1])), (float(pb[0]), float(pb[1]))], fill=(220, 0, 0), width=4)
+            draw.line([(float(pa[0]), float(pa[1])), (float(pb[0]), float(pb[1]))], fill=RED, width=4)
         score = g.get("score")
         title = f"{len(poses)} poses; grasp score {'-' if score is None else format(score, '.3f')}"
     else:
         title = f"{len(poses)} poses; no grasp"
-    draw.text((8, 5), title + " (top view, world x right, y up)", fill=(0, 0, 0))
-    return _png(np.asarray(im))
+    draw.text((8, 5), title + " (top view, world x right, y up)", fill=BLACK)
+    return _png(np.asarray(im), _SCENE_PALETTE)
