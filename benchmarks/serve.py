@@ -4,7 +4,9 @@ throughput with 1, 2 and 4 cells, errors, and memory after 1,000 requests agains
 1. One simulated cell clears a seeded bin through the API alone (frames from the simulated
    sensor, outcomes from physics, the client's loop of tests/serve/test_api.py). The same frames
    are then planned by an in-process Picker in this run: ``overhead_p50`` is the API's plan
-   latency (request to answer, as the client sees it) over the in-process ``Picker.plan`` time.
+   latency (request to answer, as the client sees it) over the in-process ``Picker.plan`` time
+   (the server's first plans, cold, against a fresh Picker); ``overhead_warm_p50``: phase 4's
+   plans with the page closed (a warm server) over a second in-process pass (a warm process).
 2. N = 1, 2, 4 cells at once each replay that pick sequence (frames posted, plan, the recorded
    outcome reported): ``plans_per_s`` per N and the latency under load.
 3. Light requests (GET a cell, the list, /metrics, an unknown id): the server's resident memory
@@ -278,6 +280,7 @@ def main() -> None:
         try:
             steps, lat1 = clear_bin(base, cfg, errors, 1 if args.smoke else 4 if args.quick else 12)
             inproc = in_process(cfg, steps)
+            inproc_warm = in_process(cfg, steps)
             p50 = float(np.percentile(lat1, 50))
             ip50 = float(np.percentile(inproc, 50))
             print(f"clear: {len(steps)} picks, {len(lat1)} plans through the API: p50 {p50:.3f} s, "
@@ -334,6 +337,10 @@ def main() -> None:
                 page.stop()
                 page_requests += page.requests
             slowdown = float(np.percentile(opened, 50)) / float(np.percentile(closed, 50))
+            warm = float(np.percentile(closed, 50)) / float(np.percentile(inproc_warm, 50))
+            print(f"warm: plan p50 {np.percentile(closed, 50):.3f} s through the API (page closed), "
+                  f"{np.percentile(inproc_warm, 50):.3f} s in process (a second pass) -> overhead "
+                  f"{warm:.2f}x")
             print(f"page: plan p50 {np.percentile(closed, 50):.3f} s closed, {np.percentile(opened, 50):.3f} "
                   f"s open ({page_requests} page requests) -> page_open_slowdown {slowdown:.3f} "
                   "(target <= 1.1)")
@@ -349,6 +356,8 @@ def main() -> None:
             print("  error:", w)
     print(json.dumps({"p50_s": round(p50, 4), "p99_s": round(float(np.percentile(lat1, 99)), 4),
                       "inprocess_p50_s": round(ip50, 4), "overhead_p50": round(p50 / ip50, 3),
+                      "overhead_warm_p50": round(warm, 3),
+                      "inprocess_warm_p50_s": round(float(np.percentile(inproc_warm, 50)), 4),
                       "plans": len(lat1), "picks": len(steps), "plans_per_s": through, "under_load": loaded,
                       "errors": errors.n, "rss_first_mib": round(rss[n_light // 10] / 2**20, 1),
                       "rss_last_mib": round(rss[n_light] / 2**20, 1), "light_requests": n_light,
