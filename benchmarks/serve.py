@@ -174,7 +174,10 @@ class Page(threading.Thread):
                     if not cell["loaded"]:
                         continue
                     if cell["gen"] != was.get("gen"):
-                        self.errors.check(c.get(f"/cells/{cell['id']}"))
+                        r = c.get(f"/cells/{cell['id']}")
+                        if r.status_code == 404:
+                            continue  # deleted since the list: the page shows it no more
+                        self.errors.check(r)
                         was["gen"] = cell["gen"]
                         self.requests += 1
                     for what, no in (("depth", "frame_no"), ("scene", "plan_no")):
@@ -182,7 +185,7 @@ class Page(threading.Thread):
                             tag = was["tags"].get(what)
                             r = c.get(f"/cells/{cell['id']}/{what}.png",
                                       headers={"If-None-Match": tag} if tag else {})
-                            if r.status_code not in (200, 304):
+                            if r.status_code not in (200, 304, 404):  # 404: deleted since the list
                                 self.errors.check(r)
                             was["tags"][what], was[no] = r.headers.get("etag"), cell[no]
                             self.requests += 1
