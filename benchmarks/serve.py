@@ -38,6 +38,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -163,32 +164,37 @@ class Page(threading.Thread):
         self.done = threading.Event()
         self.seen: dict[str, dict] = {}
         self.requests = 0
+        self.busy_s = 0.0  # the page's requests' latencies summed: an upper bound of its server time
+
+    def get(self, c: httpx.Client, path: str, **kw: Any) -> httpx.Response:
+        t0 = time.perf_counter()
+        r = c.get(path, **kw)
+        self.busy_s += time.perf_counter() - t0
+        self.requests += 1
+        return r
 
     def run(self) -> None:
         auth = {"Authorization": f"Bearer {TOKEN}"}
         with httpx.Client(base_url=self.base, timeout=300, headers=auth) as c:
             while not self.done.is_set():
-                for cell in self.errors.check(c.get("/cells")).json()["cells"]:
+                for cell in self.errors.check(self.get(c, "/cells")).json()["cells"]:
                     was = self.seen.setdefault(cell["id"], {"tags": {}})
-                    self.requests += 1
                     if not cell["loaded"]:
                         continue
                     if cell["gen"] != was.get("gen"):
-                        r = c.get(f"/cells/{cell['id']}")
+                        r = self.get(c, f"/cells/{cell['id']}")
                         if r.status_code == 404:
                             continue  # deleted since the list: the page shows it no more
                         self.errors.check(r)
                         was["gen"] = cell["gen"]
-                        self.requests += 1
                     for what, no in (("depth", "frame_no"), ("scene", "plan_no")):
                         if cell[no] != was.get(no) and (what == "scene" or cell[no]):
                             tag = was["tags"].get(what)
-                            r = c.get(f"/cells/{cell['id']}/{what}.png",
-                                      headers={"If-None-Match": tag} if tag else {})
+                            r = self.get(c, f"/cells/{cell['id']}/{what}.png",
+                                         headers={"If-None-Match": tag} if tag else {})
                             if r.status_code not in (200, 304, 404):  # 404: deleted since the list
                                 self.errors.check(r)
                             was["tags"][what], was[no] = r.headers.get("etag"), cell[no]
-                            self.requests += 1
                 self.done.wait(self.poll_s)
 
     def stop(self) -> None:
@@ -331,22 +337,24 @@ def main() -> None:
 
             closed: list[float] = []
             opened: list[float] = []
-            page_requests = 0
+            page_requests, page_busy, open_wall = 0, 0.0, 0.0
             for _ in range(1 if args.smoke else 2):  # alternately, so that drift hits both
                 closed += replay_one(base, steps, errors)
                 page = Page(base, errors, 0.1 if args.smoke else 2.0)  # smoke: poll often, to run it
                 page.start()
+                tw = time.perf_counter()
                 opened += replay_one(base, steps, errors)
+                open_wall += time.perf_counter() - tw
                 page.stop()
-                page_requests += page.requests
+                page_requests, page_busy = page_requests + page.requests, page_busy + page.busy_s
             slowdown = float(np.percentile(opened, 50)) / float(np.percentile(closed, 50))
             warm = float(np.percentile(closed, 50)) / float(np.percentile(inproc_warm, 50))
             print(f"warm: plan p50 {np.percentile(closed, 50):.3f} s through the API (page closed), "
                   f"{np.percentile(inproc_warm, 50):.3f} s in process (a second pass) -> overhead "
                   f"{warm:.2f}x")
             print(f"page: plan p50 {np.percentile(closed, 50):.3f} s closed, {np.percentile(opened, 50):.3f} "
-                  f"s open ({page_requests} page requests) -> page_open_slowdown {slowdown:.3f} "
-                  "(target <= 1.1)")
+                  f"s open ({page_requests} page requests, {page_busy:.3f} s of {open_wall:.1f} s) -> "
+                  f"page_open_slowdown {slowdown:.3f} (target <= 1.1)")
         finally:
             proc.kill()
             proc.communicate()
@@ -366,6 +374,7 @@ def main() -> None:
                       "rss_last_mib": round(rss[n_light] / 2**20, 1), "light_requests": n_light,
                       "memory_growth": round(growth, 4), "page_open_slowdown": round(slowdown, 3),
                       "page_closed_p50_s": round(float(np.percentile(closed, 50)), 4),
+                      "page_requests": page_requests, "page_busy_fraction": round(page_busy / open_wall, 4),
                       "page_open_p50_s": round(float(np.percentile(opened, 50)), 4), **rs,
                       "cores": os.cpu_count(), "quick": bool(args.quick), "smoke": bool(args.smoke)},
                      sort_keys=True))
