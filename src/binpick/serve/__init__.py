@@ -7,7 +7,10 @@ its ``camera.json``, validated as ``binpick plan --frame`` validates a folder), 
 (``POST /cells/{id}/plan``: ``binpick plan``'s JSON plus ``action``: execute, capture again, skip
 or stop) and, after executing, reports the outcome (``POST /cells/{id}/outcome``). Each cell's
 Picker keeps its merged cloud, segments, poses and grid between picks, on disk too
-(``--state-dir``, written atomically after every change, restored at start).
+(``--state-dir``, owner-only, written atomically and flushed after every change and before its
+answer; read at start, each cell's Picker built at its first request). A retried POST with an
+``Idempotency-Key`` gets its first answer again; a start under another config or model than a
+stored cell's is refused naming the cell.
 
 Modules: :mod:`~binpick.serve.app` (the FastAPI app), :mod:`~binpick.serve.cells` (one cell and
 its files), :mod:`~binpick.serve.security` (tokens), :mod:`~binpick.serve.page` (operator page),
