@@ -31,15 +31,17 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
 from binpick.config import Config
 from binpick.errors import BinPickError, DataError, DepthError
-from binpick.parts import Part
 from binpick.types import DepthFrame
 from binpick.views import ViewChoice
+
+if TYPE_CHECKING:  # the part's mesh libraries load with the first Picker, not at start-up
+    from binpick.parts import Part
 
 Phase = Literal["capture", "outcome"]
 CELL_FORMAT = "binpick-cell/1"
