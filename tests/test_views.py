@@ -237,6 +237,42 @@ def test_next_view_sees_the_pocket_from_its_open_side() -> None:
     assert pl.next_view(grid, exclude=[0, 1, 2, 3]) is None
 
 
+def test_revealable_separates_what_some_view_sees_from_what_none_can() -> None:
+    """The pocket under its roof: only candidate 1 (from +y) sees into it. A cell sealed on every
+    side is hidden from all four views: UNKNOWN, but not revealable."""
+    pl = _ico_planner()
+    grid = _pocket_grid(pl)
+    s = grid.states.copy()
+    s[3:8, 3:8, 0:3] = OCCUPIED  # a shell two cells out (nearer blockers are seen past)
+    s[4:7, 4:7, 0:2] = FREE
+    s[5, 5, 0] = UNKNOWN  # sealed in it
+    grid = OccupancyGrid(s, grid.origin, grid.cell)
+    rev = pl.revealable(grid)
+    pocket = np.zeros(s.shape, dtype=bool)
+    pocket[16:20, 15:17, 0:2] = True
+    assert rev.shape == s.shape and not rev[5, 5, 0] and rev[pocket].sum() == pl.scores(grid)[1]
+    assert not rev[s != UNKNOWN].any()
+    # once candidate 1 has been used in this pick, nothing in the pocket is revealable any more
+    assert not pl.revealable(grid, exclude=[1])[pocket].any()
+    assert not pl.revealable(grid, exclude=[0, 1, 2, 3]).any()
+
+
+def test_focus_looks_at_the_cells_that_matter() -> None:
+    """The most UNKNOWN cells overall are seen from straight down (an open UNKNOWN patch); the
+    blue cells of the grasp are in the pocket, which only candidate 1 sees: the focus rule takes 1,
+    and says no view helps when the cells of interest are hidden from all."""
+    pl = _ico_planner()
+    grid = _pocket_grid(pl)
+    s = grid.states.copy()
+    s[24:30, 18:24, 0:2] = UNKNOWN  # an open patch in the +x +y corner: candidate 1 sees it least
+    grid = OccupancyGrid(s, grid.origin, grid.cell)
+    assert pl.next_view(grid).index != 1
+    centres = grid.centers()[16:20, 15:17, 0:2].reshape(-1, 3)
+    ch = pl.next_view(grid, focus=centres)
+    assert ch is not None and ch.index == 1 and ch.rule == "focus" and ch.score > 0
+    assert pl.next_view(grid, exclude=[1], focus=centres) is None
+
+
 def test_scores_agree_with_predict_visible() -> None:
     pl = _ico_planner(**{"views.blocker_clearance": 0})
     rng = np.random.default_rng(3)

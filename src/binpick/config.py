@@ -238,7 +238,10 @@ class PerceptionConfig(_Section):
     merge_min_distance: float = Field(0.003, gt=0, description="Algorithm 1 MinDistance, m (ours)")
     merge_threshold: float = Field(0.25, gt=0, description="Algorithm 1 far/near Threshold (ours)")
     bbox_tolerance: float = Field(0.35, gt=0, description="relative bbox size tolerance (ours)")
-    max_objects: int = Field(8, ge=1, description="poses estimated per cycle (paper: 8)")
+    max_objects: int = Field(8, ge=0, description="poses estimated per round before the first plan "
+                             "(paper: 8), best candidates first (top layer, then larger); when the "
+                             "posed parts hold no predicted success the rest are posed too, so no part "
+                             "is left unposed for want of a slot (ours); 0 = all at once")
     reuse_distance: float = Field(0.002, gt=0, description="reuse a previous pose within, m (ours)")
     reuse_angle_deg: float = Field(3.0, gt=0, description="reuse also needs the quick initial guess "
                                    "within this angle of the previous pose, degrees (ours)")
@@ -348,6 +351,11 @@ class GraspingConfig(_Section):
                          "picks had a median 25-32 blue cells and wrong poses; up to 3 views then "
                          "succeeded in 5 / 6 of 10 bins (rect / cyl) at 0.01, 7 / 8 at 0.03 and 10 / 10 "
                          "at 0.05, every other first view unchanged: benchmarks/first_view.py)")
+    alpha_hidden: float = Field(0.05, ge=0, description="penalty per blue cell that no sensor pose left "
+                                "in this pick could reveal (in a pile, beside and under the top parts); "
+                                "alpha weighs the cells another view could reveal (ours: equal to alpha "
+                                "by default, so the ranking is the paper's; the split decides whether "
+                                "looking again can help)")
     # Grasp database sampling (all ours: the paper uses a planner it does not describe).
     database_seed: int = Field(0, ge=0, description="seed of the database sampling (ours)")
     contact_samples: int = Field(300, ge=1, description="surface points tried as first contact (ours)")
@@ -404,10 +412,24 @@ class ViewsConfig(_Section):
         (0.45, 0.55), description="l_1..l_m, m (ours: the right arm reaches only the straight-down and "
         "two side directions of the icosahedron at both; at 0.65 only straight down is reachable)")
     max_views: int = Field(3, ge=1, description="captures per pick at most (paper: 3)")
-    on_failure: Literal["execute", "skip"] = Field(
+    on_failure: Literal["execute", "skip", "attention"] = Field(
         "execute", description="what the Picker does when the best grasp is still a predicted failure "
-        "after max_views captures: execute it anyway and record it as a predicted failure (the "
-        "paper's confusion tables need those picks), or skip it and execute nothing (ours)")
+        "after the last useful view: execute it anyway and record it as a predicted failure (the "
+        "paper's confusion tables need those picks), skip it and execute nothing, or stop and "
+        "report 'bin needs attention' with the best grasp's figures (ours)")
+    next_view_rule: Literal["focus", "occluded"] = Field(
+        "focus", description="a later view of a pick: 'focus' looks at the blue cells of the best "
+        "grasp that some unused sensor pose could reveal (none: looking again cannot change its score, "
+        "so the Picker decides at once); 'occluded': the most UNKNOWN cells anywhere (paper) (ours)")
+    pick_first_view: Literal["first", "occluded"] = Field(
+        "first", description="the first capture of every pick: 'first' the first-trial rule (the pose "
+        "leaving the fewest floor cells unseen: straight down, which sees the whole top layer); "
+        "'occluded' the most UNKNOWN cells, never the last pick's final pose (the paper's rule from "
+        "the second trial on; its 42-71 deg views lost parts) (ours)")
+    max_search_views: int = Field(
+        6, ge=1, description="captures a pick may make while it has no grasp at all ('no part seen', "
+        "'no feasible grasp'), looking from the other reachable poses before it gives up; at least "
+        "max_views (ours)")
     rim_margin: float = Field(0.05, ge=0, description="a candidate camera must be at least this far "
                               "above the bin's rim, m (ours: lower views see the floor only past the "
                               "walls)")

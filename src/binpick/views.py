@@ -370,21 +370,70 @@ class ViewPlanner:
             np.int64)
         return out
 
-    def next_view(self, grid: OccupancyGrid, exclude: Sequence[int] = ()) -> ViewChoice | None:
-        """The candidate seeing the most UNKNOWN cells of ``grid`` (ties: lower index), never one of
-        ``exclude`` (candidate indices); None when every candidate is excluded."""
+    def _excluded(self, exclude: Sequence[int]) -> NDArray[np.bool_]:
         m = len(self.candidates)
         ex = np.zeros(m, dtype=bool)
         for e in exclude:
             if isinstance(e, bool) or not isinstance(e, int | np.integer) or not 0 <= int(e) < m:
                 raise ViewError(f"exclude holds {e!r}: candidate indices are integers in [0, {m})")
             ex[int(e)] = True
-        s = self.scores(grid)
+        return ex
+
+    def revealable(self, grid: OccupancyGrid, exclude: Sequence[int] = ()) -> NDArray[np.bool_]:
+        """``(X, Y, Z)`` UNKNOWN cells of ``grid`` that some candidate not in ``exclude`` would see
+        (predicted as :meth:`visible`): what looking again could reveal. The rest of the UNKNOWN
+        cells (in a pile, beside and under the top parts) stay hidden whatever the next view."""
+        ex = self._excluded(exclude)
+        states = grid.states.ravel()
+        out = np.zeros(states.size, dtype=bool)
+        if not ex.all():
+            self._check_grid(grid)
+            occ = (states == OCCUPIED).astype(np.float32)
+            seen = ((self._A @ occ) == 0) & ~ex[self._ray_cand]
+            out[self._ray_target[seen]] = True
+        out &= states == UNKNOWN
+        return out.reshape(grid.states.shape)
+
+    def next_view(self, grid: OccupancyGrid, exclude: Sequence[int] = (),
+                  focus: NDArray[np.floating] | None = None) -> ViewChoice | None:
+        """The candidate seeing the most UNKNOWN cells of ``grid`` (ties: lower index), never one of
+        ``exclude`` (candidate indices); None when every candidate is excluded.
+
+        ``focus``: ``(K, 3)`` centres of the cells that matter (the blue cells of the best grasps):
+        the candidate seeing the most of them wins (rule "focus"; ties: the most UNKNOWN cells); None
+        when no candidate sees any, since no view would then change the grasp's score."""
+        ex = self._excluded(exclude)
         if ex.all():
             return None
+        s = self.scores(grid)
+        if focus is not None:
+            f = self.focus_scores(grid, focus)
+            if not np.any(f[~ex] > 0):
+                return None
+            key = np.where(ex, -1, f * (int(s.max()) + 1) + s)
+            i = int(np.argmax(key))
+            return ViewChoice(i, self.candidates.T_reached[i].copy(), int(f[i]), "focus")
         masked = np.where(ex, -1, s)
         i = int(np.argmax(masked))
         return ViewChoice(i, self.candidates.T_reached[i].copy(), int(s[i]), "occluded")
+
+    def focus_scores(self, grid: OccupancyGrid, focus: NDArray[np.floating]) -> NDArray[np.int64]:
+        """``(M,)``: how many of the UNKNOWN cells with centres ``focus (K, 3)`` each candidate would
+        see (predicted as :meth:`visible`)."""
+        self._check_grid(grid)
+        states = grid.states.ravel()
+        want = np.zeros(states.size, dtype=bool)
+        F = np.asarray(focus, dtype=np.float64).reshape(-1, 3)
+        if len(F):
+            idx = grid.index_of(F)
+            idx = idx[grid.inside(idx)]
+            want[np.ravel_multi_index(tuple(idx.T), grid.states.shape)] = True
+        want &= states == UNKNOWN
+        occ = (states == OCCUPIED).astype(np.float32)
+        hit = ((self._A @ occ) == 0) & want[self._ray_target]
+        out: NDArray[np.int64] = np.bincount(self._ray_cand[hit], minlength=len(self.candidates)).astype(
+            np.int64)
+        return out
 
 
 _STATUS_STYLE = {"kept": ("tab:green", "o"), "below_floor": ("0.75", "x"), "below_rim": ("tab:olive", "x"),

@@ -46,3 +46,23 @@ def test_counts_only_occluded_cells_the_approach_may_touch(small_cfg):
 def test_no_grid_means_no_penalty(small_cfg):
     pen = OcclusionPenalty(None, small_cfg.hand, small_cfg.grasping)
     assert pen.count(make_pose(DOWN)[None], [0.04]).tolist() == [0]
+
+
+def test_hidden_and_revealable_blue_cells_are_weighed_apart(small_cfg):
+    """The two blue cells of the first test: one another view could reveal, one no view can."""
+    cfg = replace(small_cfg, **{"grasping.swept_margin": 0.0, "grasping.alpha": 0.1,
+                                "grasping.alpha_hidden": 0.02})
+    T = make_pose(DOWN, [0.0, 0.0, 0.005])
+    grid = _grid([(6, 8, 0), (6, 3, 1), (0, 0, 0)])
+    revealable = np.zeros(grid.states.shape, dtype=bool)
+    revealable[6, 8, 0] = True
+    revealable[0, 0, 0] = True  # revealable but not in the swept volume
+    pen = OcclusionPenalty(grid, cfg.hand, cfg.grasping, revealable)
+    n_b, n_r = pen.count_revealable(T[None], np.array([0.04]))
+    assert n_b.tolist() == [2] and n_r.tolist() == [1]
+    assert np.allclose(pen.apply(np.array([0.9]), n_b, n_r), [0.9 - 0.1 - 0.02])
+    assert np.allclose(pen.revealable_blue(T[None], np.array([0.04])), [[0.005, 0.025, 0.005]])
+    # without a mask every blue cell counts as revealable: the paper's S - alpha * n_b
+    plain = OcclusionPenalty(grid, cfg.hand, cfg.grasping)
+    nb, nr = plain.count_revealable(T[None], np.array([0.04]))
+    assert nr.tolist() == [2] and np.allclose(plain.apply(np.array([0.9]), nb, nr), [0.7])

@@ -85,13 +85,23 @@ def test_fake_faces_clear_a_bin(scene):
     assert not cell.poses and len(recs) == 4
     assert all(r.success and len(r.views) == 1 and r.views[0].detected >= 1 for r in recs)
     assert cell.parked == 4 and len(cell.moves) == 4
-    assert recs[0].views[0].rule == "first" and all(r.views[0].rule == "occluded" for r in recs[1:])
+    assert all(r.views[0].rule == "first" for r in recs)  # every pick starts from the first-trial pose
     f = recs[0].views[0].funnel
     assert f["subset_size"] >= f["ik_feasible"] >= f["predicted_success"] >= 1
 
 
+def test_paper_rule_for_the_first_view_of_later_picks(scene):
+    cfg, part, poses = scene
+    cfg = replace(cfg, **{"views.pick_first_view": "occluded"})
+    cell = FakeCell(cfg, part, poses)
+    with _picker(cfg, part) as picker:
+        recs = [picker.pick_once(cell, cell) for _ in range(2)]
+    assert recs[0].views[0].rule == "first" and recs[1].views[0].rule == "occluded"
+
+
 def test_loop_stops_at_max_views_and_executes_a_predicted_failure(scene):
     cfg, part, poses = scene
+    cfg = replace(cfg, **{"views.next_view_rule": "occluded"})  # the paper's rule: look again anyway
     cell = FakeCell(cfg, part, poses)
     with _picker(cfg, part, FixedForest([0.2]), max_views=3) as picker:
         rec = picker.pick_once(cell, cell)
@@ -103,8 +113,25 @@ def test_loop_stops_at_max_views_and_executes_a_predicted_failure(scene):
     assert len({tuple(np.round(p, 4)) for p in poses_seen}) == 3  # three different sensor poses
 
 
+def test_no_second_look_when_no_view_could_change_the_verdict(scene):
+    """The forest predicts failure everywhere: no candidate's blue cells, seen free, would make it a
+    predicted success, so looking again is pointless and the Picker decides after one view."""
+    cfg, part, poses = scene
+    cell = FakeCell(cfg, part, poses)
+    with _picker(cfg, part, FixedForest([0.2]), max_views=3) as picker:
+        rec = picker.pick_once(cell, cell)
+    assert len(rec.views) == 1 and rec.rounds[0].next_view is None and rec.rounds[0].plan.rescuable == ()
+    assert rec.executed is not None  # on_failure "execute" (the default): executed, recorded as such
+    with _picker(cfg, part, FixedForest([0.2]), max_views=3, on_failure="attention") as picker:
+        cell = FakeCell(cfg, part, poses)
+        rec = picker.pick_once(cell, cell)
+    assert rec.executed is None and cell.executed == [] and rec.stop.startswith("bin needs attention")
+    assert "S 0.20" in rec.stop
+
+
 def test_skip_mode_executes_nothing(scene):
     cfg, part, poses = scene
+    cfg = replace(cfg, **{"views.next_view_rule": "occluded"})
     cell = FakeCell(cfg, part, poses)
     with _picker(cfg, part, FixedForest([0.2]), max_views=2, on_failure="skip") as picker:
         rec = picker.pick_once(cell, cell)
@@ -114,7 +141,7 @@ def test_skip_mode_executes_nothing(scene):
 
 def test_a_later_view_rescues_a_predicted_failure(scene):
     cfg, part, poses = scene
-    cfg = replace(cfg, **{"grasping.subsets": 1})  # one forest call per view
+    cfg = replace(cfg, **{"grasping.subsets": 1, "views.next_view_rule": "occluded"})  # one forest call
     cell = FakeCell(cfg, part, poses)
     with _picker(cfg, part, FixedForest([0.3, 0.9])) as picker:
         rec = picker.pick_once(cell, cell)

@@ -7,6 +7,14 @@ two fingers (at the preshape opening, chamfered tips included: the boxes of
 preshape pose, widened by ``swept_margin``. Occluded cells it cannot touch (the paper's green
 ones) do not count.
 
+Which blue cells could another view reveal? In a pile the space beside and under a top part is
+hidden from every reachable sensor pose, and looking again cannot change that. Given a
+``revealable`` mask (the UNKNOWN cells some view not yet used in this pick would see,
+:meth:`binpick.views.ViewPlanner.revealable`), a candidate's blue cells split into revealable
+ones (``n_r``, weighted ``alpha``) and hidden ones (``n_b - n_r``, weighted ``alpha_hidden``):
+``score = S - alpha * n_r - alpha_hidden * (n_b - n_r)``. Without a mask every blue cell counts as
+revealable (the paper's ``S - alpha * n_b``).
+
 "May touch" is tested on cell centres: a cell counts when its centre lies inside the swept
 boxes grown by half a cell on every side (exact for cells aligned with the boxes; for rotated
 boxes it may also count a cell that only comes within half a cell diagonal).
@@ -29,12 +37,20 @@ from binpick.types import UNKNOWN, OccupancyGrid
 class OcclusionPenalty:
     """Counts blue cells for many candidates against one occupancy grid (None: no grid, n_b = 0)."""
 
-    def __init__(self, grid: OccupancyGrid | None, hand: HandConfig, gcfg: GraspingConfig):
+    def __init__(self, grid: OccupancyGrid | None, hand: HandConfig, gcfg: GraspingConfig,
+                 revealable: NDArray[np.bool_] | None = None):
+        """``revealable``: ``(X, Y, Z)`` cells of ``grid`` another view could reveal (None: all)."""
         self.hand, self.gcfg = hand, gcfg
         if grid is None:
             self.centers = np.zeros((0, 3))
+            self.revealable = np.zeros(0, dtype=bool)
         else:
-            self.centers = grid.centers()[np.asarray(grid.states) == UNKNOWN].reshape(-1, 3)
+            unknown = np.asarray(grid.states) == UNKNOWN
+            self.centers = grid.centers()[unknown].reshape(-1, 3)
+            if revealable is not None and np.shape(revealable) != unknown.shape:
+                raise ValueError(f"revealable has shape {np.shape(revealable)}, the grid {unknown.shape}")
+            self.revealable = (np.ones(len(self.centers), dtype=bool) if revealable is None
+                               else np.asarray(revealable, dtype=bool)[unknown])
         self.grow = gcfg.swept_margin + (grid.cell / 2 if grid is not None else 0.0)
         self.tree = cKDTree(self.centers) if len(self.centers) else None
 
@@ -69,6 +85,27 @@ class OcclusionPenalty:
         cand, _ = self.blue(T, opening)
         return np.bincount(cand, minlength=len(T)).astype(np.int64)
 
-    def apply(self, S: FloatArray, n_b: NDArray[np.int64]) -> FloatArray:
-        """``S - alpha * n_b``."""
-        return np.asarray(S, dtype=np.float64) - self.gcfg.alpha * np.asarray(n_b, dtype=np.float64)
+    def count_revealable(self, T_world_tcp: FloatArray, opening: ArrayLike) -> tuple[
+            NDArray[np.int64], NDArray[np.int64]]:
+        """``(n_b, n_r)``, each ``(N,)``: blue cells of each candidate, and how many of them another
+        view could reveal."""
+        T = np.asarray(T_world_tcp, dtype=np.float64).reshape(-1, 4, 4)
+        cand, cell = self.blue(T, opening)
+        n_b = np.bincount(cand, minlength=len(T)).astype(np.int64)
+        n_r = np.bincount(cand[self.revealable[cell]], minlength=len(T)).astype(np.int64)
+        return n_b, n_r
+
+    def revealable_blue(self, T_world_tcp: FloatArray, opening: ArrayLike) -> FloatArray:
+        """``(K, 3)`` centres of the blue cells of the candidates ``T_world_tcp`` that another view
+        could reveal (each cell once): what the next view should look at."""
+        _, cell = self.blue(T_world_tcp, opening)
+        cell = np.unique(cell[self.revealable[cell]])
+        return self.centers[cell]
+
+    def apply(self, S: FloatArray, n_b: NDArray[np.int64],
+              n_r: NDArray[np.int64] | None = None) -> FloatArray:
+        """``S - alpha * n_r - alpha_hidden * (n_b - n_r)`` (``n_r`` None: ``S - alpha * n_b``)."""
+        nb = np.asarray(n_b, dtype=np.float64)
+        nr = nb if n_r is None else np.asarray(n_r, dtype=np.float64)
+        return (np.asarray(S, dtype=np.float64) - self.gcfg.alpha * nr
+                - self.gcfg.alpha_hidden * (nb - nr))

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
+from numpy.typing import NDArray
 
 from binpick.config import Config
 from binpick.geometry import FloatArray
@@ -46,12 +47,15 @@ class PlanningState:
     points: ``(P, 3)`` merged cloud, world frame, metres. grid: None = no penalty (n_b = 0).
     failed: ``(K, 4, 4)`` TCP poses of executed grasps that failed; candidates near one of them
     (``grasping.retry_distance`` / ``retry_angle_deg``) count as infeasible.
+    revealable: ``(X, Y, Z)`` grid cells a sensor pose not yet used in this pick could reveal
+    (:meth:`binpick.views.ViewPlanner.revealable`); None: every UNKNOWN cell counts as revealable.
     """
 
     hypotheses: tuple[ObjectHypothesis, ...]
     points: FloatArray
     grid: OccupancyGrid | None = None
     failed: FloatArray = field(default_factory=lambda: np.zeros((0, 4, 4)))
+    revealable: NDArray[np.bool_] | None = None
 
 
 def near_failed(T_world_tcp: FloatArray, failed: FloatArray, distance: float, angle_deg: float) -> np.ndarray:
@@ -88,8 +92,9 @@ class ScoredGrasp:
     """A chosen grasp with what the planner thought of it.
 
     S: predicted success rate (nan for the naive policy); n_b: blue cells; score: S - alpha*n_b
-    (the stability index for the naive policy); feature: ``(b_y*b_z,)`` counts;
-    predicted_success: score >= threshold (always True for the naive policy).
+    (``S - alpha * n_r - alpha_hidden * (n_b - n_r)`` with a revealable mask; the stability index
+    for the naive policy); feature: ``(b_y*b_z,)`` counts; predicted_success: score >= threshold
+    (always True for the naive policy); n_r: the blue cells another view could reveal.
     """
 
     candidate: GraspCandidate
@@ -98,6 +103,7 @@ class ScoredGrasp:
     score: float
     feature: FloatArray
     predicted_success: bool
+    n_r: int = 0
 
     @property
     def stability(self) -> float:
@@ -111,13 +117,22 @@ class ScoredGrasp:
 class PlanResult:
     """A plan: the best grasp (None if nothing feasible), candidates per stage (cumulative over the
     subsets walked), seconds per stage, and ``funnel``: the paper's counts for the subset the
-    choice came from (``subset_size``, ``ik_feasible``, ``predicted_success``)."""
+    choice came from (``subset_size``, ``ik_feasible``, ``predicted_success``).
+
+    rescuable: the candidates (at most :data:`RESCUABLE`, most hopeful first) that are predicted
+    failures only for blue cells another view could reveal: with those cells seen free they would
+    be predicted successes (``S - alpha_hidden * hidden >= threshold``). Empty when the best grasp
+    is a predicted success, or when no view can change any candidate's verdict."""
 
     best: ScoredGrasp | None
     counts: dict[str, int] = field(default_factory=dict)
     timings: dict[str, float] = field(default_factory=dict)
     subset: int = -1
     funnel: dict[str, int] = field(default_factory=dict)
+    rescuable: tuple[GraspCandidate, ...] = ()
+
+
+RESCUABLE = 5  # candidates whose revealable blue cells the next view looks at (ours)
 
 
 class Policy(Protocol):
@@ -135,7 +150,8 @@ class GraspScorer:
 
     def prepare(self, state: PlanningState) -> tuple[SweptFeaturizer, OcclusionPenalty]:
         feat = SweptFeaturizer.for_scene(state.points, self.part, state.hypotheses, self.fp)
-        pen = OcclusionPenalty(state.grid if self.use_penalty else None, self.cfg.hand, self.cfg.grasping)
+        pen = OcclusionPenalty(state.grid if self.use_penalty else None, self.cfg.hand, self.cfg.grasping,
+                               state.revealable)
         return feat, pen
 
     def score(
@@ -146,13 +162,13 @@ class GraspScorer:
         t1 = time.perf_counter()
         S = self.model.success_probability(X) if self.model is not None else np.full(len(cands), np.nan)
         t2 = time.perf_counter()
-        n_b = pen.count(cands.T_world_tcp, cands.opening)
-        score = pen.apply(S, n_b)
+        n_b, n_r = pen.count_revealable(cands.T_world_tcp, cands.opening)
+        score = pen.apply(S, n_b, n_r)
         t3 = time.perf_counter()
         for k, v in (("feature", t1 - t0), ("forest", t2 - t1), ("penalty", t3 - t2)):
             timings[k] = timings.get(k, 0.0) + v
         success = score >= self.cfg.discriminator.success_threshold
-        return SubsetScores(score, success, {"feature": X, "S": S, "n_b": n_b})
+        return SubsetScores(score, success, {"feature": X, "S": S, "n_b": n_b, "n_r": n_r})
 
 
 def _scored(cands: Candidates, result: WalkResult) -> ScoredGrasp | None:
@@ -167,6 +183,7 @@ def _scored(cands: Candidates, result: WalkResult) -> ScoredGrasp | None:
         float(result.scores.score[i]),
         np.asarray(ex["feature"][i], dtype=np.float64),
         bool(result.success),
+        int(ex["n_r"][i]),
     )
 
 
@@ -190,6 +207,17 @@ class LearnedPolicy:
         cands = make_candidates(self.db, state.hypotheses)
         feat, pen = self.scorer.prepare(state)
         timings: dict[str, float] = {"candidates": time.perf_counter() - t0}
+        hopes: list[tuple[float, GraspCandidate]] = []
+        g, thr = self.cfg.grasping, self.cfg.discriminator.success_threshold
+
+        def score(c: Candidates) -> SubsetScores:
+            sc = self.scorer.score(feat, pen, c, timings)
+            ex = sc.extras
+            hope = ex["S"] - g.alpha_hidden * (ex["n_b"] - ex["n_r"])  # every revealable cell seen free
+            for i in np.flatnonzero(~sc.success & (ex["n_r"] > 0) & (hope >= thr)):
+                hopes.append((float(hope[i]), c.get(int(i))))
+            return sc
+
         res = walk_subsets(
             cands,
             self.cfg.grasping.subsets,
@@ -197,11 +225,15 @@ class LearnedPolicy:
             self.cfg.bin,
             self.cfg.grasping,
             _avoiding(self.feasible, state, self.cfg),
-            lambda c: self.scorer.score(feat, pen, c, timings),
+            score,
         )
         timings.update({k: v for k, v in res.timings.items() if k != "score"})
         timings["total"] = time.perf_counter() - t0
-        return PlanResult(_scored(cands, res), res.counts, timings, res.subset, res.funnel)
+        rescuable: tuple[GraspCandidate, ...] = ()
+        if not res.success:
+            hopes.sort(key=lambda h: -h[0])
+            rescuable = tuple(c for _, c in hopes[:RESCUABLE])
+        return PlanResult(_scored(cands, res), res.counts, timings, res.subset, res.funnel, rescuable)
 
     def __call__(self, state: PlanningState) -> ScoredGrasp | None:
         return self.plan(state).best
@@ -246,6 +278,7 @@ class NaivePolicy:
                 float(one.stability[0]),
                 sc.extras["feature"][0].astype(np.float64),
                 True,
+                int(sc.extras["n_r"][0]),
             )
         timings["total"] = time.perf_counter() - t0
         return PlanResult(best, res.counts, timings, res.subset, res.funnel)

@@ -1,7 +1,8 @@
 """What the Picker keeps between picks, saved to and loaded from one ``.npz`` (``binpick plan --state``).
 
 A real cell can then call ``binpick plan`` once per pick: the merged cloud (Algorithm 1's state,
-downsampled per segment), its segment labels, the pose hypotheses (reused when a segment still
+downsampled per segment), its segment labels and the frame that last saw each point (a segment
+not seen since the last executed pick is not posed), the pose hypotheses (reused when a segment still
 lies on them), the occupancy grid, and how many captures this bin has had and which view was
 last (the view candidates not to choose again), and the grasps that failed in this bin (not to be
 tried again). No pickle: numpy arrays plus one JSON header.
@@ -49,11 +50,13 @@ def save_state(path: str | Path, picker: Any, cfg: Config, part: Part, picks: in
     per = picker.perceiver
     hyps = tuple(per.hypotheses)
     meta = _meta(cfg, part) | {"captures": int(picker.captures), "picks": int(picks),
-                               "used_views": [int(i) for i in picker.used_views]}
+                               "used_views": [int(i) for i in picker.used_views],
+                               "frames": int(per.frames), "executed_at": int(per.executed_at)}
     arrays = {
         "meta": np.array(json.dumps(meta, sort_keys=True)),
         "grid_states": per.grid.states, "grid_origin": per.grid.origin, "grid_cell": np.array(per.grid.cell),
         "points": np.asarray(per.points, dtype=np.float64), "labels": np.asarray(per.labels, dtype=np.int64),
+        "seen_at": np.asarray(per.seen_at, dtype=np.int64),
         "hyp_T": np.array([h.T_world_obj for h in hyps]).reshape(-1, 4, 4),
         "hyp_fitness": np.array([h.fitness for h in hyps], dtype=np.float64),
         "hyp_rmse": np.array([h.rmse for h in hyps], dtype=np.float64),
@@ -117,14 +120,17 @@ def load_state(path: str | Path, picker: Any, cfg: Config, part: Part) -> dict[s
                          for T, f, r, s, u in zip(z["hyp_T"], z["hyp_fitness"], z["hyp_rmse"],
                                                   z["hyp_segment"], z["hyp_reused"], strict=True))
             failed = z["failed_grasps"].astype(np.float64) if "failed_grasps" in z else np.zeros((0, 4, 4))
+            seen_at = z["seen_at"].astype(np.int64) if "seen_at" in z else np.zeros(len(points), np.int64)
     except (KeyError, ValueError, TypeError) as exc:
         raise DataError(f"state {p} is damaged: {exc}") from None
     per = picker.perceiver
     if grid.states.shape != per.grid.states.shape or points.ndim != 2 or points.shape[1:] != (3,) \
-            or len(labels) != len(points):
+            or len(labels) != len(points) or len(seen_at) != len(points):
         raise DataError(f"state {p} is damaged: grid {grid.states.shape} (expected {per.grid.states.shape}), "
                         f"points {points.shape}, labels {labels.shape}")
     per.grid, per.points, per.labels, per.hypotheses = grid, points, labels, hyps
+    per.seen_at, per.frames = seen_at, int(meta.get("frames", 0))
+    per.executed_at = int(meta.get("executed_at", 0))
     picker.captures = int(meta.get("captures", 0))
     picker.used_views = [int(i) for i in meta.get("used_views", [])]  # not to be chosen again
     picker.failed_grasps = [T for T in failed.reshape(-1, 4, 4)]  # not to be tried again

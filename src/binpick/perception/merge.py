@@ -22,7 +22,7 @@ not added again; only what the current view lacks is carried over.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -41,6 +41,7 @@ class MergeResult:
     previous_labels: ``(N + K,)`` int, the earlier segment label of carried-over points, -1 for current.
     near, far: ``{earlier label: count}`` of Algorithm 1.
     merged, dropped: earlier labels merged / dropped; reasons: ``{label: "ratio" | "unseen" | "free"}``.
+    taken: ``(K,)`` index into the earlier ``prev_points`` of each carried-over point (in order).
     """
 
     points: FloatArray
@@ -51,6 +52,7 @@ class MergeResult:
     merged: tuple[int, ...]
     dropped: tuple[int, ...]
     reasons: dict[int, str]
+    taken: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
 
 
 def merge_clouds(prev_points: NDArray[np.floating], prev_labels: NDArray[np.integer],
@@ -68,6 +70,7 @@ def merge_clouds(prev_points: NDArray[np.floating], prev_labels: NDArray[np.inte
     if len(lab) != len(prev):
         raise ValueError(f"prev_labels has {len(lab)} entries for {len(prev)} points")
     keep_pts = lab >= 0
+    index = np.flatnonzero(keep_pts)
     prev, lab = prev[keep_pts], lab[keep_pts]
     segs = [int(s) for s in np.unique(lab)]
     near = dict.fromkeys(segs, 0)
@@ -99,7 +102,8 @@ def merge_clouds(prev_points: NDArray[np.floating], prev_labels: NDArray[np.inte
     pts = np.vstack([cur, prev[take]])
     is_prev = np.r_[np.zeros(len(cur), bool), np.ones(int(take.sum()), bool)]
     plab = np.r_[np.full(len(cur), -1, np.int64), lab[take]]
-    return MergeResult(pts, is_prev, plab, near, far, tuple(merged), tuple(dropped), reasons)
+    return MergeResult(pts, is_prev, plab, near, far, tuple(merged), tuple(dropped), reasons,
+                       index[take].astype(np.int64))
 
 
 def _seen_free(grid: OccupancyGrid | None, points: FloatArray, fraction: float) -> bool:

@@ -12,7 +12,14 @@ call takes one depth frame:
    current segment of its
    nearest current point within ``2 merge_min_distance``; an earlier segment with no such point
    stays a segment of its own;
-4. estimate poses per segment, reusing earlier poses whose surface the segment still lies on.
+4. estimate poses per segment, best candidates first (top layer first, then larger), at most
+   ``max_objects`` a round (0: all); the rest wait in :meth:`Perceiver.pose_deferred` until the
+   planner needs them. Earlier poses are reused where the segment's *current* points still lie on
+   them; a segment this frame did not see keeps its pose only when a frame since the last executed
+   pick saw it (an earlier view of the same pick); one no frame has seen since then is not posed at
+   all: its points are kept for merging and as obstacles, but a part is not trusted there (a wall
+   may have hidden the spot where a picked part lay). After a successful pick the Picker calls
+   :meth:`Perceiver.forget`, which drops the picked part's segment from the memory.
 
 Between picks nothing has to be reset: Algorithm 1 drops what moved. :meth:`reset` forgets all.
 """
@@ -21,6 +28,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from dataclasses import replace as dc_replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -46,6 +54,9 @@ class PerceptionResult:
     grid: occupancy grid after this frame; observed: ``(X, Y, Z)`` cells this frame observed;
     captured_before: ``(X, Y, Z)`` cells that held object points (earlier merged cloud) before it.
     merge: Algorithm 1's verdicts (None on the first frame); timings: seconds per stage.
+    deferred: segments that may be parts but were not posed this round (beyond ``max_objects``;
+    :meth:`Perceiver.pose_deferred` poses them). unconfirmed: labels of segments made only of
+    points kept from before the last executed pick and not seen since: never posed.
     """
 
     hypotheses: tuple[ObjectHypothesis, ...]
@@ -58,6 +69,8 @@ class PerceptionResult:
     captured_before: NDArray[np.bool_]
     merge: MergeResult | None
     timings: dict[str, float] = field(default_factory=dict)
+    deferred: int = 0
+    unconfirmed: tuple[int, ...] = ()
 
 
 class Perceiver:
@@ -75,7 +88,11 @@ class Perceiver:
         self.grid = make_grid(self.cfg.bin, self.cfg.perception)
         self.points = np.zeros((0, 3))
         self.labels = np.zeros(0, np.int64)
+        self.seen_at = np.zeros(0, np.int64)  # per kept point: the frame number that last saw it
+        self.frames = 0  # frames observed in this bin
+        self.executed_at = 0  # self.frames when the last pick was executed
         self.hypotheses: tuple[ObjectHypothesis, ...] = ()
+        self._deferred: tuple[list[SegmentInput], FloatArray, FreeSpace | None] = ([], np.zeros(3), None)
 
     def close(self) -> None:
         if self._own_pool:
@@ -100,6 +117,7 @@ class Perceiver:
         grid, observed = update_grid(self.grid, seg.grid_points, frame.T_world_cam[:3, 3])
         t2 = time.perf_counter()
         tim["grid"] = t2 - t1
+        self.frames += 1
         cur_mask = seg.labels >= 0
         cur_pts, cur_lab, cur_nrm = seg.points[cur_mask], seg.labels[cur_mask], seg.normals[cur_mask]
         # Algorithm 1 works on voxel-downsampled clouds (per segment, voxel_size).
@@ -108,6 +126,8 @@ class Perceiver:
         points, labels, normals = cur_pts, cur_lab, cur_nrm
         prev_flag = np.zeros(len(points), bool)
         state_pts, state_lab = cur_ds, lab_ds
+        state_seen = np.full(len(cur_ds), self.frames, np.int64)
+        relabel: dict[int, int] = {}  # earlier segment -> its label now
         if len(self.points):
             merge = merge_clouds(self.points, self.labels, cur_ds, pc, grid)
             carried = merge.points[merge.previous]
@@ -126,25 +146,73 @@ class Perceiver:
                 if not len(hits):
                     nxt += 1
                 new_lab[sel & (new_lab < 0)] = fill
+                relabel[int(s)] = int(fill)
             points = np.vstack([cur_pts, carried])
             labels = np.r_[cur_lab, new_lab]
             normals = np.vstack([cur_nrm, np.zeros((len(carried), 3))])
             prev_flag = np.r_[prev_flag, np.ones(len(carried), bool)]
             state_pts, state_lab = np.vstack([cur_ds, carried]), np.r_[lab_ds, new_lab]
+            state_seen = np.r_[state_seen, self.seen_at[merge.taken]]
         t3 = time.perf_counter()
         tim["merge"] = t3 - t2
+        # Which segments may carry a pose: those seen since the last executed pick (no ghosts).
+        current_labels = set(np.unique(cur_lab).tolist())
+        confirmed = {int(s) for s in np.unique(state_lab)
+                     if int(s) in current_labels or state_seen[state_lab == s].max() > self.executed_at}
+        unconfirmed = tuple(int(s) for s in np.unique(labels) if int(s) not in confirmed)
+        # A segment this frame did not see but an earlier view of this pick did keeps its pose.
+        kept: list[ObjectHypothesis] = []
+        previous = list(self.hypotheses) if reuse else []
+        for h in list(previous):
+            now = relabel.get(h.segment)
+            if now is not None and now not in current_labels and now in confirmed:
+                kept.append(dc_replace(h, segment=now, reused=True))
+                previous.remove(h)
+        held = {h.segment for h in kept}
         segs = [SegmentInput(int(s), points[labels == s], normals[labels == s], ~prev_flag[labels == s])
-                for s in np.unique(labels)]
+                for s in np.unique(labels) if int(s) in confirmed and int(s) not in held]
         view = FreeSpace(frame.depth, frame.K, frame.T_world_cam, seg.floor_offset)
-        hyps = self.pool.estimate(segs, frame.T_world_cam[:3, 3], self.hypotheses if reuse else (), view)
+        ordered = self.pool.candidates(segs)
+        first = ordered if pc.max_objects == 0 else ordered[: pc.max_objects]
+        cam = frame.T_world_cam[:3, 3]
+        hyps = kept + self.pool.estimate(first, cam, previous, view, limit=len(first), ordered=True)
+        self._deferred = (ordered[len(first):], cam, view)
         t4 = time.perf_counter()
         tim["pose"] = t4 - t3
         tim["total"] = t4 - t0
         self.grid = grid
-        self.points, self.labels = state_pts, state_lab
+        self.points, self.labels, self.seen_at = state_pts, state_lab, state_seen
         self.hypotheses = tuple(hyps)
         return PerceptionResult(tuple(hyps), points, normals, labels, prev_flag, grid, observed,
-                                captured_before, merge, tim)
+                                captured_before, merge, tim, len(self._deferred[0]), unconfirmed)
+
+    def pose_deferred(self, result: PerceptionResult) -> PerceptionResult:
+        """``result`` with the segments its round left unposed (beyond ``max_objects``) posed too:
+        the Picker calls it when the posed parts hold no predicted success. Same result when none
+        were left."""
+        segs, cam, view = self._deferred
+        if not segs:
+            return result
+        t0 = time.perf_counter()
+        more = self.pool.estimate(segs, cam, (), view, limit=len(segs), ordered=True)
+        self._deferred = ([], cam, view)
+        self.hypotheses = self.hypotheses + tuple(more)
+        tim = dict(result.timings)
+        tim["pose_deferred"] = time.perf_counter() - t0
+        return dc_replace(result, hypotheses=self.hypotheses, timings=tim, deferred=0)
+
+    def mark_executed(self) -> None:
+        """A pick was executed: parts may have moved, so a segment is posed again only once a
+        later frame has seen it (its points carried over from before are not trusted as a part)."""
+        self.executed_at = self.frames
+
+    def forget(self, hypothesis: ObjectHypothesis) -> None:
+        """The part of ``hypothesis`` was picked: its segment's points leave the merged memory and
+        its pose the hypotheses (a wall may hide the spot from the next view, and the kept points
+        would otherwise come back as a ghost)."""
+        keep = self.labels != hypothesis.segment
+        self.points, self.labels, self.seen_at = self.points[keep], self.labels[keep], self.seen_at[keep]
+        self.hypotheses = tuple(h for h in self.hypotheses if h.segment != hypothesis.segment)
 
 
 def _cells_of(grid: OccupancyGrid, points: NDArray[np.floating]) -> NDArray[np.bool_]:

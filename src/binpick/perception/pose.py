@@ -1168,6 +1168,7 @@ class PosePool:
         self.part = part
         self.pcfg = pcfg
         self.estimator = PoseEstimator(part, pcfg)
+        self._general: dict[int, bool] = {}  # segment label -> general path (set by candidates())
         self.workers = pcfg.workers if workers is None else int(workers)
         self.backend = pcfg.parallel_backend if backend is None else backend
         self._pool: cf.Executor | None = None
@@ -1193,33 +1194,51 @@ class PosePool:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def estimate(self, segments: list[SegmentInput], camera: NDArray[np.floating],
-                 previous: list[ObjectHypothesis] | tuple[ObjectHypothesis, ...] = (),
-                 view: FreeSpace | None = None) -> list[ObjectHypothesis]:
-        """Hypotheses for ``segments`` (largest first, at most ``max_objects``).
-
-        A segment that lies on a ``previous`` pose's surface reuses it (``reused=True``); the others
-        are estimated (in parallel when ``workers > 1``). A box's or cylinder's segment that fails
-        the bounding-box gate (on all its points and on its current view) but is no larger than the
-        part (a part on its end, a part partly hidden) is re-tried on the general path; a mesh's
-        segment must be no larger than the part. ``view`` (the frame's depth) lets the general path
-        reject hypotheses in seen free space. Poses below ``min_fitness`` give no hypothesis.
-        """
-        cam = np.asarray(camera, dtype=np.float64)
+    def candidates(self, segments: list[SegmentInput]) -> list[SegmentInput]:
+        """The ``segments`` that may be one part, best candidates first: the top layer first (the
+        segment's highest points in steps of the part's smallest extent: what lies on top is what a
+        pick can reach), then larger segments first. A box's or cylinder's segment that fails the
+        bounding-box gate (on all its points and on its current view) but is no larger than the part
+        (a part on its end, a part partly hidden) goes to the general path; a mesh's segment must be
+        no larger than the part."""
         est = self.estimator
-        general: dict[int, bool] = {}
         # The gate sees the merged segment, or else its current view: points carried over from
         # where a part lay before a neighbour's pick pushed it make the merged segment too big,
         # while the current view still shows one part (and is what it is then registered on).
         cur_ok = self.pcfg.pose_from_current
-        for s in sorted(segments, key=lambda s: (-len(s.points), s.label)):
+        layer = max(float(est.sorted_extents[-1]), 1e-3)
+        out = []
+        for s in segments:
             views = [s.points] + ([s.current_view()[0]] if cur_ok and s.current is not None else [])
             if self.part.kind != "mesh" and any(est.bbox_matches(v) for v in views):
-                general[s.label] = False
+                self._general[s.label] = False
             elif any(est.fits_inside(v) for v in views):
-                general[s.label] = True
-        cands = [s for s in sorted(segments, key=lambda s: (-len(s.points), s.label)) if s.label in general]
-        cands = cands[: self.pcfg.max_objects]
+                self._general[s.label] = True
+            else:
+                continue
+            top = float(np.percentile(s.points[:, 2], 95)) if len(s.points) else 0.0
+            out.append((-round(top / layer), -len(s.points), s.label, s))
+        return [t[-1] for t in sorted(out, key=lambda t: t[:3])]
+
+    def estimate(self, segments: list[SegmentInput], camera: NDArray[np.floating],
+                 previous: list[ObjectHypothesis] | tuple[ObjectHypothesis, ...] = (),
+                 view: FreeSpace | None = None, limit: int | None = None,
+                 ordered: bool = False) -> list[ObjectHypothesis]:
+        """Hypotheses for ``segments`` (the first ``limit`` of :meth:`candidates`; default
+        ``max_objects``, 0 = all; ``ordered``: ``segments`` already are such a list).
+
+        A segment that lies on a ``previous`` pose's surface reuses it (``reused=True``); the others
+        are estimated (in parallel when ``workers > 1``). ``view`` (the frame's depth) lets the
+        general path reject hypotheses in seen free space. Poses below ``min_fitness`` give no
+        hypothesis.
+        """
+        cam = np.asarray(camera, dtype=np.float64)
+        est = self.estimator
+        cands = list(segments) if ordered else self.candidates(segments)
+        n = self.pcfg.max_objects if limit is None else limit
+        if n:
+            cands = cands[:n]
+        general = self._general
         out: dict[int, ObjectHypothesis] = {}
         todo: list[SegmentInput] = []
         used: set[int] = set()

@@ -3,22 +3,27 @@
 Follow one pick through :meth:`Picker.pick_once`; every stage is one call:
 
 1. ``robot.park()``: the picking hand leaves the sensor's view.
-2. **Choose a sensor pose** (:class:`~binpick.views.ViewPlanner`): the first capture of a bin
-   uses the paper's first-trial rule; every later capture (another view of this pick, or the
-   first view of the next pick) the candidate that would see the most occluded grid cells.
+2. **Choose a sensor pose** (:class:`~binpick.views.ViewPlanner`): the first capture of every pick
+   uses the first-trial rule (``views.pick_first_view``: the pose that sees the most of the floor,
+   straight down); a later capture of the same pick the pose that would see most of the best
+   grasp's *revealable* blue cells (``views.next_view_rule``).
 3. ``robot.move_sensor(pose)`` then ``sensor.capture(pose reached)``.
 4. **Plan** (:meth:`Picker.plan`, one round): perception merges the frame into what it kept
-   (Algorithm 1), segments, estimates poses (reusing those that still fit), then the policy
-   walks the candidate subsets best first: IK and collisions, swept-volume feature,
-   discriminator ``S``, ``score = S - alpha * n_b``.
-5. If the best score is a predicted success, or ``views.max_views`` captures were made, go on;
-   otherwise back to 2 with the next view.
-6. ``robot.execute(grasp)``; a predicted failure after the last view is executed anyway and
-   recorded as such (``views.on_failure = "execute"``, the paper's confusion tables need it) or
-   skipped (``"skip"``).
+   (Algorithm 1), segments, estimates poses (reusing those that still fit; segments no frame has
+   seen since the last executed pick are not posed), then the policy walks the candidate subsets
+   best first: IK and collisions, swept-volume feature, discriminator ``S``, the penalty on blue
+   cells split into those another view could reveal and those none can. Segments beyond
+   ``max_objects`` are posed when the first ones hold no predicted success.
+5. If the best score is a predicted success, go on; if it is a predicted failure and some unused
+   pose could reveal its blue cells, back to 2 (at most ``views.max_views`` captures); with no
+   grasp at all, look from the other poses (``views.max_search_views``) before giving up.
+6. ``robot.execute(grasp)``; a predicted failure after the last useful view is executed anyway and
+   recorded as such (``views.on_failure = "execute"``, the paper's confusion tables need it),
+   skipped (``"skip"``) or reported as "bin needs attention" (``"attention"``).
 7. :meth:`Picker.report_outcome`: a grasp that failed is remembered for this bin, and the
    candidates near it (``grasping.retry_distance`` / ``retry_angle_deg``) are not chosen again:
-   when the part did not move, the same grasp would fail the same way.
+   when the part did not move, the same grasp would fail the same way. A part picked leaves the
+   merged memory (:meth:`Perceiver.forget`), so its points cannot return as a ghost.
 
 The Picker sees the cell only through :class:`binpick.faces.Sensor` and
 :class:`binpick.faces.Robot`; it never imports the simulator, so a real cell runs it unchanged.
@@ -42,6 +47,7 @@ from binpick.geometry import FloatArray
 from binpick.grasping.candidates import robot_feasibility
 from binpick.grasping.database import GraspDatabase, load_or_build
 from binpick.grasping.discriminator import Discriminator
+from binpick.grasping.penalty import OcclusionPenalty
 from binpick.grasping.policy import LearnedPolicy, NaivePolicy, PlanningState, Policy, ScoredGrasp
 from binpick.parts import Part
 from binpick.perception.pipeline import Perceiver
@@ -50,7 +56,8 @@ from binpick.robot import RobotModel, shared_robot_model
 from binpick.types import DepthFrame
 from binpick.views import ViewChoice, ViewPlanner
 
-OnFailure = Literal["execute", "skip"]
+OnFailure = Literal["execute", "skip", "attention"]
+Action = Literal["execute", "capture", "stop", "skip", "attention"]
 MOVE_TRIES = 4  # candidate poses tried when the robot cannot reach the chosen one (ours)
 
 
@@ -70,8 +77,9 @@ class Picker:
         if self.max_views < 1:
             raise BinPickError(f"max_views must be >= 1 (got {self.max_views})")
         self.on_failure: OnFailure = cfg.views.on_failure if on_failure is None else on_failure
-        if self.on_failure not in ("execute", "skip"):
-            raise BinPickError(f"on_failure must be 'execute' or 'skip' (got {self.on_failure!r})")
+        if self.on_failure not in ("execute", "skip", "attention"):
+            raise BinPickError("on_failure must be 'execute', 'skip' or 'attention' "
+                               f"(got {self.on_failure!r})")
         self.reset()
 
     @classmethod
@@ -112,15 +120,37 @@ class Picker:
 
     # --------------------------------------------------------------------------- one round
     def plan(self, frame: DepthFrame) -> PlanRound:
-        """One planning round on ``frame`` (merged into the kept state; nothing is executed)."""
+        """One planning round on ``frame`` (merged into the kept state; nothing is executed).
+
+        Perception poses the best ``max_objects`` segments; when they hold no predicted success the
+        rest are posed and the policy walks again. The occlusion penalty splits the blue cells into
+        those a sensor pose not yet used in this pick could reveal and those no view can
+        (:meth:`ViewPlanner.revealable`). When the best grasp is a predicted failure, ``next_view``
+        is the pose that would see most of the revealable blue cells of the candidates that revealing
+        them could turn into predicted successes (``PlanResult.rescuable``; None: no view can; rule
+        ``views.next_view_rule``); with no grasp at all, the pose seeing the most occluded cells."""
         t0 = time.perf_counter()
         seen = self.perceiver.observe(frame)
         failed = np.asarray(self.failed_grasps, dtype=np.float64).reshape(-1, 4, 4)
-        result = self.policy.plan(PlanningState(seen.hypotheses, seen.points, seen.grid, failed))
+        revealable = self.views.revealable(seen.grid, exclude=self.used_views)
+        result = self.policy.plan(PlanningState(seen.hypotheses, seen.points, seen.grid, failed, revealable))
+        if not (result.best is not None and result.best.predicted_success) and seen.deferred:
+            seen = self.perceiver.pose_deferred(seen)
+            result = self.policy.plan(PlanningState(seen.hypotheses, seen.points, seen.grid, failed,
+                                                    revealable))
         t1 = time.perf_counter()
         next_view = None
-        if result.best is None or not result.best.predicted_success:
+        best = result.best
+        if best is None:
             next_view = self.views.next_view(seen.grid, exclude=self.used_views)
+        elif not best.predicted_success:
+            focus = None
+            if self.cfg.views.next_view_rule == "focus":
+                pen = OcclusionPenalty(seen.grid, self.cfg.hand, self.cfg.grasping, revealable)
+                hope = result.rescuable
+                focus = pen.revealable_blue(np.array([c.T_world_tcp for c in hope]).reshape(-1, 4, 4),
+                                            np.array([c.opening for c in hope]))
+            next_view = self.views.next_view(seen.grid, exclude=self.used_views, focus=focus)
         timings = {f"perception.{k}": v for k, v in seen.timings.items()}
         timings.update({f"planning.{k}": v for k, v in result.timings.items()})
         timings["plan_s"] = t1 - t0
@@ -140,7 +170,8 @@ class Picker:
         views: list[ViewRecord] = []
         rounds: list[PlanRound] = []
         rnd: PlanRound | None = None
-        for _ in range(self.max_views):
+        action: Action = "stop"
+        while True:
             tc = time.perf_counter()
             looked = self.look(sensor, robot, rnd)
             if looked is None:
@@ -152,19 +183,19 @@ class Picker:
             views.append(ViewRecord.of(choice, rnd, capture_s))
             if on_round is not None:
                 on_round(rnd)
-            if rnd.predicted_success:
+            action = self.next_action(rnd, len(views))
+            if action != "capture":
                 break
         if rnd is None:
             raise BinPickError("no sensor pose candidate is reachable by the sensing arm")
+        if action == "capture":  # it wanted to look again but no pose was left
+            action = self.next_action(rnd, len(views), can_look=False)
         best = rnd.best
         first_failed = not views[0].predicted_success
         timings = {"plan_s": sum(v.plan_s for v in views), "capture_s": sum(v.capture_s for v in views)}
-        if best is None:
-            stop = "no part seen" if not rnd.perception.hypotheses else "no feasible grasp"
+        if best is None or action != "execute":
+            stop = self.stop_reason(rnd, len(views))
             return PickRecord(tuple(views), None, None, False, first_failed, stop, tuple(rounds), timings)
-        if not best.predicted_success and self.on_failure == "skip":
-            return PickRecord(tuple(views), None, None, False, first_failed, "predicted failure (skipped)",
-                              tuple(rounds), timings)
         te = time.perf_counter()
         outcome = robot.execute(best.command(self.cfg.hand.approach_distance))
         self.report_outcome(best, outcome.success, outcome.valid)
@@ -173,11 +204,45 @@ class Picker:
         return PickRecord(tuple(views), best, outcome, best.predicted_success, first_failed, "",
                           tuple(rounds), timings)
 
+    def next_action(self, rnd: PlanRound, captures: int, can_look: bool = True) -> Action:
+        """What to do after round ``rnd``, the ``captures``-th of this pick: "execute" a predicted
+        success; "capture" again while a predicted failure could be rescued (some unused pose could
+        reveal the blue cells of a candidate it would turn into a success, within ``max_views``) or
+        while there is no grasp at all (up to ``views.max_search_views`` captures: the parts may be
+        hidden from here); otherwise "stop" with no grasp, and with a predicted failure what
+        ``on_failure`` says ("execute", "skip" or "attention"). ``binpick serve`` asks the same."""
+        if rnd.predicted_success:
+            return "execute"
+        if can_look:
+            if rnd.best is not None and captures < self.max_views and rnd.next_view is not None:
+                return "capture"
+            if rnd.best is None and captures < max(self.max_views, self.cfg.views.max_search_views):
+                return "capture"
+        if rnd.best is None:
+            return "stop"
+        return self.on_failure
+
+    def stop_reason(self, rnd: PlanRound, captures: int) -> str:
+        """Why a pick ending on ``rnd`` executed nothing (see :meth:`next_action`)."""
+        best = rnd.best
+        if best is None:
+            return "no part seen" if not rnd.perception.hypotheses else "no feasible grasp"
+        if self.on_failure == "skip":
+            return "predicted failure (skipped)"
+        return (f"bin needs attention: the best grasp is a predicted failure after {captures} view(s) "
+                f"(S {best.S:.2f}, {best.n_b} blue cells, {best.n_b - best.n_r} of them hidden from every "
+                f"reachable view, score {best.score:.2f})")
+
     def report_outcome(self, grasp: ScoredGrasp, success: bool, valid: bool = True) -> None:
         """The executed ``grasp``'s outcome (:meth:`pick_once` calls it; a caller driving the cell
         itself, e.g. ``binpick serve``, calls it after ``robot.execute``): a grasp that failed is
         not chosen again in this bin (see ``grasping.retry_distance``). An attempt that does not
         count (``valid`` False: nothing was executed, or the run broke) is not held against it."""
+        hyps = self.perceiver.hypotheses
+        j = grasp.candidate.hypothesis
+        if valid and success and 0 <= j < len(hyps):
+            self.perceiver.forget(hyps[j])  # its points must not come back as a ghost
+        self.perceiver.mark_executed()
         if valid and not success:
             self.failed_grasps.append(np.asarray(grasp.candidate.T_world_tcp, dtype=np.float64).copy())
 
@@ -190,10 +255,10 @@ class Picker:
         """Where the next capture should be made (the rule of :meth:`look`): the first-trial rule
         for the first capture of a bin, else ``last``'s suggestion (the previous round of this
         pick), else the most occluded cells, never a pose in :attr:`used_views`."""
-        if self.captures == 0:
-            return self.views.first_view()
         if last is not None and last.next_view is not None:
             return last.next_view
+        if self.captures == 0 or (last is None and self.cfg.views.pick_first_view == "first"):
+            return self.views.first_view()
         return self.views.next_view(self.perceiver.grid, exclude=list(self._used))
 
     def mark_used(self, index: int) -> None:

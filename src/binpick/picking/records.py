@@ -63,7 +63,8 @@ class ViewRecord:
     T_world_cam: ``(4, 4)`` pose the camera was at. choice: the view planner's choice (candidate
     index, the pose it asked for, its score and rule: "first" for the first capture of a bin,
     "occluded" for the most occluded cells revealed). S, n_b, score: of the best
-    grasp (None when there was none; S is None for the naive policy). detected / reused: poses
+    grasp (None when there was none; S is None for the naive policy); n_r: its blue cells another
+    view could reveal. detected / reused: poses
     estimated / carried over. capture_s: seconds moving and capturing; plan_s: the planning round.
     """
 
@@ -79,6 +80,7 @@ class ViewRecord:
     capture_s: float
     plan_s: float
     timings: dict[str, float] = field(default_factory=dict)
+    n_r: int | None = None
 
     @property
     def rule(self) -> str:
@@ -92,12 +94,12 @@ class ViewRecord:
                    None if b is None or np.isnan(b.S) else float(b.S),
                    None if b is None else int(b.n_b), None if b is None else float(b.score),
                    rnd.predicted_success, len(hyps), sum(h.reused for h in hyps), rnd.funnel,
-                   float(capture_s), rnd.plan_s, dict(rnd.timings))
+                   float(capture_s), rnd.plan_s, dict(rnd.timings), None if b is None else int(b.n_r))
 
     def as_dict(self) -> dict[str, Any]:
         return {"T_world_cam": np.round(self.T_world_cam, 6).tolist(), "rule": self.rule,
                 "view": self.choice.index, "view_score": self.choice.score,
-                "S": self.S, "n_b": self.n_b, "score": self.score,
+                "S": self.S, "n_b": self.n_b, "n_r": self.n_r, "score": self.score,
                 "predicted_success": self.predicted_success, "detected": self.detected,
                 "reused": self.reused, "funnel": self.funnel, "capture_s": round(self.capture_s, 4),
                 "plan_s": round(self.plan_s, 4)}
