@@ -70,14 +70,21 @@ def render(cfg: Config, part: Part, poses: list[np.ndarray], T_world_cam: np.nda
            with_bin: bool = True) -> DepthFrame:
     """Exact depth (metres, 0 = no hit) of the bin and ``part`` at ``poses`` seen from ``T_world_cam``."""
     T = default_frame_pose(cfg) if T_world_cam is None else T_world_cam
-    s = cfg.sensor
-    intr = Intrinsics.from_fov(s.width, s.height, s.fov_x_deg, s.fov_y_deg)
-    scene = o3d.t.geometry.RaycastingScene()
     meshes = bin_meshes(cfg) if with_bin else []
     for P in poses:
         m = part.mesh.copy()
         m.apply_transform(P)
         meshes.append(m)
+    s = cfg.sensor
+    intr = Intrinsics.from_fov(s.width, s.height, s.fov_x_deg, s.fov_y_deg)
+    return DepthFrame(render_meshes(cfg, meshes, T), intr.K, T)
+
+
+def render_meshes(cfg: Config, meshes: list[trimesh.Trimesh], T: np.ndarray) -> np.ndarray:
+    """``(H, W)`` exact depth (metres, 0 = no hit) of world-frame ``meshes`` seen from ``T (4, 4)``."""
+    s = cfg.sensor
+    intr = Intrinsics.from_fov(s.width, s.height, s.fov_x_deg, s.fov_y_deg)
+    scene = o3d.t.geometry.RaycastingScene()
     for m in meshes:
         scene.add_triangles(o3d.core.Tensor(np.asarray(m.vertices, np.float32)),
                             o3d.core.Tensor(np.asarray(m.faces, np.uint32)))
@@ -85,8 +92,7 @@ def render(cfg: Config, part: Part, poses: list[np.ndarray], T_world_cam: np.nda
     d_w = d_cam @ T[:3, :3].T
     rays = np.hstack([np.broadcast_to(T[:3, 3], d_w.shape), d_w]).astype(np.float32)
     t = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().reshape(s.height, s.width)
-    depth = np.where(np.isfinite(t) & (t > s.min_range) & (t < s.max_range), t, 0.0).astype(np.float32)
-    return DepthFrame(depth, intr.K, T)
+    return np.where(np.isfinite(t) & (t > s.min_range) & (t < s.max_range), t, 0.0).astype(np.float32)
 
 
 def add_noise(frame: DepthFrame, rng: np.random.Generator, sigma: float = 0.0013, quant: float = 0.001,

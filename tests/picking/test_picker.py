@@ -204,3 +204,41 @@ def test_near_failed_matches_position_and_orientation():
     assert near_failed(T, F, 0.005, 10.0).tolist() == [True, True, False, False]
     assert not near_failed(T, np.zeros((0, 4, 4)), 0.005, 10.0).any()
     assert not near_failed(T, F, 0.0, 10.0).any()
+
+
+def test_parts_beyond_max_objects_are_posed_when_the_first_hold_no_success(scene):
+    cfg, part, poses = scene
+    cfg = replace(cfg, **{"perception.max_objects": 1, "grasping.subsets": 1})
+    cell = FakeCell(cfg, part, poses)
+    forest = FixedForest([0.2, 0.9])  # the first part posed: failure; once all are posed: success
+    with _picker(cfg, part, forest, max_views=1) as picker:
+        rec = picker.pick_once(cell, cell)
+    assert len(rec.views) == 1 and rec.predicted_success and rec.views[0].detected == 4
+    assert rec.rounds[0].perception.deferred == 0 and "perception.pose_deferred" in rec.rounds[0].timings
+
+
+class LateCell(FakeCell):
+    """The first ``hidden`` captures see an empty bin (the parts hidden from there)."""
+
+    def __init__(self, *a, hidden: int = 2, **kw) -> None:
+        super().__init__(*a, **kw)
+        self.hidden, self.captures = hidden, 0
+
+    def capture(self, T_world_cam) -> DepthFrame:
+        self.captures += 1
+        if self.captures <= self.hidden:
+            return rs.add_noise(rs.render(self.cfg, self.part, [], T_world_cam), self.rng)
+        return super().capture(T_world_cam)
+
+
+def test_no_part_seen_looks_from_the_other_poses_before_giving_up(scene):
+    cfg, part, poses = scene
+    cell = LateCell(cfg, part, poses, hidden=2)
+    with _picker(cfg, part, max_views=1) as picker:
+        rec = picker.pick_once(cell, cell)
+    assert len(rec.views) == 3 and rec.executed is not None and rec.success
+    assert [v.detected for v in rec.views][:2] == [0, 0]
+    cell = LateCell(cfg, part, poses, hidden=2)
+    with _picker(replace(cfg, **{"views.max_search_views": 1}), part, max_views=1) as picker:
+        rec = picker.pick_once(cell, cell)
+    assert len(rec.views) == 1 and rec.executed is None and rec.stop == "no part seen"
