@@ -254,3 +254,21 @@ def test_free_space_test_ignores_points_behind_the_camera_or_off_any_image():
         warnings.simplefilter("error")  # no cast of inf / nan to pixel indices
         v = fs.violations(pts, np.ones((1, 4), bool), 0.005)
     assert v[0] == 1.0  # only the point in front, seen through (0.3 m < 0.5 m), has a measurement
+
+
+@pytest.mark.parametrize(("xy", "eye"), [((0.0, 0.0), (-0.10, 0.0, 0.60)), ((0.05, 0.03), (0.0, 0.0, 0.45))])
+def test_a_standing_cylinder_is_not_laid_down(xy, eye):
+    """A cylinder on its end between two lying ones: seen end-on, its top face's widest direction
+    was taken for the axis and it was laid down, 22 mm and 88 deg off (both cases here, before the
+    end-face guess and the visible-surface judgement between the guesses)."""
+    from binpick.geometry import look_at
+
+    part = get_part("cyl")
+    cfg = replace(Config(), **{"scene.count": 3})
+    up = make_pose(rotation_from_euler("y", [np.pi / 2]), [xy[0], xy[1], 0.03])
+    poses = [up, make_pose(np.eye(3), [0.0, 0.08, 0.015]), make_pose(np.eye(3), [0.0, -0.08, 0.015])]
+    frame = rs.add_noise(rs.render(cfg, part, poses, look_at(np.array(eye), np.zeros(3))),
+                         np.random.default_rng(0))
+    with Perceiver(cfg, part) as per:
+        m = match_poses(part, list(per.observe(frame).hypotheses), poses)
+    assert m[0].hypothesis >= 0 and m[0].t_err < 0.006 and np.degrees(m[0].r_err) < 4.0

@@ -511,7 +511,63 @@ class PoseEstimator:
             if np.linalg.norm(step) < 1e-6:
                 break
         t = c + mid * ax + cc[0] * e1 + cc[1] * e2
-        return [make_pose(R0, t)]
+        out = [make_pose(R0, t)]
+        end = self._cyl_end_guess(P, camera, normals)
+        if end is not None:
+            out.append(end)
+        return out
+
+    def _cyl_end_guess(self, P: FloatArray, camera: FloatArray,
+                       normals: NDArray[np.floating] | None) -> FloatArray | None:
+        """A standing (or steeply tilted) cylinder seen end-on: most of the segment is one flat,
+        round end face, whose normals all agree. The mantle guess then takes the disk's widest
+        direction for the axis and lays the part down (an upright cylinder 23 mm and 88 deg off, seen
+        in piles). This guess puts the axis along the face's mean normal and the face's circle centre
+        on it, the part behind the face; None when there is no such face."""
+        if normals is None:
+            return None
+        r, length = float(self.part.dims[0]), float(self.part.dims[1])
+        Nn = np.asarray(normals, dtype=np.float64)
+        ok = np.linalg.norm(Nn, axis=1) > 0.5
+        if ok.sum() < 30:
+            return None
+        n = Nn[ok].mean(0)
+        if np.linalg.norm(n) < 0.5:
+            return None
+        cos = np.cos(np.radians(END_FACE_DEG))
+        for _ in range(4):  # the dominant direction: mean shift away from the mantle's normals
+            n /= np.linalg.norm(n)
+            near = ok & (Nn @ n > cos)
+            if not near.any():
+                return None
+            n = Nn[near].mean(0)
+        n /= np.linalg.norm(n)
+        face = ok & (Nn @ n > cos)
+        if face.sum() < max(30, 0.4 * ok.sum()):
+            return None
+        F = P[face]
+        if (camera - F.mean(0)) @ n < 0:
+            n = -n
+        R0 = _rotation_about(n)
+        q = np.c_[(F - F.mean(0)) @ R0[:, 1], (F - F.mean(0)) @ R0[:, 2]]
+        if np.ptp(q, axis=0).max() > 2 * r + 0.006:
+            return None  # wider than the end face: a flat piece of something else
+        cc = q.mean(0)
+        for _ in range(8):  # the face's rim is a circle of radius r: Gauss-Newton on the visible rim
+            dq = q - cc
+            dist = np.linalg.norm(dq, axis=1) + 1e-12
+            far = dist > np.percentile(dist, 70)
+            res = dist[far] - r
+            J = -dq[far] / dist[far, None]
+            step, *_ = np.linalg.lstsq(J, -res, rcond=None)
+            cc = cc + step
+            if np.linalg.norm(step) < 1e-6:
+                break
+        if np.linalg.norm(cc - q.mean(0)) > r:
+            return None
+        top = float(np.median((F - F.mean(0)) @ n))
+        t = F.mean(0) + top * n + cc[0] * R0[:, 1] + cc[1] * R0[:, 2] - n * (length / 2)
+        return make_pose(R0, t)
 
     def _visible_offset(self, R: FloatArray, view_dir: FloatArray) -> FloatArray:
         """Centroid (part frame rotated by ``R``) of the model points facing ``view_dir``: where the
@@ -707,7 +763,7 @@ class PoseEstimator:
         cam = np.asarray(camera, dtype=np.float64)
         if general or self.part.kind == "mesh":
             return self._estimate_general(P, cam, view)
-        return self._estimate_fast(P, normals, cam)
+        return self._estimate_fast(P, normals, cam, view)
 
     def _estimate_general(self, P: FloatArray, cam: FloatArray,
                           view: FreeSpace | None) -> tuple[FloatArray, float, float] | None:
@@ -990,8 +1046,12 @@ class PoseEstimator:
         return self._icp(src, T, None, self.pcfg.icp_iterations)
 
     def _estimate_fast(self, P: FloatArray, normals: NDArray[np.floating] | None,
-                       cam: FloatArray) -> tuple[FloatArray, float, float] | None:
-        """The built-ins' path: face / mantle guesses (boxes, cylinders), ICP, FPFH fallback."""
+                       cam: FloatArray, view: FreeSpace | None = None,
+                       ) -> tuple[FloatArray, float, float] | None:
+        """The built-ins' path: face / mantle guesses (boxes, cylinders), ICP, FPFH fallback. Where
+        there are several guesses (a cylinder lying or standing) and the frame's depth is given, each
+        is judged by its fitness less its visible-surface violation: a cylinder laid down where it
+        stands overhangs the measured outline."""
         o3d = self._o3d
         kind = self.part.kind
         if kind == "box" and normals is not None:
@@ -1007,14 +1067,17 @@ class PoseEstimator:
                 return self._hold_by_side_faces(P, np.asarray(normals), cam, Pd, (guesses[0], fit, rmse))
         src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(Pd))
         best: tuple[FloatArray, float, float] | None = None
+        judge = view is not None and len(guesses) > 1
+        best_key = (-np.inf, -np.inf)
         for T0 in guesses:
             T = self._icp(src, T0)
             if self.pcfg.translation_from_guess and kind in ("box", "cylinder"):
                 # ICP cannot hold a flat face or a mantle along itself; the guess' extents can.
                 T[:3, 3] = T0[:3, 3]
             fit, rmse = self.score(Pd, T)
-            if best is None or (fit, -rmse) > (best[1], -best[2]):
-                best = (T, fit, rmse)
+            key = (fit - (self.visible_surface_violation(T, view) if judge else 0.0), -rmse)
+            if best is None or key > best_key:
+                best, best_key = (T, fit, rmse), key
         if best is None or best[1] < self.pcfg.min_fitness:
             Tg = self._fpfh(src, Pd)
             if Tg is not None:
@@ -1025,6 +1088,9 @@ class PoseEstimator:
         if best is None or best[1] < self.pcfg.min_fitness:
             return None
         return best
+
+
+END_FACE_DEG = 15.0  # a cylinder's end face: normals within this of their mean (ours)
 
 
 def _shifts(E: FloatArray, steps: tuple[float, ...]) -> FloatArray:
