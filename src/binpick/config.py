@@ -411,6 +411,11 @@ class ViewsConfig(_Section):
     distances: tuple[float, ...] = Field(
         (0.45, 0.55), description="l_1..l_m, m (ours: the right arm reaches only the straight-down and "
         "two side directions of the icosahedron at both; at 0.65 only straight down is reachable)")
+    ring_tilts_deg: tuple[float, ...] = Field(
+        (), description="besides the polyhedron's face normals, candidate directions tilted this "
+        "much from straight down, ring_azimuths of them per tilt, deg (ours)")
+    ring_azimuths: int = Field(8, ge=1, le=72, description="directions per ring tilt, evenly "
+                               "spaced in azimuth from -x (ours)")
     max_views: int = Field(3, ge=1, description="captures per pick at most (paper: 3)")
     on_failure: Literal["execute", "skip", "attention"] = Field(
         "execute", description="what the Picker does when the best grasp is still a predicted failure "
@@ -440,6 +445,13 @@ class ViewsConfig(_Section):
         "a neighbour's corner; 0: any other OCCUPIED cell on the ray to its centre hides it, as "
         "predict_visible (ours, measured in benchmarks/views.py: rank correlation of predicted and "
         "revealed cells 0.87 with 1, 0.80 with 0)")
+
+    @field_validator("ring_tilts_deg")
+    @classmethod
+    def _tilts_in_range(cls, v: tuple[float, ...]) -> tuple[float, ...]:
+        if any(not np.isfinite(t) or not 0 < t < 90 for t in v):
+            raise ValueError(f"ring tilts must lie strictly between 0 and 90 deg (got {v})")
+        return v
 
     @field_validator("distances")
     @classmethod

@@ -184,13 +184,33 @@ def _roll_targets(T: FloatArray, steps: int) -> FloatArray:
     return np.stack([T @ make_pose(rotation_from_euler("z", [a])) for a in angles])
 
 
+def ring_normals(tilts_deg: Sequence[float], azimuths: int) -> FloatArray:
+    """``(len(tilts) * azimuths, 3)`` unit directions tilted ``tilts_deg`` from ``+z``, at
+    ``azimuths`` evenly spaced azimuths from ``-x`` (the robot's side), tilt by tilt."""
+    out = []
+    for t in tilts_deg:
+        for k in range(azimuths):
+            a, th = np.pi + 2 * np.pi * k / azimuths, np.radians(t)
+            out.append([np.sin(th) * np.cos(a), np.sin(th) * np.sin(a), np.cos(th)])
+    return np.array(out, dtype=np.float64).reshape(-1, 3)
+
+
+def view_directions(cfg: Config) -> FloatArray:
+    """``(F, 3)``: the polyhedron's face normals, then the rings of ``views.ring_tilts_deg`` (ours:
+    the icosahedron leaves the right arm only the straight-down pose and two side directions 42
+    and 71 deg from vertical, all on the -y side)."""
+    vc = cfg.views
+    rings = ring_normals(vc.ring_tilts_deg, vc.ring_azimuths)
+    return np.vstack([polyhedron_normals(vc.polyhedron_faces), rings])
+
+
 def sensor_candidates(cfg: Config, robot: SensingArm) -> ViewCandidates:
     """The valid sensor poses of ``cfg`` for ``robot`` (see the module doc for the construction and
     the filters). ``robot`` is a :class:`binpick.robot.RobotModel` (or anything with its
     ``ik_batch``, ``solve_sensor_pose`` and ``sensor_pose``)."""
     vc = cfg.views
     rim = float(cfg.bin.inner_size[2])
-    normals = polyhedron_normals(vc.polyhedron_faces)
+    normals = view_directions(cfg)
     rejected = dict.fromkeys(FILTERS, 0)
     eyes, status = [], []
     keep_T, keep_face, keep_l, keep_q, keep_R = [], [], [], [], []
