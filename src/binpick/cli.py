@@ -276,6 +276,12 @@ def robot_check(config: ConfigOpt = None, as_json: JsonOpt = False) -> None:
         lines.append(f"sensor at {pose['eye']}: {'reachable' if pose['reachable'] else 'NOT reachable'}")
     lines.append(f"sensor poses over the upper hemisphere ({out['sensor_hemisphere_poses']}): "
                  f"{out['sensor_hemisphere_reachable']:.3f} reachable")
+    lines.append(f"bin floor (1 cm cells) with a straight-down grasp at the floor: "
+                 f"{out['floor_topdown_reachable']:.3f}")
+    n_views, dropped = out["view_candidates"], out["view_candidates_rejected"]
+    tilts = f", tilts {out['view_candidates_tilt_deg']} deg" if n_views else ""
+    lines.append(f"view candidates: {n_views or 'NONE'} of {out['view_candidates_tried']} reachable{tilts} "
+                 f"(dropped: {dropped})")
     emit(out, as_json, "\n".join(lines))
 
 

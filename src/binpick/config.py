@@ -25,13 +25,75 @@ class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
 
 
-class BinConfig(_Section):
-    """The bin (tote) the parts lie in. World origin = centre of its inner floor, z up."""
+BIN_PRESETS: dict[str, Vec3] = {
+    # a shallow tray for about one layer of parts: walls (6 cm) no higher than the fingers are long
+    # (6 cm), so the palm clears them anywhere over the floor
+    "tray": (0.30, 0.24, 0.06),
+    # a tote for piles several layers deep: 15 cm walls, 2.5 finger lengths; the palm enters the
+    # bin, so straight-down grasps need the palm's footprint clear of the walls
+    "deep": (0.30, 0.24, 0.15),
+}
+# What a preset sets in the robot section unless the config gives it. With the tray's placement,
+# the left forearm crosses the deep bin's robot-side wall: 1.9 % of the floor (1 cm cells, 8 yaws)
+# had a feasible straight-down grasp at the fingertips' floor height. Standing the bin 6 cm lower
+# (the robot's base 6 cm higher) and a 10 cm wrist extension keep the wrist above the rim: 55 %,
+# where the hand itself fits between the walls (the palm and extension at the other cells hit a
+# wall whatever the arm); ``binpick robot check`` measures it.
+BIN_PRESET_ROBOT: dict[str, dict[str, Any]] = {
+    "deep": {"base_xyz": (-0.35, 0.0, -0.86), "hand_mount_length": 0.10},
+}
 
+
+class BinConfig(_Section):
+    """The bin (tote) the parts lie in. World origin = centre of its inner floor, z up.
+
+    ``preset`` names a bin and sets ``inner_size``; an ``inner_size`` given without a preset makes
+    the preset ``"custom"`` (or the preset it equals). Both given must agree, else the config is
+    refused: one of them would silently not take effect.
+    """
+
+    preset: Literal["tray", "deep", "custom"] = Field(
+        "tray", description="tray: 0.30 x 0.24 x 0.06 m inner, one or two layers of parts, the palm "
+        "clears the walls everywhere (ours); deep: 0.30 x 0.24 x 0.15 m inner, a tote for piles "
+        "several layers deep in which the 60 mm fingers still reach the floor straight down away "
+        "from the walls, measured by binpick robot check (ours); custom: inner_size as given")
     inner_size: Vec3 = Field(
-        (0.30, 0.24, 0.06), description="inner length x width x depth, m (ours: a shallow tray for one "
-        "layer of parts; walls no higher than the fingers are long, so the palm clears them)")
+        BIN_PRESETS["tray"], description="inner length x width x depth, m (ours; set by preset, "
+        "give it only with preset = \"custom\" or without a preset)")
     wall_thickness: float = Field(0.01, gt=0, description="wall and floor thickness, m (ours)")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _preset_sets_size(cls, data: Any) -> Any:
+        if not isinstance(data, dict):
+            return data
+        data = dict(data)
+        preset, size = data.get("preset"), data.get("inner_size")
+        if size is None:
+            if preset == "custom":
+                raise ValueError("preset 'custom' needs an inner_size")
+            if preset in BIN_PRESETS:
+                data["inner_size"] = BIN_PRESETS[preset]
+            return data
+        try:
+            given = tuple(float(v) for v in size)
+        except (TypeError, ValueError):
+            return data  # the field's own validation names the problem
+        match = [k for k, v in BIN_PRESETS.items() if len(given) == 3 and np.allclose(given, v, atol=1e-9)]
+        if preset is None:
+            data["preset"] = match[0] if match else "custom"
+        elif preset in BIN_PRESETS and preset not in match:
+            raise ValueError(
+                f"inner_size {given} contradicts preset {preset!r} (inner size {BIN_PRESETS[preset]}): "
+                "give only one of them, or preset = 'custom' with the inner_size")
+        return data
+
+    @field_validator("inner_size")
+    @classmethod
+    def _size_positive(cls, v: Vec3) -> Vec3:
+        if any(not np.isfinite(x) or x <= 0 for x in v):
+            raise ValueError(f"inner_size must be positive and finite, m (got {v})")
+        return v
 
 
 class SceneConfig(_Section):
@@ -199,12 +261,15 @@ class RobotConfig(_Section):
 
     base_xyz: Vec3 = Field((-0.35, 0.0, -0.92), description="robot base (floor below the waist) in the "
                            "world, m (ours: chosen on a grid so that top-down grasps over the whole bin "
-                           "floor and the default sensor poses are feasible, see binpick robot check)")
+                           "floor and the default sensor poses are feasible, see binpick robot check; "
+                           "bin.preset 'deep' makes it (-0.35, 0, -0.86): its forearm clears the 15 cm "
+                           "wall)")
     base_yaw: float = Field(0.0, description="robot base yaw in the world, rad (0 = facing +x, ours)")
     waist_yaw: float = Field(0.0, ge=-2.84489, le=2.84489,
                              description="chest yaw held during arm IK, rad (ours)")
     hand_mount_length: float = Field(0.05, ge=0, description="adapter between the left flange and the "
-                                     "palm (wrist plate, force sensor), m (ours)")
+                                     "palm (wrist plate, force sensor), m (ours; bin.preset 'deep' makes "
+                                     "it 0.10, a wrist extension that keeps the wrist above the rim)")
     hand_mount_radius: float = Field(0.03, gt=0, description="half width of that adapter's collision "
                                      "box, m (ours)")
     sensor_mount_xyz: Vec3 = Field((0.0, 0.06, 0.02), description="camera optical centre in the right "
@@ -446,6 +511,19 @@ class Config(_Section):
     discriminator: DiscriminatorConfig = DiscriminatorConfig()
     views: ViewsConfig = ViewsConfig()
 
+    @model_validator(mode="before")
+    @classmethod
+    def _bin_preset_places_robot(cls, data: Any) -> Any:
+        """The bin preset's robot placement (``BIN_PRESET_ROBOT``) where the robot section is silent."""
+        if not isinstance(data, dict) or not isinstance(data.get("bin"), dict):
+            return data
+        fill = BIN_PRESET_ROBOT.get(str(data["bin"].get("preset")))
+        if fill is None or not isinstance(data.get("robot", {}), dict):
+            return data
+        data = dict(data)
+        data["robot"] = {**fill, **data.get("robot", {})}
+        return data
+
 
 def _format_validation(exc: ValidationError, source: str) -> str:
     lines = [f"invalid config ({source}):"]
@@ -466,6 +544,28 @@ def config_from_dict(data: dict[str, Any], source: str = "dict") -> Config:
         raise ConfigError(_format_validation(exc, source)) from None
 
 
+# an override of one of these keys drops the keys derived from it unless they are overridden too:
+# the preset sets the inner size and the robot's placement (BIN_PRESET_ROBOT), and an inner size
+# alone names its own preset ("custom" or the one it equals)
+_DERIVED = {"bin.preset": ("bin.inner_size", "robot.base_xyz", "robot.hand_mount_length"),
+            "bin.inner_size": ("bin.preset",)}
+
+
+def _apply_overrides(data: dict[str, Any], overrides: dict[str, Any]) -> None:
+    """Set dotted ``overrides`` in the nested ``data`` in place (see ``_DERIVED``)."""
+    for key in overrides:
+        for other in _DERIVED.get(key, ()):
+            section, name = other.split(".")
+            if other not in overrides and isinstance(data.get(section), dict):
+                data[section].pop(name, None)
+    for key, value in overrides.items():
+        node = data
+        parts = key.split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = value
+
+
 def load_config(path: str | Path | None = None, **overrides: Any) -> Config:
     """Load the config from a TOML file (or the defaults) and apply dotted overrides.
 
@@ -482,24 +582,14 @@ def load_config(path: str | Path | None = None, **overrides: Any) -> Config:
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
             raise ConfigError(f"config file {p} is not valid TOML: {exc}") from None
         source = str(p)
-    for key, value in overrides.items():
-        node = data
-        parts = key.split(".")
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-        node[parts[-1]] = value
+    _apply_overrides(data, overrides)
     return config_from_dict(data, source)
 
 
 def replace(cfg: Config, **overrides: Any) -> Config:
     """A copy of ``cfg`` with dotted overrides applied and validated again."""
     data = cfg.model_dump()
-    for key, value in overrides.items():
-        node = data
-        parts = key.split(".")
-        for part in parts[:-1]:
-            node = node[part]
-        node[parts[-1]] = value
+    _apply_overrides(data, overrides)
     return config_from_dict(data, "override")
 
 

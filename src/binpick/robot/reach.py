@@ -8,10 +8,12 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from binpick.config import Config
 from binpick.geometry import look_at, make_pose, rotation_from_euler
 from binpick.robot.model import FloatArray, RobotModel
+from binpick.views import sensor_candidates
 
 
 def grasp_pose(xyz: tuple[float, float, float] | FloatArray, yaw: float, tilt: float = 0.0,
@@ -84,6 +86,22 @@ def hemisphere_sensor_poses(cfg: Config, elevations_deg: tuple[float, ...] = (45
     return np.stack(out)
 
 
+def floor_reach_map(robot: RobotModel, *, step: float = 0.01, height: float = 0.005, n_yaw: int = 8,
+                    opening: float = 0.04) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+    """Where a straight-down grasp reaches the bin floor: cell centres ``xs (nx,)``, ``ys (ny,)`` (m)
+    of a ``step`` grid over the inner floor and ``ok (nx, ny)``, True where at least one of ``n_yaw``
+    yaws with the fingertips ``height`` above the floor and the fingers ``opening`` apart is
+    IK-feasible and collision-free, at the grasp and at its approach pose."""
+    cfg = robot.cfg
+    lx, ly, _ = cfg.bin.inner_size
+    xs = np.arange(-lx / 2 + step / 2, lx / 2, step)
+    ys = np.arange(-ly / 2 + step / 2, ly / 2, step)
+    yaws = np.arange(n_yaw) * np.pi / n_yaw
+    T = np.stack([grasp_pose((x, y, height), yaw) for x in xs for y in ys for yaw in yaws])
+    ok = robot.grasp_feasible(T, opening=opening, approach_distance=cfg.hand.approach_distance)
+    return xs, ys, ok.reshape(len(xs), len(ys), n_yaw).any(axis=2)
+
+
 def check_cell(robot: RobotModel) -> dict[str, Any]:
     """Reachability summary of the cell (fractions in [0, 1], counts).
 
@@ -115,4 +133,12 @@ def check_cell(robot: RobotModel) -> dict[str, Any]:
     out["sensor_hemisphere_poses"] = len(hemi)
     reach = [robot.solve_sensor_pose(T) is not None for T in hemi]
     out["sensor_hemisphere_reachable"] = float(np.mean(reach))
+    _, _, floor = floor_reach_map(robot)
+    out["floor_topdown_reachable"] = float(floor.mean())
+    views = sensor_candidates(cfg, robot)
+    out["view_candidates"] = len(views)
+    out["view_candidates_tried"] = len(views.tried_status)
+    out["view_candidates_rejected"] = dict(views.rejected)
+    out["view_candidates_tilt_deg"] = [round(float(np.degrees(np.arccos(np.clip(-T[2, 2], -1.0, 1.0)))), 1)
+                                       for T in views.T_reached]
     return out
