@@ -164,7 +164,8 @@ def demo_cmd(
     runs: Annotated[Path, typer.Option("--runs", help="Parent of the default run folder.")] = Path("runs"),
     views: Annotated[int | None, typer.Option("--views", "-k", help="Captures per pick at most "
                                               "(default: config views.max_views, the paper's 3).")] = None,
-    picks: Annotated[int, typer.Option("--picks", help="Pick attempts at most.")] = 15,
+    picks: Annotated[int | None, typer.Option("--picks", help="Pick attempts at most (default: 5/3 of "
+                                              "the bin's parts, 15 for 9).")] = None,
     model: Annotated[Path | None, typer.Option("--model", help="Discriminator from 'binpick train' "
                                                "(default: one trained for the demo).")] = None,
     train_trials: Annotated[int, typer.Option("--train-trials", help="Naive trials the demo's own "

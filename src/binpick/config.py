@@ -102,7 +102,9 @@ class SceneConfig(_Section):
     layout: Literal["flat", "pile", "tight"] = Field(
         "flat", description="flat: parts laid close on the floor (paper); pile: dropped; "
         "tight: flat with 0-2 mm gaps (ours)")
-    count: int = Field(9, ge=1, le=60, description="number of parts (paper: 9)")
+    count: int = Field(9, ge=1, le=500, description="number of parts (paper: 9); a scene refuses more "
+                       "than its bin holds, naming the capacity (pile: 25 % of the bin's volume, "
+                       "rect 29 / cyl 19 in the tray, 74 / 49 in the deep bin; flat: a grid on the floor)")
     gap_range: tuple[float, float] = Field(
         (0.0, 0.005), description="min/max gap between neighbouring parts in 'flat', m (ours: "
         "parts laid close, as a bin settles them; the paper's bins hold them nearly touching, and "

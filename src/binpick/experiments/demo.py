@@ -31,6 +31,11 @@ from binpick.parts import Part, get_part
 TRAIN_SEED = 100_000  # the demo's training scenes start here, away from the demo seeds (ours)
 
 
+def default_picks(count: int) -> int:
+    """Pick attempts at most for a bin of ``count`` parts: 5/3 per part (15 for the paper's 9)."""
+    return -(-5 * int(count) // 3)
+
+
 @dataclass(frozen=True)
 class DemoPick:
     """One pick of the demo, as the live table and report show it.
@@ -89,13 +94,14 @@ def demo_model(cfg: Config, part_spec: str, trials: int, workers: int = 1,
     return model, res
 
 
-def run_demo(cfg: Config, part_spec: str, out: Path, max_picks: int = 15, model: Any = None,
+def run_demo(cfg: Config, part_spec: str, out: Path, max_picks: int | None = None, model: Any = None,
              on_pick: Callable[[DemoPick], None] | None = None, note: str = "",
              views: int | None = None) -> dict[str, Any]:
     """Clear the bin of ``cfg.seed`` (``cfg.scene.count`` parts in ``cfg.scene.layout``) with the
     Picker and write to ``out``: ``scene/`` (the first capture), ``picks.json``, ``summary.json``,
     ``report.md``, ``config.toml`` and ``figures/``. ``model``: a discriminator or its file (None:
     the naive policy); ``views``: captures per pick at most (default ``cfg.views.max_views``);
+    ``max_picks``: attempts at most (default :func:`default_picks` of ``cfg.scene.count``);
     ``note`` says where the model came from. Returns the summary."""
     from binpick.grasping.discriminator import Discriminator
     from binpick.grasping.swept import FeatureParams
@@ -105,7 +111,7 @@ def run_demo(cfg: Config, part_spec: str, out: Path, max_picks: int = 15, model:
     from binpick.sim.snapshot import write_scene
     from binpick.sim.world import SimWorld
 
-    if max_picks < 1:
+    if max_picks is not None and max_picks < 1:
         raise BinPickError(f"--picks must be >= 1 (got {max_picks})")
     if views is not None and views < 1:
         raise BinPickError(f"--views must be >= 1 (got {views})")
@@ -162,11 +168,12 @@ PickHook = Callable[[DemoPick, list[Any], list[DemoPick]], None]
 
 
 def clear_bin(cfg: Config, part: str | Part, forest: Any, *, seed: int | None = None,
-              views: int | None = None, max_picks: int = 15, on_pick: PickHook | None = None,
+              views: int | None = None, max_picks: int | None = None, on_pick: PickHook | None = None,
               on_round: Callable[[Any, Any, Any], None] | None = None, keep_rounds: bool = True) -> BinRun:
     """Clear the seeded bin of ``seed`` (default ``cfg.seed``) with a Picker (``forest``: a
     discriminator, or None for the naive policy; ``views``: captures per pick at most) until it is
-    empty, ``max_picks`` attempts were made, or nothing more can be executed.
+    empty, ``max_picks`` attempts were made (default :func:`default_picks` of the bin's parts), or
+    nothing more can be executed.
 
     on_pick(row, records, rows) runs after each pick; on_round(world, picker, round) after each
     planning round. keep_rounds=False drops the frames and clouds from the records (long runs)."""
@@ -182,6 +189,7 @@ def clear_bin(cfg: Config, part: str | Part, forest: Any, *, seed: int | None = 
     with SimWorld.build(cfg, part, seed) as world, \
             Picker.from_config(cfg, part, forest, max_views=views) as picker:
         parts = len(world.truth.present())
+        max_picks = default_picks(parts) if max_picks is None else max_picks
         hook = None if on_round is None else (lambda rnd: on_round(world, picker, rnd))
         for k in range(1, max_picks + 1):
             if not world.truth.present():  # evaluation only: the bin is empty, nothing to look for

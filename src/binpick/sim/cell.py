@@ -392,6 +392,7 @@ class SimCell:
                                    dtype=np.int64)
         self._present = np.ones(self.count, dtype=bool)
         self.q_right: FloatArray | None = None  # right-arm joints after move_sensor
+        self.settle_time_used = 0.0  # simulated seconds the scene took to come to rest (build_scene)
         self._contype0 = m.geom_contype.copy()
         self._conaff0 = m.geom_conaffinity.copy()
         self.park_hand()

@@ -10,10 +10,18 @@ Layouts (``cfg.scene.layout``):
   the gap to the nearest neighbour follows ``gap_range`` and fingers often touch neighbours.
 * ``tight``: as ``flat`` with gaps of 0-2 mm.
 * ``pile``: parts in uniformly random orientations dropped from just above each other
-  (bounding spheres never overlap at the start) at random positions over the bin floor.
+  (bounding spheres never overlap at the start) at random positions over the bin floor, in
+  layers: a part whose bounding sphere would start more than ``LAYER_HEIGHT`` above the layer's
+  floor opens the next layer, which is dropped onto the settled pile (a 74-part pile dropped at
+  once fell from up to 1.3 m and threw a part out of the deep bin). Nine-part piles are one layer.
+  A pile holds at most :func:`pile_capacity` parts (25 % of the bin's inner volume).
 
-Then physics runs for ``cfg.scene.settle_time`` (``pile``: plus the fall time). The same
-``rng`` state gives identical poses; a different seed gives a different scene.
+Then physics runs for ``cfg.scene.settle_time`` (``pile``: plus each layer's fall time) and on,
+in steps of ``REST_STEP``, until every part is at rest (``REST_SPEED``, ``REST_SPIN``) or
+``MAX_EXTRA_SETTLE`` more seconds passed (cylinders dropped in a pile still rolled at 9 rad/s after
+the nominal time); ``SimCell.settle_time_used`` says how long it took. A part that left the bin
+raises :class:`~binpick.errors.SceneError`. The same ``rng`` state gives identical poses; a
+different seed gives a different scene.
 """
 
 from __future__ import annotations
@@ -32,6 +40,12 @@ from binpick.sim.cell import SimCell
 LAYOUTS = ("flat", "tight", "pile")
 TIGHT_GAPS = (0.0, 0.002)
 WALL_MARGIN = 0.003  # keep footprints this far from the walls (m)
+PILE_VOLUME_SHARE = 0.25  # a pile's parts' bounding boxes fill at most this share of the bin (ours)
+LAYER_HEIGHT = 0.45  # a pile layer's bounding spheres start at most this above its floor, m (ours)
+REST_SPEED = 0.005  # m/s: a part slower than this ...
+REST_SPIN = 0.5  # rad/s: ... and turning slower than this is at rest (ours)
+REST_STEP = 0.1  # s of physics between rest checks
+MAX_EXTRA_SETTLE = 3.0  # s of physics at most after the nominal settle time, per layer
 
 
 def rest_orientation(part: Part) -> FloatArray:
@@ -168,9 +182,11 @@ def flat_capacity(cfg: Config, part: Part, min_gap: float) -> int:
 
 
 def pile_capacity(cfg: Config, part: Part) -> int:
-    """How many parts a dropped pile may hold: 25 % of the bin volume over the bounding-box volume."""
+    """How many parts a dropped pile may hold: ``PILE_VOLUME_SHARE`` of the bin's inner volume over
+    the part's bounding-box volume (rect 60 x 30 x 20 mm: 29 in the tray, 74 in the deep bin; cyl:
+    19 and 49)."""
     lx, ly, lz = cfg.bin.inner_size
-    return max(1, int(0.25 * lx * ly * lz / float(np.prod(part.extents))))
+    return max(1, int(PILE_VOLUME_SHARE * lx * ly * lz / float(np.prod(part.extents))))
 
 
 def _flat_layout(cfg: Config, part: Part, rng: np.random.Generator, count: int,
@@ -231,31 +247,41 @@ def _flat_layout(cfg: Config, part: Part, rng: np.random.Generator, count: int,
     return poses
 
 
-def _pile_layout(cfg: Config, part: Part, rng: np.random.Generator, count: int) -> list[FloatArray]:
+def _pile_layers(cfg: Config, part: Part, rng: np.random.Generator,
+                 count: int) -> tuple[FloatArray, NDArray[np.int64]]:
+    """Drop poses ``(N, 4, 4)``, each relative to its layer's floor (z = 0 there), and the layer
+    of each part ``(N,)`` (0, 1, ...; see the module doc)."""
     radius = float(np.max(np.linalg.norm(part.mesh.vertices, axis=1)))
     lx, ly = cfg.bin.inner_size[0] / 2, cfg.bin.inner_size[1] / 2
     mx, my = max(lx - radius, 0.0), max(ly - radius, 0.0)
-    spheres: list[FloatArray] = []
-    poses = []
+    spheres: list[FloatArray] = []  # of the current layer
+    poses, layers = [], []
+    layer = 0
     for _ in range(count):
         xy = rng.uniform([-mx, -my], [mx, my])
-        z = radius + 0.001
-        for c in sorted(spheres, key=lambda s: s[2]):
-            dxy = float(np.linalg.norm(c[:2] - xy))
-            if dxy < 2 * radius + 0.001:
-                z = max(z, c[2] + np.sqrt((2 * radius + 0.001) ** 2 - dxy ** 2))
+        for _again in range(2):
+            z = radius + 0.001
+            for c in sorted(spheres, key=lambda s: s[2]):
+                dxy = float(np.linalg.norm(c[:2] - xy))
+                if dxy < 2 * radius + 0.001:
+                    z = max(z, c[2] + np.sqrt((2 * radius + 0.001) ** 2 - dxy ** 2))
+            if z <= LAYER_HEIGHT or not spheres:
+                break
+            spheres, layer = [], layer + 1  # too high: this part opens the next layer
         centre = np.array([xy[0], xy[1], z])
         spheres.append(centre)
         T = np.eye(4)
         T[:3, :3] = Rotation.random(random_state=rng).as_matrix()
         T[:3, 3] = centre
         poses.append(T)
-    return poses
+        layers.append(layer)
+    return np.stack(poses), np.asarray(layers, dtype=np.int64)
 
 
-def scene_poses(cfg: Config, part: Part, rng: np.random.Generator, layout: str | None = None,
-                count: int | None = None) -> FloatArray:
-    """Initial (unsettled) part poses ``(N, 4, 4)`` of a seeded layout. Raises SceneError."""
+def _initial(cfg: Config, part: Part, rng: np.random.Generator, layout: str | None,
+             count: int | None) -> tuple[str, FloatArray, NDArray[np.int64]]:
+    """The layout's name, initial poses ``(N, 4, 4)`` and layer of each part ``(N,)`` (flat
+    layouts: all 0; ``pile``: poses relative to their layer's floor). Raises SceneError."""
     layout = cfg.scene.layout if layout is None else layout
     count = cfg.scene.count if count is None else int(count)
     if layout not in LAYOUTS:
@@ -263,33 +289,109 @@ def scene_poses(cfg: Config, part: Part, rng: np.random.Generator, layout: str |
     if count < 1:
         raise SceneError(f"part count must be at least 1 (got {count})")
     if layout == "pile":
-        cap = pile_capacity(cfg, part)
-        if count > cap:
-            raise SceneError(f"{count} parts do not fit the bin as a pile: at most {cap} fit "
-                             f"(bin {cfg.bin.inner_size} m, part {part.name!r})")
-        return np.stack(_pile_layout(cfg, part, rng, count))
+        check_pile_count(cfg, part, count)
+        poses, layers = _pile_layers(cfg, part, rng, count)
+        return layout, poses, layers
     gaps: tuple[float, float] = TIGHT_GAPS if layout == "tight" else cfg.scene.gap_range
     cap = flat_capacity(cfg, part, gaps[0])
     if count > cap:
         raise SceneError(f"{count} parts do not fit the bin floor: at most {cap} fit "
                          f"(bin {cfg.bin.inner_size} m, part {part.name!r}, layout {layout!r})")
     for _attempt in range(4):
-        poses = _flat_layout(cfg, part, rng, count, gaps)
-        if poses is not None:
-            return np.stack(poses)
+        flat = _flat_layout(cfg, part, rng, count, gaps)
+        if flat is not None:
+            return layout, np.stack(flat), np.zeros(count, dtype=np.int64)
     raise SceneError(f"could not lay {count} parts {part.name!r} on the bin floor with gaps {gaps} m "
                      f"(layout {layout!r}); use fewer parts (a grid would hold at most {cap})")
+
+
+def scene_poses(cfg: Config, part: Part, rng: np.random.Generator, layout: str | None = None,
+                count: int | None = None) -> FloatArray:
+    """Initial (unsettled) part poses ``(N, 4, 4)`` of a seeded layout (a pile's layer k nominally
+    ``k * LAYER_HEIGHT`` up; :func:`build_scene` drops it onto the settled pile). Raises SceneError."""
+    _, poses, layers = _initial(cfg, part, rng, layout, count)
+    poses[:, 2, 3] += layers * LAYER_HEIGHT
+    return poses
+
+
+def check_pile_count(cfg: Config, part: Part, count: int) -> None:
+    """Raise :class:`SceneError` naming the capacity when ``count`` parts exceed the bin's pile
+    capacity (:func:`pile_capacity`)."""
+    cap = pile_capacity(cfg, part)
+    if count > cap:
+        raise SceneError(f"{count} parts do not fit the bin as a pile: at most {cap} fit "
+                         f"(bin.preset {cfg.bin.preset!r}, inner {cfg.bin.inner_size} m, part {part.name!r}; "
+                         f"a pile fills at most {PILE_VOLUME_SHARE:.0%} of the bin's volume)")
+
+
+def part_speeds(cell: SimCell) -> tuple[FloatArray, FloatArray]:
+    """Linear speeds ``(P,)`` m/s and angular speeds ``(P,)`` rad/s of the present parts."""
+    d = np.array([cell._ids.part_dof[i] for i in cell.present()], dtype=np.int64)
+    if d.size == 0:
+        return np.zeros(0), np.zeros(0)
+    qv = cell.data.qvel
+    lin = np.linalg.norm(qv[d[:, None] + np.arange(3)], axis=1)
+    ang = np.linalg.norm(qv[d[:, None] + np.arange(3, 6)], axis=1)
+    return lin, ang
+
+
+def settle_until_rest(cell: SimCell, duration: float) -> float:
+    """Settle ``duration`` s, then on in ``REST_STEP`` steps until every present part is at rest or
+    ``MAX_EXTRA_SETTLE`` more seconds passed. Returns the simulated seconds spent."""
+    cell.settle(duration)
+    spent = duration
+    while spent < duration + MAX_EXTRA_SETTLE - 1e-9:
+        lin, ang = part_speeds(cell)
+        if np.all(lin < REST_SPEED) and np.all(ang < REST_SPIN):
+            break
+        cell.settle(REST_STEP)
+        spent += REST_STEP
+    return spent
+
+
+def _drop_layers(cell: SimCell, rel: FloatArray, layers: NDArray[np.int64]) -> float:
+    """Drop each layer of poses ``rel (N, 4, 4)`` (relative to the layer's floor) onto the settled
+    pile, lowest layer first; returns the simulated seconds spent."""
+    radius = float(np.max(np.linalg.norm(cell.part.mesh.vertices, axis=1)))
+    for i in range(cell.count):
+        cell.remove_part(i)
+    spent = 0.0
+    for layer in range(int(layers.max()) + 1):
+        members = np.flatnonzero(layers == layer)
+        present = cell.present()
+        top = float(cell.truth_poses()[present, 2, 3].max()) + radius if present else 0.0
+        poses = cell.truth_poses()
+        poses[members] = rel[members]
+        poses[members, 2, 3] += top
+        for i in members:
+            cell._restore_part(int(i))
+        cell.set_part_poses(poses)
+        fall = float(np.sqrt(2 * max(float(rel[members, 2, 3].max()), 0.0) / 9.81))
+        spent += settle_until_rest(cell, cell.cfg.scene.settle_time + fall)
+    return spent
+
+
+def _check_inside(cell: SimCell) -> None:
+    """Raise SceneError when a present part's centre left the bin's inner volume while settling."""
+    lx, ly, _ = cell.cfg.bin.inner_size
+    P = cell.truth_poses()[cell.present()]
+    out = (np.abs(P[:, 0, 3]) > lx / 2) | (np.abs(P[:, 1, 3]) > ly / 2) | (P[:, 2, 3] < 0.0)
+    if np.any(out):
+        raise SceneError(f"{int(out.sum())} of {len(P)} parts left the bin while the scene settled "
+                         f"(part {cell.part.name!r}); try another seed or fewer parts")
 
 
 def build_scene(cfg: Config, part: Part, rng: np.random.Generator, layout: str | None = None,
                 count: int | None = None) -> SimCell:
     """A seeded scene: ``count`` parts (default ``cfg.scene.count``) in ``layout`` (default
-    ``cfg.scene.layout``), settled by physics; the hand parked out of view."""
-    poses = scene_poses(cfg, part, rng, layout, count)
+    ``cfg.scene.layout``), settled by physics until at rest (a pile layer by layer); the hand parked
+    out of view. ``cell.settle_time_used`` holds the simulated settling seconds."""
+    layout, poses, layers = _initial(cfg, part, rng, layout, count)
     cell = SimCell(cfg, part, poses.shape[0])
-    cell.set_part_poses(poses)
-    settle = cfg.scene.settle_time
-    if (cfg.scene.layout if layout is None else layout) == "pile":
-        settle += float(np.sqrt(2 * max(poses[:, 2, 3].max(), 0.0) / 9.81))
-    cell.settle(settle)
+    if layout == "pile":
+        cell.settle_time_used = _drop_layers(cell, poses, layers)
+    else:
+        cell.set_part_poses(poses)
+        cell.settle_time_used = settle_until_rest(cell, cfg.scene.settle_time)
+    _check_inside(cell)
     return cell
