@@ -53,3 +53,56 @@ def test_replace_validates():
     assert cfg.scene.count == 3
     with pytest.raises(ConfigError, match=r"scene\.count"):
         replace(cfg, **{"scene.count": 0})
+
+
+def test_bin_preset_sets_the_inner_size_and_the_deep_cells_robot_placement():
+    tray, deep = Config(), load_config(**{"bin.preset": "deep"})
+    assert tray.bin.preset == "tray" and tray.bin.inner_size == (0.30, 0.24, 0.06)
+    assert deep.bin.inner_size == (0.30, 0.24, 0.15)
+    assert deep.robot.base_xyz == (-0.35, 0.0, -0.86) and deep.robot.hand_mount_length == 0.10
+    assert tray.robot.base_xyz == (-0.35, 0.0, -0.92) and tray.robot.hand_mount_length == 0.05
+    # an explicit robot value wins over the preset's
+    mounted = load_config(**{"bin.preset": "deep", "robot.hand_mount_length": 0.2})
+    assert mounted.robot.hand_mount_length == 0.2
+    # replacing the preset re-derives what it sets, both ways
+    assert replace(deep, **{"bin.preset": "tray"}).bin.inner_size == (0.30, 0.24, 0.06)
+    assert replace(deep, **{"bin.preset": "tray"}).robot.hand_mount_length == 0.05
+    assert replace(tray, **{"bin.preset": "deep"}).bin.inner_size == (0.30, 0.24, 0.15)
+    # an inner size alone names its preset
+    assert replace(tray, **{"bin.inner_size": (0.4, 0.3, 0.1)}).bin.preset == "custom"
+    assert replace(tray, **{"bin.inner_size": (0.30, 0.24, 0.15)}).bin.preset == "deep"
+
+
+def test_bin_preset_and_inner_size_must_agree(tmp_path):
+    p = tmp_path / "c.toml"
+    p.write_text('[bin]\npreset = "deep"\ninner_size = [0.30, 0.24, 0.06]\n')
+    with pytest.raises(ConfigError, match=r"contradicts preset 'deep'"):
+        load_config(p)
+    p.write_text('[bin]\npreset = "custom"\n')
+    with pytest.raises(ConfigError, match="needs an inner_size"):
+        load_config(p)
+    p.write_text('[bin]\ninner_size = [0.30, 0.0, 0.06]\n')
+    with pytest.raises(ConfigError, match="positive"):
+        load_config(p)
+
+
+def test_deep_config_round_trips(tmp_path):
+    deep = load_config(**{"bin.preset": "deep", "scene.count": 30})
+    p = tmp_path / "c.toml"
+    p.write_text(to_toml(deep))
+    assert load_config(p) == deep
+
+
+def test_example_deep_pile_config_loads_and_fits_its_parts():
+    from pathlib import Path
+
+    import numpy as np
+
+    from binpick.parts import get_part
+    from binpick.sim.piles import pile_capacity, scene_poses
+
+    cfg = load_config(Path(__file__).resolve().parents[1] / "configs" / "deep-pile.toml")
+    assert (cfg.bin.preset, cfg.scene.layout, cfg.scene.count) == ("deep", "pile", 30)
+    for name in ("rect", "cyl"):
+        assert pile_capacity(cfg, get_part(name)) >= 30
+        assert scene_poses(cfg, get_part(name), np.random.default_rng(0)).shape == (30, 4, 4)

@@ -176,6 +176,19 @@ def test_real_robot_candidates(real_robot: RobotModel, real_planner: ViewPlanner
             assert real_robot.ik_batch("right", rolls)[1].any()
 
 
+def test_deep_bin_preset_keeps_cameras_above_its_rim() -> None:
+    # the deep bin's 15 cm walls push the 70-deg side views below rim + margin; the right arm still
+    # reaches straight down and the 42-deg views at both distances (binpick robot check says so)
+    deep = load_config(**{"bin.preset": "deep"})
+    c = sensor_candidates(deep, RobotModel.from_config(deep))
+    assert c.rejected["below_rim"] == 12 and len(c) == 4
+    assert np.all(c.T_reached[:, 2, 3] >= 0.15 + deep.views.rim_margin - 1e-3)
+    tilt = np.degrees(np.arccos(-c.T_reached[:, 2, 2]))
+    np.testing.assert_allclose(np.sort(tilt), [0.0, 0.0, 41.8, 41.8], atol=0.5)
+    grid = ViewPlanner(deep, FakeArm())._grid0
+    assert grid.states.shape[2] == round(0.15 / deep.perception.grid_cell)
+
+
 # --------------------------------------------------------------------------------- visibility
 def test_static_visibility_walls_and_range() -> None:
     cfg = Config()

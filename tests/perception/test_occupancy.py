@@ -66,3 +66,15 @@ def test_prediction_stops_at_occupied_cells():
     # UNKNOWN cells do not block.
     g.states[2, 0, 0] = UNKNOWN
     assert predict_visible(g, T, K, 10, 10)[:, 0, 0].all()
+
+
+def test_deep_bin_preset_takes_effect_in_the_grid_and_the_bin_mask():
+    from binpick.config import replace
+    from binpick.perception.cloud import bin_mask
+
+    tray, deep = Config(), replace(Config(), **{"bin.preset": "deep"})
+    c = deep.perception.grid_cell
+    assert make_grid(deep.bin, deep.perception).states.shape[2] == round(0.15 / c)
+    assert make_grid(tray.bin, tray.perception).states.shape[2] == round(0.06 / c)
+    p = np.array([[0.0, 0.0, 0.13]])  # a part on top of a deep pile, above the tray's rim + 5 cm
+    assert bin_mask(p, deep.bin)[0] and not bin_mask(p, tray.bin)[0]

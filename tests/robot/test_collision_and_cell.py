@@ -115,11 +115,26 @@ def test_check_cell_summary(robot: RobotModel):
     assert out["sensor_default_reachable"]
 
 
+def test_deep_bin_needs_the_presets_robot_placement():
+    from binpick.config import load_config
+    from binpick.robot.reach import floor_reach_map
+
+    deep = load_config(**{"bin.preset": "deep"})
+    _, _, ok = floor_reach_map(RobotModel.from_config(deep), step=0.02)
+    assert ok.mean() > 0.45  # 55 % at 1 cm: every cell where the hand fits between the walls
+    assert not ok[0].any() and not ok[-1].any()  # the palm never reaches the floor beside a short wall
+    tray_placed = load_config(**{"bin.preset": "deep", "robot.base_xyz": (-0.35, 0.0, -0.92),
+                                 "robot.hand_mount_length": 0.05})
+    _, _, low = floor_reach_map(RobotModel.from_config(tray_placed), step=0.02)
+    assert low.mean() < 0.1  # the tray's placement: the left forearm hits the robot-side wall
+
+
 def test_cli_robot_check(run_cli):
     res = run_cli("robot", "check", "--json")
     assert res.returncode == 0, res.stderr
     out = json.loads(res.stdout.strip().splitlines()[-1])
     assert out["sensor_default_reachable"] and out["grasps_topdown_feasible"] == 1.0
+    assert out["floor_topdown_reachable"] > 0.9 and out["view_candidates"] == 6
     bad = run_cli("robot", "check", "--config", "does-not-exist.toml")
     assert bad.returncode == 2 and "not found" in bad.stderr
 

@@ -109,3 +109,49 @@ def test_mesh_part_scene_lies_on_its_largest_stable_face(tmp_path, monkeypatch):
     lowest = np.array([(part.mesh.vertices @ T[:3, :3].T + T[:3, 3])[:, 2].min() for T in poses])
     assert np.allclose(lowest, 0.0, atol=1e-3)  # resting on the floor
     assert len(cell._ids.part_geoms[0]) >= 2  # convex pieces
+
+
+def _deep(count: int = 30) -> Config:
+    return replace(Config(), **{"bin.preset": "deep", "scene.layout": "pile", "scene.count": count})
+
+
+@pytest.mark.parametrize(("name", "seed"), [("rect", 901), ("cyl", 903)])
+def test_deep_pile_of_30_settles_inside_the_bin_at_rest(name, seed):
+    from binpick.sim.piles import REST_SPEED, REST_SPIN, part_speeds
+
+    cfg = _deep()
+    cell = build_scene(cfg, get_part(name), np.random.default_rng(seed))
+    P = cell.truth_poses()
+    lz = cfg.bin.inner_size[2]
+    assert len(P) == 30 and _inside_bin(cfg, P, 0.0)
+    assert np.all(P[:, 2, 3] > 0.0) and np.all(P[:, 2, 3] < lz)
+    assert P[:, 2, 3].max() > 0.035  # stacked: a lying part's centre is at most 15 mm up
+    lin, ang = part_speeds(cell)
+    assert np.all(lin < REST_SPEED) and np.all(ang < REST_SPIN)
+    d = cell.data
+    assert max([-d.contact[i].dist for i in range(d.ncon)] + [0.0]) < 1e-3  # no interpenetration
+
+
+def test_big_piles_drop_in_layers_from_a_bounded_height():
+    from binpick.sim.piles import LAYER_HEIGHT, _initial
+
+    part = get_part("rect")
+    _, rel, layers = _initial(_deep(74), part, np.random.default_rng(900), "pile", 74)
+    assert layers.max() >= 2  # the 74-part pile needs several layers
+    radius = float(np.max(np.linalg.norm(part.mesh.vertices, axis=1)))
+    assert rel[:, 2, 3].max() <= LAYER_HEIGHT and rel[:, 2, 3].min() >= radius
+    # nine parts in the tray stay one layer: the paper's scenes are unchanged
+    _, _, nine = _initial(Config(), part, np.random.default_rng(900), "pile", 9)
+    assert nine.max() == 0
+
+
+def test_pile_capacity_follows_the_bin_volume_and_is_named_when_exceeded():
+    from binpick.sim.piles import pile_capacity
+
+    for name, tray_cap, deep_cap in (("rect", 29, 74), ("cyl", 19, 49)):
+        part = get_part(name)
+        assert pile_capacity(Config(), part) == tray_cap and pile_capacity(_deep(), part) == deep_cap
+        with pytest.raises(SceneError, match=rf"{deep_cap + 1} parts do not fit .* at most {deep_cap} fit"
+                                             r" \(bin.preset 'deep'"):
+            scene_poses(_deep(), part, np.random.default_rng(0), "pile", deep_cap + 1)
+        scene_poses(_deep(), part, np.random.default_rng(0), "pile", deep_cap)  # at capacity: fine

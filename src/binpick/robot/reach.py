@@ -99,7 +99,8 @@ def floor_reach_map(robot: RobotModel, *, step: float = 0.01, height: float = 0.
     yaws = np.arange(n_yaw) * np.pi / n_yaw
     T = np.stack([grasp_pose((x, y, height), yaw) for x in xs for y in ys for yaw in yaws])
     ok = robot.grasp_feasible(T, opening=opening, approach_distance=cfg.hand.approach_distance)
-    return xs, ys, ok.reshape(len(xs), len(ys), n_yaw).any(axis=2)
+    reached: NDArray[np.bool_] = np.asarray(ok.reshape(len(xs), len(ys), n_yaw).any(axis=2))
+    return xs, ys, reached
 
 
 def check_cell(robot: RobotModel) -> dict[str, Any]:

@@ -363,8 +363,8 @@ def _drop_layers(cell: SimCell, rel: FloatArray, layers: NDArray[np.int64]) -> f
         poses = cell.truth_poses()
         poses[members] = rel[members]
         poses[members, 2, 3] += top
-        for i in members:
-            cell._restore_part(int(i))
+        for m in members.tolist():
+            cell._restore_part(m)
         cell.set_part_poses(poses)
         fall = float(np.sqrt(2 * max(float(rel[members, 2, 3].max()), 0.0) / 9.81))
         spent += settle_until_rest(cell, cell.cfg.scene.settle_time + fall)

@@ -1,0 +1,204 @@
+"""Piles where looking again should pay (issue 18): the demo's loop in deep piles, up to 3 views vs 1.
+
+For each part (rect, cyl) and bin row, the demo's forest is trained on ``--train-trials`` naive
+trials in that row's bin, layout and count (``binpick.experiments.demo.demo_model``, cached), then
+the same seeded bins are cleared pick by pick (``binpick.experiments.demo.clear_bin``, the demo's
+loop) with up to ``--views`` captures per pick and with exactly one, on the same seeds and forest.
+Physics decides every pick. Rows:
+
+* ``tray-9``: the paper's 9 parts in a tray pile (the baseline of ``plan_ratio``);
+* ``tray-cap``: a pile at the tray's capacity (``binpick.sim.piles.pile_capacity``: 29 rect, 19 cyl);
+* ``deep-30``: 30 parts in a pile in the deep bin (``bin.preset = "deep"``).
+
+Keys per row and view count: ``success_rate`` (of the attempts), ``bins_cleared``,
+``cleared_fraction`` (of the parts), ``views_per_pick``, ``rescued`` (first view predicted failure,
+executed a predicted success that succeeded), ``predicted_failure_executed``, ``plan_s_median`` (one
+planning round, frame to chosen grasp), ``sim_s_median`` (a bin's time outside planning: building
+and settling it, the picks' physics, set-up); per row
+``success_gain_views`` (K views minus 1 view, points) and ``plan_ratio`` (this row's plan_s median
+over the 9-part tray's, same run, same part, K views). ``failures`` counts why picks failed or
+bins stopped.
+
+Every bin is appended to ``--out``/bins.jsonl as it finishes; rerunning the same command skips
+the stored bins (an interrupted run loses only the bin in flight). A progress bar goes to stderr;
+the JSON summary is the last line of stdout.
+
+    python benchmarks/piles.py            # 10 seeds (900-909) per row: hours on one core
+    python benchmarks/piles.py --quick    # 3 seeds (900-902)
+    python benchmarks/piles.py --smoke    # rect, 1 seed, 3- and 4-part piles, naive policy: seconds
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from picking import _pin_one_core  # the same one-core pinning as the picking benchmark
+
+SEED0 = 900  # fresh seeds, outside the 0-99 the tests and docs use
+
+
+def _rows(smoke: bool, counts: dict[str, int]) -> list[tuple[str, str, int]]:
+    """(row name, bin preset, part count) of each bin row; counts: the tray's capacity per part."""
+    if smoke:
+        return [("tray-3", "tray", 3), ("deep-4", "deep", 4)]
+    return [("tray-9", "tray", 9), ("tray-cap", "tray", counts["tray"]), ("deep-30", "deep", 30)]
+
+
+def _bin_entry(run: Any, sim_s: float) -> dict[str, Any]:
+    """What one cleared bin contributes to a row (JSON-able)."""
+    recs = run.records
+    why = Counter(r.reason.split(" (")[0] for r in run.rows if r.outcome not in ("success",))
+    return {
+        "parts": run.parts, "left": run.left, "stop": run.stop,
+        "attempts": sum(r.attempted for r in recs), "picked": sum(r.success for r in recs),
+        "views": [len(r.views) for r in recs], "rescued": sum(r.rescued for r in recs),
+        "predicted_failure_executed": sum(r.outcome is not None and not r.predicted_success for r in recs),
+        "plan_s": [round(s, 4) for r in recs for s in r.plan_s], "sim_s": round(sim_s, 3),
+        "failures": dict(why),
+    }
+
+
+def _summarise(bins: list[dict[str, Any]]) -> dict[str, Any]:
+    attempts = sum(b["attempts"] for b in bins)
+    picked = sum(b["picked"] for b in bins)
+    views = [v for b in bins for v in b["views"]]
+    plan_s = [s for b in bins for s in b["plan_s"]]
+    why: Counter[str] = Counter()
+    for b in bins:
+        why.update(b["failures"])
+    return {
+        "success_rate": round(picked / attempts, 4) if attempts else 0.0,
+        "bins_cleared": sum(b["left"] == 0 for b in bins), "bins": len(bins),
+        "cleared_fraction": round(sum(b["parts"] - b["left"] for b in bins)
+                                  / max(sum(b["parts"] for b in bins), 1), 4),
+        "views_per_pick": round(statistics.mean(views), 3) if views else 0.0,
+        "rescued": sum(b["rescued"] for b in bins),
+        "predicted_failure_executed": sum(b["predicted_failure_executed"] for b in bins),
+        "picks": len(views),
+        "plan_s_median": round(statistics.median(plan_s), 4) if plan_s else None,
+        "plan_s_max": round(max(plan_s), 4) if plan_s else None,
+        "sim_s_median": round(statistics.median(b["sim_s"] for b in bins), 3),
+        "failures": dict(why.most_common()),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="3 seeds per row")
+    ap.add_argument("--smoke", action="store_true", help="rect, 1 seed, 3- and 4-part piles, naive policy")
+    ap.add_argument("--seeds", type=int, default=None, help="bins per row (default 10; --quick 3)")
+    ap.add_argument("--parts", default=None, help="comma-separated parts (default rect,cyl)")
+    ap.add_argument("--rows", default=None, help="comma-separated rows (default tray-9,tray-cap,deep-30)")
+    ap.add_argument("--views", type=int, default=3, help="captures per pick at most (default 3)")
+    ap.add_argument("--train-trials", type=int, default=None, help="naive trials for the forest (default 40; "
+                    "--smoke 0: the naive policy)")
+    ap.add_argument("--config", default=None, help="TOML config the rows start from")
+    ap.add_argument("--out", default=None, help="folder of bins.jsonl (default runs/bench-piles-<mode>)")
+    args = ap.parse_args()
+    pinned = _pin_one_core()
+    os.environ.setdefault("MUJOCO_GL", "egl")
+
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from binpick.config import load_config, replace
+    from binpick.experiments.demo import clear_bin, demo_model
+    from binpick.grasping.discriminator import Discriminator
+    from binpick.grasping.swept import FeatureParams
+    from binpick.parts import get_part
+    from binpick.sim.piles import pile_capacity
+
+    mode = "smoke" if args.smoke else ("quick" if args.quick else "full")
+    seeds = args.seeds or (1 if args.smoke else 3 if args.quick else 10)
+    parts = (args.parts or ("rect" if args.smoke else "rect,cyl")).split(",")
+    trials = args.train_trials if args.train_trials is not None else (0 if args.smoke else 40)
+    base = replace(load_config(args.config), **{"scene.layout": "pile"})
+    out_dir = Path(args.out or f"runs/bench-piles-{mode}")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    store = out_dir / "bins.jsonl"
+    done: dict[str, dict[str, Any]] = {}
+    if store.is_file():
+        for line in store.read_text().splitlines():
+            if line.strip():
+                e = json.loads(line)
+                done[e["key"]] = e
+    plan: list[tuple[str, str, Any]] = []  # (part, row, cfg)
+    for name in parts:
+        tray_cap = pile_capacity(replace(base, **{"bin.preset": "tray"}), get_part(name))
+        for row, preset, count in _rows(args.smoke, {"tray": tray_cap}):
+            if args.rows and row not in args.rows.split(","):
+                continue
+            plan.append((name, row, replace(base, **{"bin.preset": preset, "scene.count": count})))
+    total = len(plan) * seeds * 2
+    results: dict[str, Any] = {}
+    t_all = time.perf_counter()
+    with Progress(TextColumn("[bold]piles[/] {task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TimeRemainingColumn(), console=Console(stderr=True)) as bar, store.open("a") as fh:
+        task = bar.add_task("", total=total)
+        for name, row, cfg in plan:
+            forest, info = None, {}
+            if trials > 0:
+                bar.update(task, description=f"{name}/{row}: training on {trials} naive trials")
+                model, info = demo_model(cfg, name, trials)
+                forest = Discriminator.load(model, FeatureParams.from_config(cfg.grasping, cfg.hand),
+                                            get_part(name).name)
+            row_out: dict[str, Any] = {"bin": cfg.bin.preset, "count": cfg.scene.count,
+                                       "forest_cv": info.get("cv_accuracy"),
+                                       "forest_successes": info.get("successes")}
+            for k in (args.views, 1):
+                bins = []
+                for s in range(SEED0, SEED0 + seeds):
+                    key = f"{mode}/{name}/{row}/views{k}/seed{s}/train{trials}"
+                    if key not in done:
+                        bar.update(task, description=f"{name}/{row}/views{k} seed {s}")
+                        t0 = time.perf_counter()
+                        run = clear_bin(replace(cfg, seed=s), name, forest, views=k, keep_rounds=False)
+                        total_s = time.perf_counter() - t0
+                        entry = _bin_entry(run, total_s - sum(sum(r.plan_s) for r in run.records))
+                        entry.update(key=key, seconds=round(total_s, 2))
+                        fh.write(json.dumps(entry) + "\n")
+                        fh.flush()
+                        done[key] = entry
+                    bins.append(done[key])
+                    bar.advance(task)
+                row_out[f"views{k}"] = _summarise(bins)
+            a, b = row_out[f"views{args.views}"], row_out["views1"]
+            row_out["success_gain_views"] = round(100 * (a["success_rate"] - b["success_rate"]), 2)
+            row_out["bins_cleared_gain_views"] = a["bins_cleared"] - b["bins_cleared"]
+            results[f"{name}/{row}"] = row_out
+    for name in parts:
+        rows = {r: results[f"{name}/{r}"] for r in (row for _, row, _ in _rows(args.smoke, {"tray": 0}))
+                if f"{name}/{r}" in results}
+        baseline = next(iter(rows.values()), None)
+        for res in rows.values():
+            b0 = None if baseline is None else baseline[f"views{args.views}"]["plan_s_median"]
+            p = res[f"views{args.views}"]["plan_s_median"]
+            res["plan_ratio"] = round(p / b0, 3) if p and b0 else None
+    print(f"{'row':22s} {'views':>5} {'success':>8} {'cleared':>8} {'parts':>6} {'v/pick':>6} {'rescued':>7} "
+          f"{'pf exec':>7} {'plan ms':>7} {'ratio':>5}  failures")
+    for key, res in results.items():
+        for k in (args.views, 1):
+            r = res[f"views{k}"]
+            ratio = res["plan_ratio"] if k == args.views and res.get("plan_ratio") is not None else ""
+            plan_ms = f"{1e3 * r['plan_s_median']:.0f}" if r["plan_s_median"] else "-"
+            print(f"{key:22s} {k:5d} {r['success_rate']:8.1%} {r['bins_cleared']:4d}/{r['bins']:<3d} "
+                  f"{r['cleared_fraction']:6.1%} {r['views_per_pick']:6.2f} {r['rescued']:7d} "
+                  f"{r['predicted_failure_executed']:7d} {plan_ms:>7} {ratio!s:>5}  {r['failures']}")
+        print(f"{key:22s} success_gain_views {res['success_gain_views']:+.1f} points, "
+              f"bins cleared {res['bins_cleared_gain_views']:+d}")
+    print(json.dumps({"benchmark": "piles", "mode": mode, "seeds": list(range(SEED0, SEED0 + seeds)),
+                      "views": args.views, "train_trials": trials, "pinned_one_core": pinned,
+                      "results": results, "seconds": round(time.perf_counter() - t_all, 1)}))
+
+
+if __name__ == "__main__":
+    main()
