@@ -164,7 +164,8 @@ def demo_cmd(
     runs: Annotated[Path, typer.Option("--runs", help="Parent of the default run folder.")] = Path("runs"),
     views: Annotated[int | None, typer.Option("--views", "-k", help="Captures per pick at most "
                                               "(default: config views.max_views, the paper's 3).")] = None,
-    picks: Annotated[int, typer.Option("--picks", help="Pick attempts at most.")] = 15,
+    picks: Annotated[int | None, typer.Option("--picks", help="Pick attempts at most (default: 5/3 of "
+                                              "the bin's parts, 15 for 9).")] = None,
     model: Annotated[Path | None, typer.Option("--model", help="Discriminator from 'binpick train' "
                                                "(default: one trained for the demo).")] = None,
     train_trials: Annotated[int, typer.Option("--train-trials", help="Naive trials the demo's own "
@@ -276,6 +277,12 @@ def robot_check(config: ConfigOpt = None, as_json: JsonOpt = False) -> None:
         lines.append(f"sensor at {pose['eye']}: {'reachable' if pose['reachable'] else 'NOT reachable'}")
     lines.append(f"sensor poses over the upper hemisphere ({out['sensor_hemisphere_poses']}): "
                  f"{out['sensor_hemisphere_reachable']:.3f} reachable")
+    lines.append(f"bin floor (1 cm cells) with a straight-down grasp at the floor: "
+                 f"{out['floor_topdown_reachable']:.3f}")
+    n_views, dropped = out["view_candidates"], out["view_candidates_rejected"]
+    tilts = f", tilts {out['view_candidates_tilt_deg']} deg" if n_views else ""
+    lines.append(f"view candidates: {n_views or 'NONE'} of {out['view_candidates_tried']} reachable{tilts} "
+                 f"(dropped: {dropped})")
     emit(out, as_json, "\n".join(lines))
 
 
