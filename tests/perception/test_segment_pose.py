@@ -271,4 +271,4 @@ def test_a_standing_cylinder_is_not_laid_down(xy, eye):
                          np.random.default_rng(0))
     with Perceiver(cfg, part) as per:
         m = match_poses(part, list(per.observe(frame).hypotheses), poses)
-    assert m[0].hypothesis >= 0 and m[0].t_err < 0.006 and np.degrees(m[0].r_err) < 4.0
+    assert m[0].hypothesis >= 0 and m[0].t_err < 0.003 and np.degrees(m[0].r_err) < 4.0

@@ -548,18 +548,25 @@ class PoseEstimator:
         F = P[face]
         if (camera - F.mean(0)) @ n < 0:
             n = -n
+        h = (F - F.mean(0)) @ n
+        F = F[np.abs(h - np.median(h)) < END_FACE_BAND]  # the face's plane: not the mantle under its rim
+        if len(F) < 30:
+            return None
         R0 = _rotation_about(n)
         q = np.c_[(F - F.mean(0)) @ R0[:, 1], (F - F.mean(0)) @ R0[:, 2]]
         if np.ptp(q, axis=0).max() > 2 * r + 0.006:
             return None  # wider than the end face: a flat piece of something else
+        from scipy.spatial import ConvexHull
+
+        try:
+            rim = q[ConvexHull(q).vertices]  # the face's outline: its rim where it was seen
+        except Exception:  # degenerate (collinear) points: no face
+            return None
         cc = q.mean(0)
-        for _ in range(8):  # the face's rim is a circle of radius r: Gauss-Newton on the visible rim
-            dq = q - cc
+        for _ in range(10):  # the rim is a circle of radius r: Gauss-Newton on the outline
+            dq = rim - cc
             dist = np.linalg.norm(dq, axis=1) + 1e-12
-            far = dist > np.percentile(dist, 70)
-            res = dist[far] - r
-            J = -dq[far] / dist[far, None]
-            step, *_ = np.linalg.lstsq(J, -res, rcond=None)
+            step, *_ = np.linalg.lstsq(-dq / dist[:, None], -(dist - r), rcond=None)
             cc = cc + step
             if np.linalg.norm(step) < 1e-6:
                 break
@@ -1091,6 +1098,8 @@ class PoseEstimator:
 
 
 END_FACE_DEG = 15.0  # a cylinder's end face: normals within this of their mean (ours)
+END_FACE_BAND = 0.002  # ... and points within this of its plane, m (smoothed normals pass the
+#                        angle test on the mantle's first mm below the rim; ours)
 
 
 def _shifts(E: FloatArray, steps: tuple[float, ...]) -> FloatArray:
