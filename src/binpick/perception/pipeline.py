@@ -162,12 +162,13 @@ class Perceiver:
         unconfirmed = tuple(int(s) for s in np.unique(labels) if int(s) not in confirmed)
         # A segment this frame did not see but an earlier view of this pick did keeps its pose.
         kept: list[ObjectHypothesis] = []
-        previous = list(self.hypotheses) if reuse else []
-        for h in list(previous):
+        previous: list[ObjectHypothesis] = []
+        for h in self.hypotheses if reuse else ():
             now = relabel.get(h.segment)
             if now is not None and now not in current_labels and now in confirmed:
                 kept.append(dc_replace(h, segment=now, reused=True))
-                previous.remove(h)
+            else:
+                previous.append(h)
         held = {h.segment for h in kept}
         segs = [SegmentInput(int(s), points[labels == s], normals[labels == s], ~prev_flag[labels == s])
                 for s in np.unique(labels) if int(s) in confirmed and int(s) not in held]
