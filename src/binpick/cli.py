@@ -621,21 +621,23 @@ def reproduce_cmd(
     ray_address: Annotated[str | None, typer.Option("--ray-address", help="Ray cluster to join "
                                                     "(default: start a local Ray).")] = None,
     parts: Annotated[str, typer.Option("--parts", help="Comma-separated parts.")] = "rect,cyl",
+    regime: Annotated[str, typer.Option("--regime", help="paper (the paper's tray) or pile (30 parts "
+                                        "piled in the deep tote: 3 views against 1).")] = "paper",
     seed: SeedOpt = None,
     config: ConfigOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Every experiment of the paper (training data, accuracy curve, picking tables, pose-time
     table) plus ablations and a views curve, beside the paper's numbers, into --out."""
-    from binpick.experiments.reproduce import RunOptions, parse_parts, reproduce
+    from binpick.experiments.reproduce import RunOptions, parse_parts, regime_config, reproduce
     from binpick.experiments.runner import check_backend, default_workers
 
-    cfg = get_config(config, seed)
+    cfg = regime_config(get_config(config, seed), regime)
     if workers is not None and workers < 1:
         raise BinPickError(f"--workers must be >= 1 (got {workers})")
     check_backend(backend, workers or default_workers(), ray_address)
     opts = RunOptions(out=out, parts=parse_parts(parts), backend=backend, workers=workers or 0,
-                      ray_address=ray_address, quick=quick)
+                      ray_address=ray_address, quick=quick, regime=regime)
     try:
         with stage_progress() as on_stage:
             s = reproduce(cfg, opts, progress=on_stage)

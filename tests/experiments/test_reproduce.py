@@ -204,3 +204,19 @@ def test_missing_ray_gives_a_clear_message(monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray now fails, as when it is not installed
     with pytest.raises(MissingExtraError, match=r"binpick\[ray\]"):
         check_backend("ray", 1, None)
+
+
+def test_pile_regime_sets_the_deep_pile_and_keeps_one_view_against_three():
+    from binpick.experiments.reproduce import PILE_REGIME, regime_config
+
+    cfg = regime_config(_cfg(), "pile")
+    assert (cfg.bin.preset, cfg.scene.layout, cfg.scene.count) == ("deep", "pile", 30) == tuple(
+        PILE_REGIME.values())
+    assert cfg.bin.inner_size[2] > 0.1  # the deep tote, not the tray
+    assert regime_config(_cfg(), "paper") == _cfg()
+    s = Sizes.of("pile", quick=True)
+    assert s.ablations == ("single_view",) and s.first_view_bins == 0 and s.picks == Sizes.quick().picks
+    assert Sizes.of("paper", quick=False) == Sizes.full()
+    for bad in (lambda: regime_config(_cfg(), "deep"), lambda: Sizes.of("deep", True)):
+        with pytest.raises(DataError, match="unknown regime"):
+            bad()

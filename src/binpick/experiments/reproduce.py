@@ -21,6 +21,11 @@ Steps, per part (``--parts``), each on its own seeds derived from the run seed:
    ``first_view_bins`` bins: where the first view leaves the bin occluded, do more views rescue
    the pick?
 
+``--regime pile`` runs the same experiments where looking again can pay: 30 parts in a settled
+pile in the deep tote (:data:`PILE_REGIME`), training trials included, with the single view as the
+only ablation (1 view against up to 3 on the same bins: rescues, predicted failures executed,
+confusion table) and no first-view study.
+
 Every trial is committed to ``OUT/trials.sqlite`` as it finishes (one table per experiment, the
 store of ``binpick collect``); a rerun with the same ``OUT`` skips what is stored. The config and
 the seed plan are saved beside it (``config.toml``, ``seeds.json``); the results go to
@@ -85,6 +90,20 @@ class Sizes:
                    max_pick_trials=60, ablation_bins=12, timing_objects=(1, 5, 9), timing_scenes=1,
                    timing_repeats=1, first_view_bins=3)
 
+    @classmethod
+    def of(cls, regime: str, quick: bool) -> Sizes:
+        """The sizes of ``regime`` ("paper": :meth:`full` or :meth:`quick`; "pile": the same, but of
+        the ablations only the single view (1 view against up to 3 on the same bins), and no
+        first-view study: each bin is a deep pile to build and settle)."""
+        base = cls.quick() if quick else cls.full()
+        if regime == "paper":
+            return base
+        if regime == "pile":
+            from dataclasses import replace as dc_replace
+
+            return dc_replace(base, ablations=("single_view",), first_view_bins=0)
+        raise DataError(f"unknown regime {regime!r}: 'paper' or 'pile'")
+
     def check(self) -> None:
         if self.train_trials < 4 or self.test_trials < 2:
             raise DataError("reproduce needs at least 4 training and 2 held-out trials per part")
@@ -106,6 +125,7 @@ class RunOptions:
     workers: int = 0  # 0 = the cores this process may use
     ray_address: str | None = None
     quick: bool = False
+    regime: str = "paper"
 
     @property
     def n_workers(self) -> int:
@@ -237,6 +257,22 @@ class _Run:
         return recs
 
 
+#: what ``--regime pile`` sets: the paper's picking experiment where looking again can pay, 30 parts
+#: in a settled pile several layers deep in the deep tote (ours)
+PILE_REGIME = {"bin.preset": "deep", "scene.layout": "pile", "scene.count": 30}
+
+
+def regime_config(cfg: Config, regime: str) -> Config:
+    """``cfg`` for ``regime``: unchanged for "paper", :data:`PILE_REGIME` applied for "pile"."""
+    from binpick.config import replace
+
+    if regime == "paper":
+        return cfg
+    if regime == "pile":
+        return replace(cfg, **PILE_REGIME)
+    raise DataError(f"unknown regime {regime!r}: 'paper' or 'pile'")
+
+
 def _predicted(r: TrialRecord) -> bool:
     return bool(r.valid and r.extras.get("predicted_success"))
 
@@ -342,7 +378,7 @@ def reproduce(cfg: Config, opts: RunOptions, sizes: Sizes | None = None,
     """Run (or resume) the reproduction into ``opts.out``; return the summary (also written)."""
     from binpick.parts import get_part
 
-    sizes = sizes or (Sizes.quick() if opts.quick else Sizes.full())
+    sizes = sizes or Sizes.of(opts.regime, opts.quick)
     sizes.check()
     check_backend(opts.backend, opts.n_workers, opts.ray_address)
     if not opts.parts:
@@ -448,7 +484,7 @@ def _reproduce(run: _Run, t0: float) -> dict[str, Any]:
     run.progress("pose-detection table", 1, 1)
 
     summary: dict[str, Any] = {"parts": parts_out, "pose_timing": timing, "backend": opts.backend,
-                               "seed": cfg.seed, "quick": opts.quick,
+                               "seed": cfg.seed, "quick": opts.quick, "regime": opts.regime,
                                "wall_seconds": round(time.perf_counter() - t0, 2),
                                "workers": opts.n_workers, "new_trials": run.new_trials,
                                "sizes": asdict(sizes)}
