@@ -165,7 +165,8 @@ def demo_cmd(
     runs: Annotated[Path, typer.Option("--runs", help="Parent of the default run folder.")] = Path("runs"),
     views: Annotated[int | None, typer.Option("--views", "-k", help="Captures per pick at most "
                                               "(default: config views.max_views, the paper's 3).")] = None,
-    picks: Annotated[int, typer.Option("--picks", help="Pick attempts at most.")] = 15,
+    picks: Annotated[int | None, typer.Option("--picks", help="Pick attempts at most (default: 5/3 of "
+                                              "the bin's parts, 15 for 9).")] = None,
     model: Annotated[Path | None, typer.Option("--model", help="Discriminator from 'binpick train' "
                                                "(default: one trained for the demo).")] = None,
     train_trials: Annotated[int, typer.Option("--train-trials", help="Naive trials the demo's own "
@@ -277,6 +278,12 @@ def robot_check(config: ConfigOpt = None, as_json: JsonOpt = False) -> None:
         lines.append(f"sensor at {pose['eye']}: {'reachable' if pose['reachable'] else 'NOT reachable'}")
     lines.append(f"sensor poses over the upper hemisphere ({out['sensor_hemisphere_poses']}): "
                  f"{out['sensor_hemisphere_reachable']:.3f} reachable")
+    lines.append(f"bin floor (1 cm cells) with a straight-down grasp at the floor: "
+                 f"{out['floor_topdown_reachable']:.3f}")
+    n_views, dropped = out["view_candidates"], out["view_candidates_rejected"]
+    tilts = f", tilts {out['view_candidates_tilt_deg']} deg" if n_views else ""
+    lines.append(f"view candidates: {n_views or 'NONE'} of {out['view_candidates_tried']} reachable{tilts} "
+                 f"(dropped: {dropped})")
     emit(out, as_json, "\n".join(lines))
 
 
@@ -638,21 +645,23 @@ def reproduce_cmd(
     ray_address: Annotated[str | None, typer.Option("--ray-address", help="Ray cluster to join "
                                                     "(default: start a local Ray).")] = None,
     parts: Annotated[str, typer.Option("--parts", help="Comma-separated parts.")] = "rect,cyl",
+    regime: Annotated[str, typer.Option("--regime", help="paper (the paper's tray) or pile (30 parts "
+                                        "piled in the deep tote: 3 views against 1).")] = "paper",
     seed: SeedOpt = None,
     config: ConfigOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Every experiment of the paper (training data, accuracy curve, picking tables, pose-time
     table) plus ablations and a views curve, beside the paper's numbers, into --out."""
-    from binpick.experiments.reproduce import RunOptions, parse_parts, reproduce
+    from binpick.experiments.reproduce import RunOptions, parse_parts, regime_config, reproduce
     from binpick.experiments.runner import check_backend, default_workers
 
-    cfg = get_config(config, seed)
+    cfg = regime_config(get_config(config, seed), regime)
     if workers is not None and workers < 1:
         raise BinPickError(f"--workers must be >= 1 (got {workers})")
     check_backend(backend, workers or default_workers(), ray_address)
     opts = RunOptions(out=out, parts=parse_parts(parts), backend=backend, workers=workers or 0,
-                      ray_address=ray_address, quick=quick)
+                      ray_address=ray_address, quick=quick, regime=regime)
     try:
         with stage_progress() as on_stage:
             s = reproduce(cfg, opts, progress=on_stage)

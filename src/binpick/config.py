@@ -31,13 +31,75 @@ class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False)
 
 
-class BinConfig(_Section):
-    """The bin (tote) the parts lie in. World origin = centre of its inner floor, z up."""
+BIN_PRESETS: dict[str, Vec3] = {
+    # a shallow tray for about one layer of parts: walls (6 cm) no higher than the fingers are long
+    # (6 cm), so the palm clears them anywhere over the floor
+    "tray": (0.30, 0.24, 0.06),
+    # a tote for piles several layers deep: 15 cm walls, 2.5 finger lengths; the palm enters the
+    # bin, so straight-down grasps need the palm's footprint clear of the walls
+    "deep": (0.30, 0.24, 0.15),
+}
+# What a preset sets in the robot section unless the config gives it. With the tray's placement,
+# the left forearm crosses the deep bin's robot-side wall: 1.9 % of the floor (1 cm cells, 8 yaws)
+# had a feasible straight-down grasp at the fingertips' floor height. Standing the bin 6 cm lower
+# (the robot's base 6 cm higher) and a 10 cm wrist extension keep the wrist above the rim: 55 %,
+# where the hand itself fits between the walls (the palm and extension at the other cells hit a
+# wall whatever the arm); ``binpick robot check`` measures it.
+BIN_PRESET_ROBOT: dict[str, dict[str, Any]] = {
+    "deep": {"base_xyz": (-0.35, 0.0, -0.86), "hand_mount_length": 0.10},
+}
 
+
+class BinConfig(_Section):
+    """The bin (tote) the parts lie in. World origin = centre of its inner floor, z up.
+
+    ``preset`` names a bin and sets ``inner_size``; an ``inner_size`` given without a preset makes
+    the preset ``"custom"`` (or the preset it equals). Both given must agree, else the config is
+    refused: one of them would silently not take effect.
+    """
+
+    preset: Literal["tray", "deep", "custom"] = Field(
+        "tray", description="tray: 0.30 x 0.24 x 0.06 m inner, one or two layers of parts, the palm "
+        "clears the walls everywhere (ours); deep: 0.30 x 0.24 x 0.15 m inner, a tote for piles "
+        "several layers deep in which the 60 mm fingers still reach the floor straight down away "
+        "from the walls, measured by binpick robot check (ours); custom: inner_size as given")
     inner_size: Vec3 = Field(
-        (0.30, 0.24, 0.06), description="inner length x width x depth, m (ours: a shallow tray for one "
-        "layer of parts; walls no higher than the fingers are long, so the palm clears them)")
+        BIN_PRESETS["tray"], description="inner length x width x depth, m (ours; set by preset, "
+        "give it only with preset = \"custom\" or without a preset)")
     wall_thickness: float = Field(0.01, gt=0, description="wall and floor thickness, m (ours)")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _preset_sets_size(cls, data: Any) -> Any:
+        if not isinstance(data, dict):
+            return data
+        data = dict(data)
+        preset, size = data.get("preset"), data.get("inner_size")
+        if size is None:
+            if preset == "custom":
+                raise ValueError("preset 'custom' needs an inner_size")
+            if preset in BIN_PRESETS:
+                data["inner_size"] = BIN_PRESETS[preset]
+            return data
+        try:
+            given = tuple(float(v) for v in size)
+        except (TypeError, ValueError):
+            return data  # the field's own validation names the problem
+        match = [k for k, v in BIN_PRESETS.items() if len(given) == 3 and np.allclose(given, v, atol=1e-9)]
+        if preset is None:
+            data["preset"] = match[0] if match else "custom"
+        elif preset in BIN_PRESETS and preset not in match:
+            raise ValueError(
+                f"inner_size {given} contradicts preset {preset!r} (inner size {BIN_PRESETS[preset]}): "
+                "give only one of them, or preset = 'custom' with the inner_size")
+        return data
+
+    @field_validator("inner_size")
+    @classmethod
+    def _size_positive(cls, v: Vec3) -> Vec3:
+        if any(not np.isfinite(x) or x <= 0 for x in v):
+            raise ValueError(f"inner_size must be positive and finite, m (got {v})")
+        return v
 
 
 class SceneConfig(_Section):
@@ -46,7 +108,9 @@ class SceneConfig(_Section):
     layout: Literal["flat", "pile", "tight"] = Field(
         "flat", description="flat: parts laid close on the floor (paper); pile: dropped; "
         "tight: flat with 0-2 mm gaps (ours)")
-    count: int = Field(9, ge=1, le=60, description="number of parts (paper: 9)")
+    count: int = Field(9, ge=1, le=500, description="number of parts (paper: 9); a scene refuses more "
+                       "than its bin holds, naming the capacity (pile: 25 % of the bin's volume, "
+                       "rect 29 / cyl 19 in the tray, 74 / 49 in the deep bin; flat: a grid on the floor)")
     gap_range: tuple[float, float] = Field(
         (0.0, 0.005), description="min/max gap between neighbouring parts in 'flat', m (ours: "
         "parts laid close, as a bin settles them; the paper's bins hold them nearly touching, and "
@@ -205,12 +269,15 @@ class RobotConfig(_Section):
 
     base_xyz: Vec3 = Field((-0.35, 0.0, -0.92), description="robot base (floor below the waist) in the "
                            "world, m (ours: chosen on a grid so that top-down grasps over the whole bin "
-                           "floor and the default sensor poses are feasible, see binpick robot check)")
+                           "floor and the default sensor poses are feasible, see binpick robot check; "
+                           "bin.preset 'deep' makes it (-0.35, 0, -0.86): its forearm clears the 15 cm "
+                           "wall)")
     base_yaw: float = Field(0.0, description="robot base yaw in the world, rad (0 = facing +x, ours)")
     waist_yaw: float = Field(0.0, ge=-2.84489, le=2.84489,
                              description="chest yaw held during arm IK, rad (ours)")
     hand_mount_length: float = Field(0.05, ge=0, description="adapter between the left flange and the "
-                                     "palm (wrist plate, force sensor), m (ours)")
+                                     "palm (wrist plate, force sensor), m (ours; bin.preset 'deep' makes "
+                                     "it 0.10, a wrist extension that keeps the wrist above the rim)")
     hand_mount_radius: float = Field(0.03, gt=0, description="half width of that adapter's collision "
                                      "box, m (ours)")
     sensor_mount_xyz: Vec3 = Field((0.0, 0.06, 0.02), description="camera optical centre in the right "
@@ -244,7 +311,10 @@ class PerceptionConfig(_Section):
     merge_min_distance: float = Field(0.003, gt=0, description="Algorithm 1 MinDistance, m (ours)")
     merge_threshold: float = Field(0.25, gt=0, description="Algorithm 1 far/near Threshold (ours)")
     bbox_tolerance: float = Field(0.35, gt=0, description="relative bbox size tolerance (ours)")
-    max_objects: int = Field(8, ge=1, description="poses estimated per cycle (paper: 8)")
+    max_objects: int = Field(8, ge=0, description="poses estimated per round before the first plan "
+                             "(paper: 8), best candidates first (top layer, then larger); when the "
+                             "posed parts hold no predicted success the rest are posed too, so no part "
+                             "is left unposed for want of a slot (ours); 0 = all at once")
     reuse_distance: float = Field(0.002, gt=0, description="reuse a previous pose within, m (ours)")
     reuse_angle_deg: float = Field(3.0, gt=0, description="reuse also needs the quick initial guess "
                                    "within this angle of the previous pose, degrees (ours)")
@@ -354,6 +424,11 @@ class GraspingConfig(_Section):
                          "picks had a median 25-32 blue cells and wrong poses; up to 3 views then "
                          "succeeded in 5 / 6 of 10 bins (rect / cyl) at 0.01, 7 / 8 at 0.03 and 10 / 10 "
                          "at 0.05, every other first view unchanged: benchmarks/first_view.py)")
+    alpha_hidden: float = Field(0.05, ge=0, description="penalty per blue cell that no sensor pose left "
+                                "in this pick could reveal (in a pile, beside and under the top parts); "
+                                "alpha weighs the cells another view could reveal (ours: equal to alpha "
+                                "by default, so the ranking is the paper's; the split decides whether "
+                                "looking again can help)")
     # Grasp database sampling (all ours: the paper uses a planner it does not describe).
     database_seed: int = Field(0, ge=0, description="seed of the database sampling (ours)")
     contact_samples: int = Field(300, ge=1, description="surface points tried as first contact (ours)")
@@ -409,11 +484,30 @@ class ViewsConfig(_Section):
     distances: tuple[float, ...] = Field(
         (0.45, 0.55), description="l_1..l_m, m (ours: the right arm reaches only the straight-down and "
         "two side directions of the icosahedron at both; at 0.65 only straight down is reachable)")
+    ring_tilts_deg: tuple[float, ...] = Field(
+        (), description="besides the polyhedron's face normals, candidate directions tilted this "
+        "much from straight down, ring_azimuths of them per tilt, deg (ours)")
+    ring_azimuths: int = Field(8, ge=1, le=72, description="directions per ring tilt, evenly "
+                               "spaced in azimuth from -x (ours)")
     max_views: int = Field(3, ge=1, description="captures per pick at most (paper: 3)")
-    on_failure: Literal["execute", "skip"] = Field(
+    on_failure: Literal["execute", "skip", "attention"] = Field(
         "execute", description="what the Picker does when the best grasp is still a predicted failure "
-        "after max_views captures: execute it anyway and record it as a predicted failure (the "
-        "paper's confusion tables need those picks), or skip it and execute nothing (ours)")
+        "after the last useful view: execute it anyway and record it as a predicted failure (the "
+        "paper's confusion tables need those picks), skip it and execute nothing, or stop and "
+        "report 'bin needs attention' with the best grasp's figures (ours)")
+    next_view_rule: Literal["focus", "occluded"] = Field(
+        "focus", description="a later view of a pick: 'focus' looks at the blue cells of the best "
+        "grasp that some unused sensor pose could reveal (none: looking again cannot change its score, "
+        "so the Picker decides at once); 'occluded': the most UNKNOWN cells anywhere (paper) (ours)")
+    pick_first_view: Literal["first", "occluded"] = Field(
+        "first", description="the first capture of every pick: 'first' the first-trial rule (the pose "
+        "leaving the fewest floor cells unseen: straight down, which sees the whole top layer); "
+        "'occluded' the most UNKNOWN cells, never the last pick's final pose (the paper's rule from "
+        "the second trial on; its 42-71 deg views lost parts) (ours)")
+    max_search_views: int = Field(
+        6, ge=1, description="captures a pick may make while it has no grasp at all ('no part seen', "
+        "'no feasible grasp'), looking from the other reachable poses before it gives up; at least "
+        "max_views (ours)")
     rim_margin: float = Field(0.05, ge=0, description="a candidate camera must be at least this far "
                               "above the bin's rim, m (ours: lower views see the floor only past the "
                               "walls)")
@@ -424,6 +518,13 @@ class ViewsConfig(_Section):
         "a neighbour's corner; 0: any other OCCUPIED cell on the ray to its centre hides it, as "
         "predict_visible (ours, measured in benchmarks/views.py: rank correlation of predicted and "
         "revealed cells 0.87 with 1, 0.80 with 0)")
+
+    @field_validator("ring_tilts_deg")
+    @classmethod
+    def _tilts_in_range(cls, v: tuple[float, ...]) -> tuple[float, ...]:
+        if any(not np.isfinite(t) or not 0 < t < 90 for t in v):
+            raise ValueError(f"ring tilts must lie strictly between 0 and 90 deg (got {v})")
+        return v
 
     @field_validator("distances")
     @classmethod
@@ -463,6 +564,19 @@ class Config(_Section):
                              "least)")
         return self
 
+    @model_validator(mode="before")
+    @classmethod
+    def _bin_preset_places_robot(cls, data: Any) -> Any:
+        """The bin preset's robot placement (``BIN_PRESET_ROBOT``) where the robot section is silent."""
+        if not isinstance(data, dict) or not isinstance(data.get("bin"), dict):
+            return data
+        fill = BIN_PRESET_ROBOT.get(str(data["bin"].get("preset")))
+        if fill is None or not isinstance(data.get("robot", {}), dict):
+            return data
+        data = dict(data)
+        data["robot"] = {**fill, **data.get("robot", {})}
+        return data
+
 
 def _format_validation(exc: ValidationError, source: str) -> str:
     lines = [f"invalid config ({source}):"]
@@ -484,6 +598,43 @@ def config_from_dict(data: dict[str, Any], source: str = "dict") -> Config:
         raise ConfigError(_format_validation(exc, source)) from None
 
 
+# an override of one of these keys drops the keys derived from it unless they are overridden too:
+# the preset sets the inner size and the robot's placement (BIN_PRESET_ROBOT), and an inner size
+# alone names its own preset ("custom" or the one it equals)
+_DERIVED = {"bin.preset": ("bin.inner_size", "robot.base_xyz", "robot.hand_mount_length"),
+            "bin.inner_size": ("bin.preset",)}
+
+
+def _check_keys(data: dict[str, Any], overrides: dict[str, Any]) -> None:
+    """ConfigError naming the first dotted key of ``overrides`` that is not a field of the full
+    config ``data`` (``nosuch.key``, ``scene.count.x``, ``.``)."""
+    for key in overrides:
+        node: Any = data
+        parts = str(key).split(".")
+        for k, part in enumerate(parts):
+            if not isinstance(node, dict) or part not in node:
+                where = ".".join(parts[:k]) or "the config"
+                what = "has no key" if isinstance(node, dict) else "is a value, not a section: no key"
+                raise ConfigError(f"invalid config (override): unknown key {key!r} ({where} {what} "
+                                  f"{part!r})")
+            node = node[part]
+
+
+def _apply_overrides(data: dict[str, Any], overrides: dict[str, Any]) -> None:
+    """Set dotted ``overrides`` in the nested ``data`` in place (see ``_DERIVED``)."""
+    for key in overrides:
+        for other in _DERIVED.get(key, ()):
+            section, name = other.split(".")
+            if other not in overrides and isinstance(data.get(section), dict):
+                data[section].pop(name, None)
+    for key, value in overrides.items():
+        node = data
+        parts = key.split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = value
+
+
 def load_config(path: str | Path | None = None, **overrides: Any) -> Config:
     """Load the config from a TOML file (or the defaults) and apply dotted overrides.
 
@@ -500,12 +651,7 @@ def load_config(path: str | Path | None = None, **overrides: Any) -> Config:
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
             raise ConfigError(f"config file {p} is not valid TOML: {exc}") from None
         source = str(p)
-    for key, value in overrides.items():
-        node = data
-        parts = key.split(".")
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-        node[parts[-1]] = value
+    _apply_overrides(data, overrides)
     return config_from_dict(data, source)
 
 
@@ -513,18 +659,8 @@ def replace(cfg: Config, **overrides: Any) -> Config:
     """A copy of ``cfg`` with dotted overrides applied and validated again. A key that is not a
     field of the schema (``nosuch.key``, ``scene.count.x``, ``.``) is a ConfigError naming it."""
     data = cfg.model_dump()
-    for key, value in overrides.items():
-        node: Any = data
-        parts = str(key).split(".")
-        for k, part in enumerate(parts):
-            if not isinstance(node, dict) or part not in node:
-                where = ".".join(parts[:k]) or "the config"
-                what = "has no key" if isinstance(node, dict) else "is a value, not a section: no key"
-                raise ConfigError(f"invalid config (override): unknown key {key!r} ({where} {what} "
-                                  f"{part!r})")
-            if k < len(parts) - 1:
-                node = node[part]
-        node[parts[-1]] = value
+    _check_keys(data, overrides)
+    _apply_overrides(data, overrides)
     return config_from_dict(data, "override")
 
 

@@ -17,14 +17,16 @@ MISS = {"success": False, "valid": True, "reason": "test: the controller reports
 
 @pytest.fixture(scope="module")
 def frames():
-    """Two views of one seeded bin: the first-trial pose, and another."""
+    """Two views of one seeded bin: the first-trial pose, and straight down from farther (after a
+    pick perception trusts only what a frame sees again: a view that misses the parts gives no
+    grasp and asks for another capture)."""
     from binpick.picking.picker import shared_view_planner
 
     cfg = replace(Config(), seed=5, **{"scene.count": 3})
     views = shared_view_planner(cfg)
     with SimWorld.build(cfg, "rect") as world:
         return [world.sensor.capture(world.robot.move_sensor(T))
-                for T in (views.first_view().T_world_cam, views.candidates.T_reached[-1])]
+                for T in (views.first_view().T_world_cam, views.candidates.T_reached[1])]
 
 
 class Server:

@@ -511,7 +511,70 @@ class PoseEstimator:
             if np.linalg.norm(step) < 1e-6:
                 break
         t = c + mid * ax + cc[0] * e1 + cc[1] * e2
-        return [make_pose(R0, t)]
+        out = [make_pose(R0, t)]
+        end = self._cyl_end_guess(P, camera, normals)
+        if end is not None:
+            out.append(end)
+        return out
+
+    def _cyl_end_guess(self, P: FloatArray, camera: FloatArray,
+                       normals: NDArray[np.floating] | None) -> FloatArray | None:
+        """A standing (or steeply tilted) cylinder seen end-on: most of the segment is one flat,
+        round end face, whose normals all agree. The mantle guess then takes the disk's widest
+        direction for the axis and lays the part down (an upright cylinder 23 mm and 88 deg off, seen
+        in piles). This guess puts the axis along the face's mean normal and the face's circle centre
+        on it, the part behind the face; None when there is no such face."""
+        if normals is None:
+            return None
+        r, length = float(self.part.dims[0]), float(self.part.dims[1])
+        Nn = np.asarray(normals, dtype=np.float64)
+        ok = np.linalg.norm(Nn, axis=1) > 0.5
+        if ok.sum() < 30:
+            return None
+        n = Nn[ok].mean(0)
+        if np.linalg.norm(n) < 0.5:
+            return None
+        cos = np.cos(np.radians(END_FACE_DEG))
+        for _ in range(4):  # the dominant direction: mean shift away from the mantle's normals
+            n /= np.linalg.norm(n)
+            near = ok & (Nn @ n > cos)
+            if not near.any():
+                return None
+            n = Nn[near].mean(0)
+        n /= np.linalg.norm(n)
+        face = ok & (Nn @ n > cos)
+        if face.sum() < max(30, 0.4 * ok.sum()):
+            return None
+        F = P[face]
+        if (camera - F.mean(0)) @ n < 0:
+            n = -n
+        h = (F - F.mean(0)) @ n
+        F = F[np.abs(h - np.median(h)) < END_FACE_BAND]  # the face's plane: not the mantle under its rim
+        if len(F) < 30:
+            return None
+        R0 = _rotation_about(n)
+        q = np.c_[(F - F.mean(0)) @ R0[:, 1], (F - F.mean(0)) @ R0[:, 2]]
+        if np.ptp(q, axis=0).max() > 2 * r + 0.006:
+            return None  # wider than the end face: a flat piece of something else
+        from scipy.spatial import ConvexHull
+
+        try:
+            rim = q[ConvexHull(q).vertices]  # the face's outline: its rim where it was seen
+        except Exception:  # degenerate (collinear) points: no face
+            return None
+        cc = q.mean(0)
+        for _ in range(10):  # the rim is a circle of radius r: Gauss-Newton on the outline
+            dq = rim - cc
+            dist = np.linalg.norm(dq, axis=1) + 1e-12
+            step, *_ = np.linalg.lstsq(-dq / dist[:, None], -(dist - r), rcond=None)
+            cc = cc + step
+            if np.linalg.norm(step) < 1e-6:
+                break
+        if np.linalg.norm(cc - q.mean(0)) > r:
+            return None
+        top = float(np.median((F - F.mean(0)) @ n))
+        t = F.mean(0) + top * n + cc[0] * R0[:, 1] + cc[1] * R0[:, 2] - n * (length / 2)
+        return make_pose(R0, t)
 
     def _visible_offset(self, R: FloatArray, view_dir: FloatArray) -> FloatArray:
         """Centroid (part frame rotated by ``R``) of the model points facing ``view_dir``: where the
@@ -707,7 +770,7 @@ class PoseEstimator:
         cam = np.asarray(camera, dtype=np.float64)
         if general or self.part.kind == "mesh":
             return self._estimate_general(P, cam, view)
-        return self._estimate_fast(P, normals, cam)
+        return self._estimate_fast(P, normals, cam, view)
 
     def _estimate_general(self, P: FloatArray, cam: FloatArray,
                           view: FreeSpace | None) -> tuple[FloatArray, float, float] | None:
@@ -990,8 +1053,12 @@ class PoseEstimator:
         return self._icp(src, T, None, self.pcfg.icp_iterations)
 
     def _estimate_fast(self, P: FloatArray, normals: NDArray[np.floating] | None,
-                       cam: FloatArray) -> tuple[FloatArray, float, float] | None:
-        """The built-ins' path: face / mantle guesses (boxes, cylinders), ICP, FPFH fallback."""
+                       cam: FloatArray, view: FreeSpace | None = None,
+                       ) -> tuple[FloatArray, float, float] | None:
+        """The built-ins' path: face / mantle guesses (boxes, cylinders), ICP, FPFH fallback. Where
+        there are several guesses (a cylinder lying or standing) and the frame's depth is given, each
+        is judged by its fitness less its visible-surface violation: a cylinder laid down where it
+        stands overhangs the measured outline."""
         o3d = self._o3d
         kind = self.part.kind
         if kind == "box" and normals is not None:
@@ -1007,14 +1074,17 @@ class PoseEstimator:
                 return self._hold_by_side_faces(P, np.asarray(normals), cam, Pd, (guesses[0], fit, rmse))
         src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(Pd))
         best: tuple[FloatArray, float, float] | None = None
+        judge = view is not None and len(guesses) > 1
+        best_key = (-np.inf, -np.inf)
         for T0 in guesses:
             T = self._icp(src, T0)
             if self.pcfg.translation_from_guess and kind in ("box", "cylinder"):
                 # ICP cannot hold a flat face or a mantle along itself; the guess' extents can.
                 T[:3, 3] = T0[:3, 3]
             fit, rmse = self.score(Pd, T)
-            if best is None or (fit, -rmse) > (best[1], -best[2]):
-                best = (T, fit, rmse)
+            key = (fit - (self.visible_surface_violation(T, view) if judge else 0.0), -rmse)
+            if best is None or key > best_key:
+                best, best_key = (T, fit, rmse), key
         if best is None or best[1] < self.pcfg.min_fitness:
             Tg = self._fpfh(src, Pd)
             if Tg is not None:
@@ -1025,6 +1095,11 @@ class PoseEstimator:
         if best is None or best[1] < self.pcfg.min_fitness:
             return None
         return best
+
+
+END_FACE_DEG = 15.0  # a cylinder's end face: normals within this of their mean (ours)
+END_FACE_BAND = 0.002  # ... and points within this of its plane, m (smoothed normals pass the
+#                        angle test on the mantle's first mm below the rim; ours)
 
 
 def _shifts(E: FloatArray, steps: tuple[float, ...]) -> FloatArray:
@@ -1168,6 +1243,7 @@ class PosePool:
         self.part = part
         self.pcfg = pcfg
         self.estimator = PoseEstimator(part, pcfg)
+        self._general: dict[int, bool] = {}  # segment label -> general path (set by candidates())
         self.workers = pcfg.workers if workers is None else int(workers)
         self.backend = pcfg.parallel_backend if backend is None else backend
         self._pool: cf.Executor | None = None
@@ -1193,33 +1269,51 @@ class PosePool:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def estimate(self, segments: list[SegmentInput], camera: NDArray[np.floating],
-                 previous: list[ObjectHypothesis] | tuple[ObjectHypothesis, ...] = (),
-                 view: FreeSpace | None = None) -> list[ObjectHypothesis]:
-        """Hypotheses for ``segments`` (largest first, at most ``max_objects``).
-
-        A segment that lies on a ``previous`` pose's surface reuses it (``reused=True``); the others
-        are estimated (in parallel when ``workers > 1``). A box's or cylinder's segment that fails
-        the bounding-box gate (on all its points and on its current view) but is no larger than the
-        part (a part on its end, a part partly hidden) is re-tried on the general path; a mesh's
-        segment must be no larger than the part. ``view`` (the frame's depth) lets the general path
-        reject hypotheses in seen free space. Poses below ``min_fitness`` give no hypothesis.
-        """
-        cam = np.asarray(camera, dtype=np.float64)
+    def candidates(self, segments: list[SegmentInput]) -> list[SegmentInput]:
+        """The ``segments`` that may be one part, best candidates first: the top layer first (the
+        segment's highest points in steps of the part's smallest extent: what lies on top is what a
+        pick can reach), then larger segments first. A box's or cylinder's segment that fails the
+        bounding-box gate (on all its points and on its current view) but is no larger than the part
+        (a part on its end, a part partly hidden) goes to the general path; a mesh's segment must be
+        no larger than the part."""
         est = self.estimator
-        general: dict[int, bool] = {}
         # The gate sees the merged segment, or else its current view: points carried over from
         # where a part lay before a neighbour's pick pushed it make the merged segment too big,
         # while the current view still shows one part (and is what it is then registered on).
         cur_ok = self.pcfg.pose_from_current
-        for s in sorted(segments, key=lambda s: (-len(s.points), s.label)):
+        layer = max(float(est.sorted_extents[-1]), 1e-3)
+        out = []
+        for s in segments:
             views = [s.points] + ([s.current_view()[0]] if cur_ok and s.current is not None else [])
             if self.part.kind != "mesh" and any(est.bbox_matches(v) for v in views):
-                general[s.label] = False
+                self._general[s.label] = False
             elif any(est.fits_inside(v) for v in views):
-                general[s.label] = True
-        cands = [s for s in sorted(segments, key=lambda s: (-len(s.points), s.label)) if s.label in general]
-        cands = cands[: self.pcfg.max_objects]
+                self._general[s.label] = True
+            else:
+                continue
+            top = float(np.percentile(s.points[:, 2], 95)) if len(s.points) else 0.0
+            out.append((-round(top / layer), -len(s.points), s.label, s))
+        return [t[-1] for t in sorted(out, key=lambda t: t[:3])]
+
+    def estimate(self, segments: list[SegmentInput], camera: NDArray[np.floating],
+                 previous: list[ObjectHypothesis] | tuple[ObjectHypothesis, ...] = (),
+                 view: FreeSpace | None = None, limit: int | None = None,
+                 ordered: bool = False) -> list[ObjectHypothesis]:
+        """Hypotheses for ``segments`` (the first ``limit`` of :meth:`candidates`; default
+        ``max_objects``, 0 = all; ``ordered``: ``segments`` already are such a list).
+
+        A segment that lies on a ``previous`` pose's surface reuses it (``reused=True``); the others
+        are estimated (in parallel when ``workers > 1``). ``view`` (the frame's depth) lets the
+        general path reject hypotheses in seen free space. Poses below ``min_fitness`` give no
+        hypothesis.
+        """
+        cam = np.asarray(camera, dtype=np.float64)
+        est = self.estimator
+        cands = list(segments) if ordered else self.candidates(segments)
+        n = self.pcfg.max_objects if limit is None else limit
+        if n:
+            cands = cands[:n]
+        general = self._general
         out: dict[int, ObjectHypothesis] = {}
         todo: list[SegmentInput] = []
         used: set[int] = set()

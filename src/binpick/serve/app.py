@@ -549,7 +549,7 @@ class FrameAck(BaseModel):
 
 class Plan(_Open):
     cell: str
-    action: Literal["execute", "capture", "skip", "stop"]
+    action: Literal["execute", "capture", "skip", "attention", "stop"]
     grasp: dict[str, Any] | None
     views_used: int
     views_left: int

@@ -5,10 +5,12 @@ cell acts: the service says where to capture (``next_view``, the Picker's own vi
 controller posts the frame, the service plans (the same rounds and JSON as ``binpick plan``)
 and says what to do (``action``), the controller executes and reports the outcome.
 
-``action`` after a plan, as in ``pick_once``: ``"execute"`` for a predicted success (or a predicted
-failure after the last view, ``views.on_failure = "execute"``); ``"capture"`` when the prediction is
-failure and views remain (``next_view`` says where); ``"skip"`` (``on_failure = "skip"``) and
-``"stop"`` (no grasp at all) end the pick without an outcome.
+``action`` after a plan is the Picker's own (:meth:`binpick.picking.Picker.next_action`):
+``"execute"`` for a predicted success (or a predicted failure after the last useful view,
+``views.on_failure = "execute"``); ``"capture"`` when another view could change the verdict, or
+when there is no grasp and search views remain (``next_view`` says where); ``"skip"``,
+``"attention"`` (``on_failure``: "bin needs attention") and ``"stop"`` (no grasp at all) end the
+pick without an outcome.
 
 Files: ``DIR/<id>/cell.json`` names the generations of ``picker-g.npz`` (the Picker's kept state,
 :mod:`binpick.io.state`) and ``frames-g.npz`` (the frames posted but not planned yet, or the latest
@@ -234,18 +236,13 @@ class Cell:
         self.pending = []
         self.pick_views += len(rounds)
         rnd = rounds[-1]
-        views_left = max(self.picker.max_views - self.pick_views, 0)
+        budget = self.picker.max_views if rnd.best is not None else max(
+            self.picker.max_views, self.cfg.views.max_search_views)
+        views_left = max(budget - self.pick_views, 0)
         nxt: ViewChoice | None = None
-        if rnd.predicted_success:
-            action = "execute"
-        elif views_left > 0 and (nxt := self.picker.choose_view(rnd)) is not None:
-            action = "capture"
-        elif rnd.best is None:
-            action = "stop"
-        elif self.picker.on_failure == "skip":
-            action = "skip"
-        else:
-            action = "execute"
+        action = self.picker.next_action(rnd, self.pick_views)  # the Picker's own decision
+        if action == "capture" and (nxt := self.picker.choose_view(rnd)) is None:
+            action = self.picker.next_action(rnd, self.pick_views, can_look=False)
         doc = plan_document(rounds, self.cfg, self.part, self.policy, self.picks + 1)
         doc["timings"]["plan_s"] = round(plan_s, 4)
         doc.update({"cell": self.id, "action": action, "views_used": self.pick_views,
@@ -254,10 +251,8 @@ class Cell:
         self.next_view = nxt
         if action == "execute":
             self.phase = "outcome"
-        elif action in ("skip", "stop"):
-            why = ("predicted failure (skipped)" if action == "skip" else
-                   "no part seen" if not rnd.perception.hypotheses else "no feasible grasp")
-            self._end_pick(None, why)
+        elif action != "capture":  # skip, attention, stop: the pick ends, nothing executed
+            self._end_pick(None, self.picker.stop_reason(rnd, self.pick_views))
         return doc
 
     def outcome(self, success: bool, valid: bool, reason: str, finger_contact: bool | None) -> None:
