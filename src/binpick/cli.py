@@ -433,6 +433,7 @@ def plan_cmd(
         from binpick.io.frames import load_frame_dir
 
         frames = [load_frame_dir(f, cfg.bin) for f in frame]
+        names = [str(f) for f in frame]
     elif bag is not None:
         from binpick.io.bag import read_bag
         from binpick.io.frames import check_against_bin, check_depth
@@ -442,12 +443,18 @@ def plan_cmd(
             check_depth(fr.depth, f"bag {bag} image {k}")
             check_against_bin(fr, cfg.bin, f"bag {bag} image {k}")
         frames = list(got.frames)
+        names = [f"bag {bag} image {k}" for k in range(len(frames))]
     else:
         from binpick.io.bop import load_bop_frame
 
         assert bop is not None and scene_id is not None and im_id is not None
         frames = [load_bop_frame(bop, scene_id, im_id, pose, cfg.bin)]
+        names = [f"BOP {bop} scene {scene_id} image {im_id}"]
     from binpick.io.plan import run_plan
+    from binpick.perception.guard import check_frame
+
+    for fr, name in zip(frames, names, strict=True):  # before the set-up: a wrong camera model fails fast
+        check_frame(fr, cfg, name)
 
     doc = run_plan(cfg, p, frames, model, state, out, t_start=process_start())
     g = doc["grasp"]

@@ -331,6 +331,54 @@ class PerceptionConfig(_Section):
                                       "(ours)")
 
 
+class GuardConfig(_Section):
+    """The frame guard (``binpick.perception.guard``): a frame is planned on only when it shows the
+    bin where its camera model (``K``, ``T_world_cam``) says. Tolerances measured on simulated
+    captures from every view candidate (flat, tight and pile layouts, empty to full bins) and on
+    the traps of a wrong camera model (tests/perception/test_guard.py)."""
+
+    enabled: bool = Field(True, description="check every frame before planning (binpick plan, "
+                          "perceive --recorded, the Picker); false: only measure (ours)")
+    stride: int = Field(6, ge=1, le=16, description="every n-th pixel (rows and columns) is checked: "
+                        "6 keeps the check at 2-7 ms on 640x480 (4: 10-13 ms) (ours, measured)")
+    behind_distance: float = Field(0.015, gt=0, description="a pixel measured this much beyond the bin's "
+                                   "floor or walls sees through the bin: the camera model is wrong, m "
+                                   "(ours: noise and depth-edge pixels stay under 1 cm at 0.6 m)")
+    max_behind: float = Field(0.05, gt=0, lt=1, description="largest share of the bin's valid pixels "
+                              "measured behind it (ours: right frames <= 1 %, a 5 cm or 20 deg error "
+                              "puts 20-90 % behind)")
+    wall_tolerance: float = Field(0.01, gt=0, description="a wall or rim pixel agrees with the bin "
+                                  "model within this depth, m (ours)")
+    min_wall_agreement: float = Field(0.15, ge=0, le=1, description="least share of the valid wall "
+                                      "pixels that agree with the bin model (ours: right frames keep "
+                                      ">= 80 % from above; a pile of 29 parts seen from the low side "
+                                      "view hides all but 23-41 %)")
+    min_rim_agreement: float = Field(0.7, ge=0, le=1, description="least share of the valid pixels on "
+                                     "the rim's top face that agree with the bin model: with the floor "
+                                     "hidden by parts, the rim tells the camera's height (ours: right "
+                                     "frames >= 89 %, a pose 5 cm too high <= 56 %)")
+    min_rim_pixels: int = Field(30, ge=1, description="the rim is judged only with this many valid rim "
+                                "pixels (at stride): a grazing view loses the rim's top face (ours)")
+    plane_distance: float = Field(0.004, gt=0, description="floor fit: inlier distance to the plane, m "
+                                  "(ours, as perception.floor_margin)")
+    min_floor_share: float = Field(0.3, gt=0, le=1, description="the floor's offset and tilt are "
+                                   "checked only when the fitted floor holds this share of the floor's "
+                                   "pixels; a bin full of parts hides it and the rim and walls decide "
+                                   "(ours: visible floors hold 30-97 %; in piles of 25-29 parts a plane "
+                                   "through part tops held 18-21 % and was 2-17 mm off, 1.5-7.8 deg)")
+    min_floor_pixels: int = Field(80, ge=3, description="... and at least this many pixels (at stride): "
+                                  "a side view sees the floor only in slivers between parts, where part "
+                                  "tops and floor look like one tilted plane (ours, measured)")
+    floor_tolerance: float = Field(0.01, gt=0, description="largest height of the fitted floor at the "
+                                   "bin centre, m (ours: right frames within 3 mm)")
+    tilt_tolerance_deg: float = Field(3.0, gt=0, description="largest tilt of the fitted floor from the "
+                                      "world's x-y plane, deg (ours: right frames within 1 deg)")
+    min_footprint: float = Field(0.5, ge=0, le=1, description="least share of the bin floor that "
+                                 "projects into the image (ours: every view candidate sees all of it)")
+    min_pixels: int = Field(100, ge=1, description="least valid pixels (at stride) where the bin model "
+                            "predicts the bin (ours)")
+
+
 class GraspingConfig(_Section):
     """Grasp database, candidate subsets, swept-volume feature and occlusion penalty."""
 
@@ -445,6 +493,7 @@ class Config(_Section):
     grasping: GraspingConfig = GraspingConfig()
     discriminator: DiscriminatorConfig = DiscriminatorConfig()
     views: ViewsConfig = ViewsConfig()
+    guard: GuardConfig = GuardConfig()
 
 
 def _format_validation(exc: ValidationError, source: str) -> str:

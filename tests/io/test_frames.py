@@ -72,6 +72,9 @@ def _depth(d):
     ("cm", "ambiguous"),
     ("fx", "focal lengths must be positive"),
     ("pp", "principal point"),
+    ("half_K", r"another image size \(its principal point is that of a 80x60 image\): scale fx, fy, cx, "
+               "cy by 2"),
+    ("fx_fy", "square pixels"),
     ("size", "camera.json says"),
     ("scaled_R", "not a rigid transform"),
     ("last_row", "last row"),
@@ -117,6 +120,14 @@ def test_bad_frames_are_refused(good, what, match):
     elif what == "pp":
         K = np.array(json.loads((good / "camera.json").read_text())["K"])
         K[0, 2] = 400.0
+        _edit(good, camera={"K": K.tolist()})
+    elif what == "half_K":  # K for 80x60 on the 160x120 image
+        K = np.array(json.loads((good / "camera.json").read_text())["K"])
+        K[:2] *= 0.5
+        _edit(good, camera={"K": K.tolist()})
+    elif what == "fx_fy":
+        K = np.array(json.loads((good / "camera.json").read_text())["K"])
+        K[1, 1] *= 2
         _edit(good, camera={"K": K.tolist()})
     elif what == "size":
         _edit(good, camera={"width": 320, "height": 240})

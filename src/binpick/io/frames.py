@@ -11,7 +11,8 @@ A frame folder holds
 
 Every check raises :class:`~binpick.errors.DepthError` naming the file and what was expected:
 
-* camera: non-positive focal lengths, a principal point outside the image, an image whose size
+* camera: non-positive focal lengths, a principal point outside the image or far from its centre
+  (a K of another resolution: the message names it), fx and fy that disagree, an image whose size
   does not match ``width`` x ``height``, a ``T_world_cam`` that is not a rigid transform;
 * depth: an integer image without ``depth_scale``, NaN/inf or negative values, no valid pixel;
 * against the bin (:func:`check_against_bin`): a view that misses the bin's inner volume, and the
@@ -53,21 +54,21 @@ class CameraModel:
 def check_camera(K: NDArray[np.floating], T_world_cam: NDArray[np.floating], width: int, height: int,
                  source: str = "camera") -> None:
     """Refuse a camera model that cannot be right (see the module doc); ``source`` names it."""
+    from binpick.perception.guard import check_intrinsics
+
     K = np.asarray(K, dtype=np.float64)
     T = np.asarray(T_world_cam, dtype=np.float64)
     if width < 2 or height < 2:
         raise DepthError(f"{source}: image size {width}x{height} is not a depth image size")
     if K.shape != (3, 3) or not np.all(np.isfinite(K)):
         raise DepthError(f"{source}: K must be a finite 3x3 camera matrix (got shape {K.shape})")
-    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    fx, fy = K[0, 0], K[1, 1]
     if fx <= 0 or fy <= 0:
         raise DepthError(f"{source}: focal lengths must be positive pixels (got fx={fx:g}, fy={fy:g})")
     if np.any(K[2] != [0, 0, 1]) or K[1, 0] != 0:
         raise DepthError(f"{source}: K is not a pinhole camera matrix [[fx,0,cx],[0,fy,cy],[0,0,1]]: "
                          f"{K.tolist()}")
-    if not (0 <= cx < width and 0 <= cy < height):
-        raise DepthError(f"{source}: the principal point ({cx:g}, {cy:g}) lies outside the {width}x{height} "
-                         "image: K belongs to another resolution (scale fx, fy, cx, cy with the image)")
+    check_intrinsics(K, width, height, source)
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
         raise DepthError(f"{source}: T_world_cam must be a finite 4x4 transform (got shape {T.shape})")
     R = T[:3, :3]
@@ -81,8 +82,9 @@ def check_camera(K: NDArray[np.floating], T_world_cam: NDArray[np.floating], wid
                          "give a pose in metres without scale or shear")
 
 
-def read_camera(path: str | Path) -> CameraModel:
-    """The validated camera model in ``camera.json`` at ``path``."""
+def read_camera(path: str | Path, check: bool = True) -> CameraModel:
+    """The camera model in ``camera.json`` at ``path``, validated by :func:`check_camera` unless
+    ``check`` is False (the caller checks it after comparing the image size)."""
     p = Path(path)
     if not p.is_file():
         raise DepthError(f"{p.parent} has no camera.json (K, T_world_cam, width, height, depth_scale)")
@@ -97,7 +99,8 @@ def read_camera(path: str | Path) -> CameraModel:
     if scale is not None and (not isinstance(scale, int | float) or isinstance(scale, bool)
                               or not 0 < scale < 1):
         raise DepthError(f"{p}: depth_scale must be metres per count in (0, 1), e.g. 0.001 (got {scale!r})")
-    check_camera(K, T, width, height, str(p))
+    if check:
+        check_camera(K, T, width, height, str(p))
     return CameraModel(K, T, width, height, None if scale is None else float(scale))
 
 
@@ -214,7 +217,7 @@ def load_frame_dir(folder: str | Path, bin_cfg: BinConfig | None = None) -> Dept
     d = Path(folder)
     if not d.is_dir():
         raise DepthError(f"recording folder not found: {d}")
-    cam = read_camera(d / "camera.json")
+    cam = read_camera(d / "camera.json", check=False)
     found = [d / n for n in DEPTH_NAMES if (d / n).is_file()]
     if not found:
         raise DepthError(f"{d} has no depth.png, depth.npy or depth.tiff")
@@ -225,6 +228,7 @@ def load_frame_dir(folder: str | Path, bin_cfg: BinConfig | None = None) -> Dept
     if depth.shape != (cam.height, cam.width):
         raise DepthError(f"the depth image {found[0]} is {depth.shape[1]}x{depth.shape[0]} but camera.json "
                          f"says {cam.width}x{cam.height}")
+    check_camera(cam.K, cam.T_world_cam, cam.width, cam.height, str(d / "camera.json"))
     frame = DepthFrame(depth, cam.K, cam.T_world_cam)
     if bin_cfg is not None:
         check_depth(depth, str(found[0]))

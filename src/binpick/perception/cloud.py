@@ -38,8 +38,10 @@ def validate_frame(frame: DepthFrame, max_depth: float = 20.0) -> None:
 
     Checks dtype and shape of depth, K and T_world_cam, finiteness, sign, units (a median valid
     depth above ``max_depth`` metres is taken as millimetres) and that the principal point of K
-    lies inside the image.
+    lies inside the image and near its centre (:func:`~binpick.perception.guard.check_intrinsics`).
     """
+    from binpick.perception.guard import check_intrinsics
+
     depth = frame.depth
     if not isinstance(depth, np.ndarray):
         raise DepthError(f"depth must be a numpy array, got {type(depth).__name__}")
@@ -54,13 +56,7 @@ def validate_frame(frame: DepthFrame, max_depth: float = 20.0) -> None:
     if K[0, 0] <= 0 or K[1, 1] <= 0 or K[0, 1] != 0 or np.any(K[2] != [0, 0, 1]):
         raise DepthError(f"K is not a pinhole camera matrix: {K.tolist()}")
     h, w = depth.shape
-    cx, cy = K[0, 2], K[1, 2]
-    if not (0 <= cx < w and 0 <= cy < h):
-        raise DepthError(f"K's principal point ({cx:.1f}, {cy:.1f}) lies outside the {w}x{h} image: "
-                         "K does not belong to this image size")
-    if abs(cx - (w - 1) / 2) > 0.25 * w or abs(cy - (h - 1) / 2) > 0.25 * h:
-        raise DepthError(f"K's principal point ({cx:.1f}, {cy:.1f}) is far from the centre of the "
-                         f"{w}x{h} image: K does not belong to this image size")
+    check_intrinsics(K, w, h, "K")
     T = np.asarray(frame.T_world_cam)
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
         raise DepthError(f"T_world_cam must be a finite (4, 4) pose, got shape {T.shape}")

@@ -7,10 +7,11 @@ Follow one pick through :meth:`Picker.pick_once`; every stage is one call:
    uses the paper's first-trial rule; every later capture (another view of this pick, or the
    first view of the next pick) the candidate that would see the most occluded grid cells.
 3. ``robot.move_sensor(pose)`` then ``sensor.capture(pose reached)``.
-4. **Plan** (:meth:`Picker.plan`, one round): perception merges the frame into what it kept
-   (Algorithm 1), segments, estimates poses (reusing those that still fit), then the policy
-   walks the candidate subsets best first: IK and collisions, swept-volume feature,
-   discriminator ``S``, ``score = S - alpha * n_b``.
+4. **Plan** (:meth:`Picker.plan`, one round): the frame guard refuses a frame that does not show
+   the bin where its camera model says (:mod:`binpick.perception.guard`); perception merges the
+   frame into what it kept (Algorithm 1), segments, estimates poses (reusing those that still
+   fit), then the policy walks the candidate subsets best first: IK and collisions, swept-volume
+   feature, discriminator ``S``, ``score = S - alpha * n_b``.
 5. If the best score is a predicted success, or ``views.max_views`` captures were made, go on;
    otherwise back to 2 with the next view.
 6. ``robot.execute(grasp)``; a predicted failure after the last view is executed anyway and
@@ -44,6 +45,7 @@ from binpick.grasping.database import GraspDatabase, load_or_build
 from binpick.grasping.discriminator import Discriminator
 from binpick.grasping.policy import LearnedPolicy, NaivePolicy, PlanningState, Policy, ScoredGrasp
 from binpick.parts import Part
+from binpick.perception.guard import check_frame
 from binpick.perception.pipeline import Perceiver
 from binpick.picking.records import PickRecord, PlanRound, ViewRecord
 from binpick.robot import RobotModel, shared_robot_model
@@ -112,8 +114,13 @@ class Picker:
 
     # --------------------------------------------------------------------------- one round
     def plan(self, frame: DepthFrame) -> PlanRound:
-        """One planning round on ``frame`` (merged into the kept state; nothing is executed)."""
+        """One planning round on ``frame`` (merged into the kept state; nothing is executed).
+
+        The frame guard (:func:`~binpick.perception.guard.check_frame`, ``guard.enabled``) first
+        refuses a frame that does not show the bin where its camera model says, with
+        :class:`~binpick.perception.guard.FrameGuardError`, before anything is merged."""
         t0 = time.perf_counter()
+        guard = check_frame(frame, self.cfg)
         seen = self.perceiver.observe(frame)
         failed = np.asarray(self.failed_grasps, dtype=np.float64).reshape(-1, 4, 4)
         result = self.policy.plan(PlanningState(seen.hypotheses, seen.points, seen.grid, failed))
@@ -123,6 +130,7 @@ class Picker:
             next_view = self.views.next_view(seen.grid, exclude=self.used_views)
         timings = {f"perception.{k}": v for k, v in seen.timings.items()}
         timings.update({f"planning.{k}": v for k, v in result.timings.items()})
+        timings["guard_s"] = guard.seconds
         timings["plan_s"] = t1 - t0
         timings["view_s"] = time.perf_counter() - t1
         return PlanRound(frame, seen, result, next_view, timings)
