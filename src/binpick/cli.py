@@ -438,7 +438,7 @@ def plan_cmd(
         from binpick.io.bag import read_bag
         from binpick.io.frames import check_against_bin, check_depth
 
-        got = read_bag(bag, depth_topic, info_topic, pose, world_frame or "world")
+        got = read_bag(bag, depth_topic, info_topic, pose, world_frame or "world", cfg.io.tf_max_age)
         for k, fr in enumerate(got.frames):
             check_depth(fr.depth, f"bag {bag} image {k}")
             check_against_bin(fr, cfg.bin, f"bag {bag} image {k}")

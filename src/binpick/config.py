@@ -379,6 +379,15 @@ class GuardConfig(_Section):
                             "predicts the bin (ours)")
 
 
+class IOConfig(_Section):
+    """Recorded inputs (``binpick.io``): bags and frame folders."""
+
+    tf_max_age: float = Field(0.05, gt=0, description="a /tf transform more than this from a depth "
+                              "image's stamp is refused (the arm may have moved since), s (ours: a wrist "
+                              "camera moving at 0.2 m/s is 10 mm away after 50 ms; robot drivers publish "
+                              "/tf at 50-500 Hz)")
+
+
 class GraspingConfig(_Section):
     """Grasp database, candidate subsets, swept-volume feature and occlusion penalty."""
 
@@ -494,6 +503,7 @@ class Config(_Section):
     discriminator: DiscriminatorConfig = DiscriminatorConfig()
     views: ViewsConfig = ViewsConfig()
     guard: GuardConfig = GuardConfig()
+    io: IOConfig = IOConfig()
 
 
 def _format_validation(exc: ValidationError, source: str) -> str:

@@ -133,3 +133,95 @@ def test_image_encodings():
     with pytest.raises(DepthError, match="holds only 6 bytes"):
         image_to_depth(SimpleNamespace(encoding="16UC1", height=2, width=2, step=4, is_bigendian=0,
                                        data=np.zeros(6, np.uint8)))
+
+
+def _hand_bag(path, frame, tfs, image_ns=1_000_000_000, d=(), model="", info=True, compressed=False):
+    """A bag written with rosbags' own writer: ``tfs`` = [(stamp ns, T_world_cam)] on /tf, one 16UC1
+    image (or a CompressedImage) at ``image_ns`` and its CameraInfo with distortion ``d``."""
+    import rosbags.rosbag2 as rb2
+    from rosbags.typesys import Stores, get_typestore
+    from scipy.spatial.transform import Rotation
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    Ty = ts.types
+
+    def header(t, frame_id):
+        return Ty["std_msgs/msg/Header"](stamp=Ty["builtin_interfaces/msg/Time"](sec=t // 10**9,
+                                                                                 nanosec=t % 10**9),
+                                         frame_id=frame_id)
+
+    z = np.rint(frame.depth * 1000).astype("<u2")
+    with rb2.Writer(path, version=9) as w:
+        ctf = w.add_connection("/tf", "tf2_msgs/msg/TFMessage", typestore=ts)
+        for t, T in tfs:
+            q = Rotation.from_matrix(T[:3, :3]).as_quat()
+            tr = Ty["geometry_msgs/msg/Transform"](
+                translation=Ty["geometry_msgs/msg/Vector3"](*map(float, T[:3, 3])),
+                rotation=Ty["geometry_msgs/msg/Quaternion"](*map(float, q)))
+            msg = Ty["tf2_msgs/msg/TFMessage"](transforms=[Ty["geometry_msgs/msg/TransformStamped"](
+                header=header(t, "world"), child_frame_id="cam_optical", transform=tr)])
+            w.write(ctf, t, ts.serialize_cdr(msg, "tf2_msgs/msg/TFMessage"))
+        hdr = header(image_ns, "cam_optical")
+        if compressed:
+            ci = w.add_connection("/cam/depth/compressedDepth", "sensor_msgs/msg/CompressedImage",
+                                  typestore=ts)
+            img = Ty["sensor_msgs/msg/CompressedImage"](header=hdr, format="16UC1; compressedDepth png",
+                                                        data=np.zeros(10, np.uint8))
+            w.write(ci, image_ns, ts.serialize_cdr(img, "sensor_msgs/msg/CompressedImage"))
+        else:
+            ci = w.add_connection("/cam/depth", "sensor_msgs/msg/Image", typestore=ts)
+            img = Ty["sensor_msgs/msg/Image"](header=hdr, height=z.shape[0], width=z.shape[1],
+                                              encoding="16UC1", is_bigendian=0, step=2 * z.shape[1],
+                                              data=np.frombuffer(z.tobytes(), np.uint8))
+            w.write(ci, image_ns, ts.serialize_cdr(img, "sensor_msgs/msg/Image"))
+        if info:
+            cj = w.add_connection("/cam/info", INFO, typestore=ts)
+            roi = Ty["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0,
+                                                         do_rectify=False)
+            msg = Ty[INFO](header=hdr, height=z.shape[0], width=z.shape[1], distortion_model=model,
+                           d=np.asarray(d, dtype=np.float64), k=frame.K.ravel(), r=np.eye(3).ravel(),
+                           p=np.zeros(12), binning_x=0, binning_y=0, roi=roi)
+            w.write(cj, image_ns, ts.serialize_cdr(msg, INFO))
+    return path
+
+
+def test_distortion_is_refused_not_ignored(tmp_path):
+    f = _mm_frame()
+    T = [(1_000_000_000, f.T_world_cam)]
+    read_bag(_hand_bag(tmp_path / "zero", f, T, d=np.zeros(5), model="plumb_bob"))  # zero D: fine
+    with pytest.raises(DepthError, match=r"D \(plumb_bob\) = \[0\.1, .* are not zero.*does not undistort"):
+        read_bag(_hand_bag(tmp_path / "pb", f, T, d=[0.1, -0.05, 0, 0, 0.01], model="plumb_bob"))
+    with pytest.raises(DepthError, match=r"rational_polynomial.*not zero"):
+        read_bag(_hand_bag(tmp_path / "rp", f, T, d=[0.1] + [0.0] * 7, model="rational_polynomial"))
+    from binpick.io.frames import load_frame_dir, write_frame_dir
+
+    d = write_frame_dir(f, tmp_path / "frame")
+    cam = json.loads((d / "camera.json").read_text())
+    (d / "camera.json").write_text(json.dumps({**cam, "D": [0, 0, 0, 0, 0], "distortion_model": "plumb_bob"}))
+    load_frame_dir(d, CFG.bin)
+    (d / "camera.json").write_text(json.dumps({**cam, "D": [0.02, 0, 0, 0, 0],
+                                               "distortion_model": "plumb_bob"}))
+    with pytest.raises(DepthError, match="not zero"):
+        load_frame_dir(d, CFG.bin)
+
+
+def test_tf_is_interpolated_and_an_old_transform_refused(tmp_path):
+    from scipy.spatial.transform import Rotation
+
+    from binpick.geometry import make_pose
+
+    f = _mm_frame()
+    T0 = f.T_world_cam
+    T1 = make_pose(Rotation.from_euler("z", 10, degrees=True).as_matrix()) @ T0
+    T1[:3, 3] += [0.02, 0.0, 0.0]
+    got = read_bag(_hand_bag(tmp_path / "mid", f, [(900_000_000, T0), (1_100_000_000, T1)]))  # image at 1 s
+    T = got.frames[0].T_world_cam
+    half = Rotation.from_matrix(T0[:3, :3]).inv() * Rotation.from_matrix(T[:3, :3])
+    full = Rotation.from_matrix(T0[:3, :3]).inv() * Rotation.from_matrix(T1[:3, :3])
+    assert half.magnitude() == pytest.approx(full.magnitude() / 2, abs=1e-6)  # Slerp, half way
+    np.testing.assert_allclose(T[:3, 3], (T0[:3, 3] + T1[:3, 3]) / 2, atol=1e-9)
+    old = _hand_bag(tmp_path / "old", f, [(1_000_000_000, T0)], image_ns=4_000_000_000)  # 3 s older only
+    with pytest.raises(DataError, match=r"3\.000 s older than the image, more than io\.tf_max_age \(0\.05"):
+        read_bag(old)
+    read_bag(old, tf_max_age=5.0)  # the limit is the config's
+    assert CFG.io.tf_max_age == 0.05

@@ -9,9 +9,13 @@ Reading (:func:`read_bag`): every ``sensor_msgs/msg/Image`` on the depth topic b
 * ``16UC1`` (and ``mono16``): millimetres, 0 = invalid; ``32FC1``: metres, NaN/inf/0 = invalid
   (REP 118) and mapped to 0; any other encoding is refused;
 * ``K`` from ``CameraInfo.k``; the image must have the size ``CameraInfo`` states;
+* ``CameraInfo.d`` must be all zero (binpick does not undistort: :func:`~binpick.io.frames.check_distortion`);
 * the camera pose: ``camera_pose`` (a hand-eye result, ``T_world_cam`` 4x4) or, without it, the
   bag's ``/tf`` and ``/tf_static``: the chain from ``world_frame`` to the image's
   ``header.frame_id``, which must be an optical frame (OpenCV axes: z forward, x right, y down).
+  A /tf edge is interpolated between the transforms just before and after the image's stamp
+  (Slerp for the rotation); with transforms on one side only, the nearest must lie within
+  ``tf_max_age`` of the stamp.
 
 A topic left as None is found by type when the bag has exactly one of it.
 
@@ -138,24 +142,47 @@ class _TfTree:
     def __bool__(self) -> bool:
         return bool(self.static or self.dynamic)
 
-    def _edge(self, child: str, t: int) -> tuple[str, FloatArray] | None:
+    def _edge(self, child: str, t: int, max_age_ns: int) -> tuple[str, FloatArray] | None:
+        """The transform parent -> ``child`` at ``t`` (ns): a static one, or the two /tf transforms
+        around ``t`` interpolated (translation linearly, rotation by Slerp), as tf2 does. With
+        transforms on one side only (tf2 would extrapolate) the nearest is used if it lies within
+        ``max_age_ns`` of ``t``, else :class:`DataError`."""
         if child in self.static:
             return self.static[child]
         hist = self.dynamic.get(child)
         if not hist:
             return None
         before = [h for h in hist if h[0] <= t]
-        _, parent, T = max(before, key=lambda h: h[0]) if before else min(hist, key=lambda h: h[0])
-        return parent, T
+        after = [h for h in hist if h[0] >= t]
+        a = max(before, key=lambda h: h[0]) if before else None
+        b = min(after, key=lambda h: h[0]) if after else None
+        near = min((h for h in (a, b) if h is not None), key=lambda h: abs(h[0] - t))
+        bracketed = a is not None and b is not None and a[1] == b[1]
+        if not bracketed and abs(near[0] - t) > max_age_ns:
+            raise DataError(f"/tf: the transform {near[1]!r} -> {child!r} nearest the image is "
+                            f"{abs(near[0] - t) / 1e9:.3f} s {'older' if near[0] < t else 'newer'} than the "
+                            f"image, more than io.tf_max_age ({max_age_ns / 1e9:g} s): the arm may have "
+                            "moved; record /tf with the images, or give --camera-pose FILE.json")
+        if not bracketed or a is None or b is None or a[0] == b[0]:
+            return near[1], near[2]
+        from scipy.spatial.transform import Slerp
 
-    def lookup(self, world: str, frame: str, t: int) -> FloatArray | None:
-        """``T_world_frame (4, 4)`` at time ``t`` (ns), or None when ``frame`` is not below ``world``."""
+        w = (t - a[0]) / (b[0] - a[0])
+        T = np.eye(4)
+        both = Rotation.from_matrix(np.stack([a[2][:3, :3], b[2][:3, :3]]))
+        T[:3, :3] = Slerp([0.0, 1.0], both)(w).as_matrix()
+        T[:3, 3] = (1 - w) * a[2][:3, 3] + w * b[2][:3, 3]
+        return a[1], T
+
+    def lookup(self, world: str, frame: str, t: int, max_age_ns: int = 50_000_000) -> FloatArray | None:
+        """``T_world_frame (4, 4)`` at time ``t`` (ns), or None when ``frame`` is not below ``world``
+        (see :meth:`_edge` for ``max_age_ns``)."""
         T = np.eye(4)
         cur = frame.lstrip("/")
         for _ in range(64):
             if cur == world:
                 return T
-            edge = self._edge(cur, t)
+            edge = self._edge(cur, t, max_age_ns)
             if edge is None:
                 return None
             cur, T = edge[0], edge[1] @ T
@@ -163,9 +190,11 @@ class _TfTree:
 
 
 def read_bag(path: str | Path, depth_topic: str | None = None, info_topic: str | None = None,
-             camera_pose: FloatArray | None = None, world_frame: str = WORLD_FRAME) -> BagFrames:
-    """All depth frames of the ROS 2 bag at ``path`` (a bag folder, or its .db3/.mcap file)."""
-    from binpick.io.frames import check_camera
+             camera_pose: FloatArray | None = None, world_frame: str = WORLD_FRAME,
+             tf_max_age: float = 0.05) -> BagFrames:
+    """All depth frames of the ROS 2 bag at ``path`` (a bag folder, or its .db3/.mcap file);
+    ``tf_max_age`` (s, ``io.tf_max_age``): a /tf transform farther from an image's stamp is refused."""
+    from binpick.io.frames import check_camera, check_distortion
 
     rb2, typestore = _rosbags()
     p = Path(path)
@@ -218,12 +247,16 @@ def read_bag(path: str | Path, depth_topic: str | None = None, info_topic: str |
         if (int(info.width), int(info.height)) != (int(img.width), int(img.height)):
             raise DepthError(f"{src}: the image is {img.width}x{img.height} but {itopic} says "
                              f"{info.width}x{info.height}")
+        check_distortion(np.asarray(info.d), str(info.distortion_model), f"{src}: {itopic}")
         depth = image_to_depth(img, src)
         if camera_pose is not None:
             T = np.asarray(camera_pose, dtype=np.float64)
         else:
             t_img = int(img.header.stamp.sec) * 10**9 + int(img.header.stamp.nanosec)
-            found = tf.lookup(world_frame, str(img.header.frame_id), t_img)
+            try:
+                found = tf.lookup(world_frame, str(img.header.frame_id), t_img, round(tf_max_age * 1e9))
+            except DataError as exc:
+                raise DataError(f"{src}: {exc}") from None
             if found is None:
                 raise DataError(f"{src}: /tf has no chain from {world_frame!r} to the image frame "
                                 f"{img.header.frame_id!r}: give --camera-pose FILE.json (or --world-frame)")

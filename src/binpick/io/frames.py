@@ -4,7 +4,9 @@ A frame folder holds
 
 * ``camera.json``: ``K`` (3x3 pixels), ``T_world_cam`` (4x4, OpenCV camera axes: z forward,
   x right, y down; world frame = centre of the bin's inner floor, z up), ``width``, ``height``
-  and, for integer depth images, ``depth_scale`` (metres per count, e.g. 0.001);
+  and, for integer depth images, ``depth_scale`` (metres per count, e.g. 0.001); optionally
+  ``D`` (distortion coefficients, with ``distortion_model``): only all-zero ``D`` is accepted
+  (:func:`check_distortion`: binpick does not undistort);
 * exactly one depth image: ``depth.png`` (16-bit counts x ``depth_scale``), ``depth.npy``
   (``(H, W)`` float metres) or ``depth.tiff`` / ``depth.tif`` (32-bit float metres, or 16-bit
   counts x ``depth_scale``). ``0`` marks an invalid pixel.
@@ -82,6 +84,26 @@ def check_camera(K: NDArray[np.floating], T_world_cam: NDArray[np.floating], wid
                          "give a pose in metres without scale or shear")
 
 
+DISTORTION_MODELS = ("plumb_bob", "rational_polynomial", "equidistant", "")
+
+
+def check_distortion(D: Any, model: str | None, source: str = "camera") -> None:
+    """Refuse non-zero distortion coefficients ``D`` (plumb_bob, rational_polynomial, ...): binpick
+    back-projects with the pinhole ``K`` only, so a distorted image would be planned on with points
+    off by up to centimetres at the image corners. All-zero or absent ``D`` is accepted."""
+    try:
+        d = np.asarray([] if D is None else D, dtype=np.float64).ravel()
+    except (TypeError, ValueError):
+        raise DepthError(f"{source}: the distortion coefficients D must be numbers (got {D!r})") from None
+    if not np.all(np.isfinite(d)):
+        raise DepthError(f"{source}: the distortion coefficients D are not finite: {d.tolist()}")
+    if np.any(d != 0):
+        kind = f" ({model})" if model else ""
+        raise DepthError(f"{source}: the distortion coefficients D{kind} = {d.tolist()} are not zero, and "
+                         "binpick does not undistort: give the rectified depth image (e.g. the camera "
+                         "driver's or depth_image_proc's image_rect) with its K and zero D")
+
+
 def read_camera(path: str | Path, check: bool = True) -> CameraModel:
     """The camera model in ``camera.json`` at ``path``, validated by :func:`check_camera` unless
     ``check`` is False (the caller checks it after comparing the image size)."""
@@ -95,6 +117,7 @@ def read_camera(path: str | Path, check: bool = True) -> CameraModel:
         width, height = int(cam["width"]), int(cam["height"])
     except (ValueError, KeyError, TypeError) as exc:
         raise DepthError(f"{p} is not a camera file: {type(exc).__name__}: {exc}") from None
+    check_distortion(cam.get("D"), cam.get("distortion_model"), str(p))
     scale = cam.get("depth_scale")
     if scale is not None and (not isinstance(scale, int | float) or isinstance(scale, bool)
                               or not 0 < scale < 1):

@@ -55,11 +55,11 @@ class RecordedSensor:
     @classmethod
     def from_bag(cls, path: str | Path, depth_topic: str | None = None, info_topic: str | None = None,
                  camera_pose: NDArray[np.float64] | None = None,
-                 world_frame: str = "world") -> RecordedSensor:
-        """Frames of a ROS 2 bag (see :func:`binpick.io.bag.read_bag`)."""
+                 world_frame: str = "world", tf_max_age: float = 0.05) -> RecordedSensor:
+        """Frames of a ROS 2 bag (see :func:`binpick.io.bag.read_bag`; ``tf_max_age``: ``io.tf_max_age``)."""
         from binpick.io.bag import read_bag
 
-        return cls(read_bag(path, depth_topic, info_topic, camera_pose, world_frame).frames)
+        return cls(read_bag(path, depth_topic, info_topic, camera_pose, world_frame, tf_max_age).frames)
 
     @property
     def remaining(self) -> int:
