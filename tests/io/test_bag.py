@@ -123,10 +123,14 @@ def test_image_encodings():
     big = SimpleNamespace(encoding="16UC1", height=2, width=2, step=4, is_bigendian=1,
                           data=np.frombuffer(mm.tobytes(), np.uint8))
     np.testing.assert_allclose(image_to_depth(big), [[0.6, 0], [0.601, 65.535]], rtol=1e-6)
+    rows = np.array([[0.5, np.inf, 9], [np.nan, 0.7, 9]], "<f4")
     padded = SimpleNamespace(encoding="32FC1", height=2, width=2, step=12, is_bigendian=0,
-                             data=np.frombuffer(np.array([[0.5, np.inf, 9], [-1, 0.7, 9]], "<f4").tobytes(),
-                                                np.uint8))
+                             data=np.frombuffer(rows.tobytes(), np.uint8))
     np.testing.assert_allclose(image_to_depth(padded), [[0.5, 0], [0, 0.7]], rtol=1e-6)  # row padding
+    negative = SimpleNamespace(**{**vars(padded), "data": np.frombuffer(
+        np.array([[0.5, -1, 9], [0.6, 0.7, 9]], "<f4").tobytes(), np.uint8)})
+    with pytest.raises(DepthError, match="negative values"):  # the rule of NPY and TIFF too
+        image_to_depth(negative)
     with pytest.raises(DepthError, match="'rgb8' is not supported"):
         image_to_depth(SimpleNamespace(encoding="rgb8", height=2, width=2, step=6, is_bigendian=0,
                                        data=np.zeros(12, np.uint8)))
@@ -225,3 +229,14 @@ def test_tf_is_interpolated_and_an_old_transform_refused(tmp_path):
         read_bag(old)
     read_bag(old, tf_max_age=5.0)  # the limit is the config's
     assert CFG.io.tf_max_age == 0.05
+
+
+def test_bags_without_camera_info_or_with_compressed_depth_say_what_is_missing(tmp_path):
+    f = _mm_frame()
+    T = [(1_000_000_000, f.T_world_cam)]
+    with pytest.raises(DataError, match="has no sensor_msgs/msg/CameraInfo topic: binpick needs") as exc:
+        read_bag(_hand_bag(tmp_path / "noinfo", f, T, info=False))
+    assert "--info-topic" not in str(exc.value)
+    with pytest.raises(DataError, match=r"compressed .* which binpick does not decode") as exc:
+        read_bag(_hand_bag(tmp_path / "packed", f, T, compressed=True))
+    assert "--depth-topic" not in str(exc.value)

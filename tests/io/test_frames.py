@@ -63,7 +63,6 @@ def _depth(d):
     ("8bit", "16-bit"),
     ("int_npy", "float metres"),
     ("two_files", "keep one"),
-    ("nan", "NaN"),
     ("negative", "negative"),
     ("all_zero", "no valid pixel"),
     ("mm_npy", "looks like millimetres"),
@@ -97,9 +96,6 @@ def test_bad_frames_are_refused(good, what, match):
         _edit(good, depth=np.rint(z * 1000).astype(np.uint16))
     elif what == "two_files":
         _edit(good, depth=z, drop_png=False)
-    elif what == "nan":
-        z[5, 5] = np.nan
-        _edit(good, depth=z)
     elif what == "negative":
         z[5, 5] = -0.1
         _edit(good, depth=z)
@@ -169,3 +165,36 @@ def test_cli_bad_frame_is_a_message(run_cli, good):
     _edit(good, camera={"depth_scale": 1e-6})
     r = run_cli("perceive", "--recorded", str(good))
     assert r.returncode == 2 and "1000x too small" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_wrong_advice_is_corrected(good):
+    """Each of these was refused with the wrong hint (depth_scale, "units ambiguous", "scale or
+    shear") or, for NaN, refused in NPY/TIFF but accepted in bags."""
+    from binpick.perception.guard import BODY_TO_OPTICAL
+
+    cam = json.loads((good / "camera.json").read_text())
+    T = np.array(cam["T_world_cam"])
+    mm = T.copy()
+    mm[:3, 3] *= 1000
+    _edit(good, camera={"T_world_cam": mm.tolist()})
+    with pytest.raises(DepthError, match="translation looks like millimetres") as exc:
+        load_frame_dir(good, CFG.bin)
+    assert "depth_scale" not in str(exc.value)
+    body = T @ np.linalg.inv(BODY_TO_OPTICAL)  # the camera body frame (x forward, z up)
+    _edit(good, camera={"T_world_cam": body.tolist()})
+    with pytest.raises(DepthError, match=r"looks like a camera body frame .* optical frame") as exc:
+        load_frame_dir(good, CFG.bin)
+    assert "ambiguous" not in str(exc.value)
+    _edit(good, camera={"T_world_cam": np.round(T, 3).tolist()})  # as tf2_echo prints it
+    f = load_frame_dir(good, CFG.bin)
+    R = f.T_world_cam[:3, :3]
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(f.T_world_cam, T, atol=2e-3)
+    _edit(good, camera={"T_world_cam": T.tolist()})
+    z = f.depth.copy()
+    z[5, 5], z[6, 6] = np.nan, np.inf
+    for name in ("depth.npy", "depth.tiff"):  # NaN / inf: invalid pixels, as in bags (REP 118)
+        _edit(good, depth=z, name=name)
+        got = load_frame_dir(good, CFG.bin).depth
+        assert got[5, 5] == 0 and got[6, 6] == 0 and got[7, 7] == z[7, 7]
+        (good / name).unlink()

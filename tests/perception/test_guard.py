@@ -20,7 +20,7 @@ from binpick.config import Config, replace
 from binpick.geometry import look_at
 from binpick.io.frames import load_frame_dir
 from binpick.parts import get_part
-from binpick.perception.guard import FrameGuardError, check_frame, measure_frame
+from binpick.perception.guard import BODY_TO_OPTICAL, FrameGuardError, check_frame, measure_frame
 from binpick.picking import Picker
 from binpick.picking.picker import shared_view_planner
 from binpick.sim.snapshot import capture_scene
@@ -101,6 +101,7 @@ TRAPS = {  # name: (frame -> (K, T), the cause the message must give)
     "turned 20 deg about the vertical": (lambda f: (f.K, _turn(f.T_world_cam, 20, "z", True)),
                                          r"rotated about the vertical.*turned -(1[5-9]|2[0-5]) deg"),
     "tilted 20 deg": (lambda f: (f.K, _turn(f.T_world_cam, 20, "x", False)), r"rotated: the floor .*tilted"),
+    "body frame": (lambda f: (f.K, f.T_world_cam @ np.linalg.inv(BODY_TO_OPTICAL)), r"camera body frame"),
     "K scaled 0.8": (lambda f: (_scaled(f.K, 0.8), f.T_world_cam), r"another resolution or scale.*1\.25x"),
 }
 

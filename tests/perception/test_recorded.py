@@ -67,7 +67,7 @@ def _frame_dir(recording, tmp_path, depth=None, camera=None):
 @pytest.mark.parametrize(
     ("what", "match"),
     [
-        ("nan", "NaN"),
+        ("negative", "negative"),
         ("mm", "millimetres"),
         ("int", "float metres"),
         ("size", "camera.json says"),
@@ -77,8 +77,8 @@ def _frame_dir(recording, tmp_path, depth=None, camera=None):
 def test_bad_recordings_are_refused(recording, tmp_path, what, match):
     depth = load_recorded(recording).depth.copy()
     camera = None
-    if what == "nan":
-        depth[10, 10] = np.nan
+    if what == "negative":
+        depth[10, 10] = -0.5
     elif what == "mm":
         depth = depth * 1000.0
     elif what == "int":

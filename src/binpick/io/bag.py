@@ -39,6 +39,7 @@ from binpick.types import DepthFrame, FloatArray
 
 IMAGE = "sensor_msgs/msg/Image"
 INFO = "sensor_msgs/msg/CameraInfo"
+COMPRESSED = "sensor_msgs/msg/CompressedImage"
 TF = "tf2_msgs/msg/TFMessage"
 DEPTH_TOPIC = "/camera/depth/image_raw"
 INFO_TOPIC = "/camera/depth/camera_info"
@@ -74,6 +75,17 @@ def _pick_topic(topics: dict[str, str], msgtype: str, given: str | None, flag: s
             raise DataError(f"bag {path}: topic {given!r} carries {topics[given]}, not {msgtype} ({flag})")
         return given
     found = sorted(t for t, m in topics.items() if m == msgtype)
+    if not found and msgtype == INFO:
+        raise DataError(f"bag {path} has no {INFO} topic: binpick needs the depth camera's CameraInfo (K "
+                        "and the image size) recorded with the images (e.g. /camera/depth/camera_info)")
+    if not found and msgtype == IMAGE:
+        packed = sorted(t for t, m in topics.items() if m == COMPRESSED)
+        if packed:
+            raise DataError(f"bag {path} holds its images compressed ({COMPRESSED} on {', '.join(packed)}, "
+                            "e.g. compressedDepth), which binpick does not decode: record the raw depth "
+                            f"topic ({IMAGE}, 16UC1 or 32FC1), or republish it raw (image_transport "
+                            "republish compressedDepth raw)")
+        raise DataError(f"bag {path} has no {IMAGE} topic: there is no depth image to plan on")
     if len(found) != 1:
         what = "no" if not found else f"{len(found)} ({', '.join(found)})"
         raise DataError(f"bag {path} has {what} {msgtype} topics: choose one with {flag}")
@@ -99,10 +111,10 @@ def image_to_depth(msg: Any, source: str = "image") -> NDArray[np.float32]:
     z = np.ascontiguousarray(rows).view(dtype).reshape(h, w).astype(np.float64)
     if size == 2:
         z = z * 0.001
-    else:
-        z[~np.isfinite(z)] = 0.0  # REP 118: NaN / inf mark invalid pixels
-        z[z < 0] = 0.0
-    return z.astype(np.float32)
+        return z.astype(np.float32)
+    from binpick.io.frames import float_depth
+
+    return float_depth(z, source)  # REP 118: NaN / inf mark invalid pixels, as in NPY and TIFF
 
 
 def depth_to_image(depth: NDArray[np.floating], typestore: Any, header: Any) -> Any:
@@ -194,7 +206,7 @@ def read_bag(path: str | Path, depth_topic: str | None = None, info_topic: str |
              tf_max_age: float = 0.05) -> BagFrames:
     """All depth frames of the ROS 2 bag at ``path`` (a bag folder, or its .db3/.mcap file);
     ``tf_max_age`` (s, ``io.tf_max_age``): a /tf transform farther from an image's stamp is refused."""
-    from binpick.io.frames import check_camera, check_distortion
+    from binpick.io.frames import check_camera, check_distortion, rigid_pose
 
     rb2, typestore = _rosbags()
     p = Path(path)
@@ -262,7 +274,7 @@ def read_bag(path: str | Path, depth_topic: str | None = None, info_topic: str |
                                 f"{img.header.frame_id!r}: give --camera-pose FILE.json (or --world-frame)")
             T = found
         check_camera(K, T, depth.shape[1], depth.shape[0], src)
-        frames.append(DepthFrame(depth, K, T))
+        frames.append(DepthFrame(depth, K, rigid_pose(T)))
         stamps.append(int(stamp))
     return BagFrames(tuple(frames), tuple(stamps), dtopic, itopic,
                      "--camera-pose" if camera_pose is not None else "/tf")

@@ -39,7 +39,7 @@ def scene_folder(root: str | Path, scene_id: int) -> Path:
 def load_bop_frame(root: str | Path, scene_id: int, im_id: int, camera_pose: FloatArray | None = None,
                    bin_cfg: BinConfig | None = None) -> DepthFrame:
     """Image ``im_id`` of scene ``scene_id`` as a validated frame (module doc)."""
-    from binpick.io.frames import check_against_bin, check_camera, check_depth, read_depth
+    from binpick.io.frames import check_against_bin, check_camera, check_depth, read_depth, rigid_pose
     from binpick.perception.cloud import validate_frame
 
     if scene_id < 0 or im_id < 0:
@@ -76,7 +76,7 @@ def load_bop_frame(root: str | Path, scene_id: int, im_id: int, camera_pose: Flo
         raise DataError(f"{d / 'depth'} has no {im_id:06d}.png")
     depth = read_depth(found[0], scale_mm / 1000.0)
     check_camera(K, T, depth.shape[1], depth.shape[0], f"{path} entry {im_id}")
-    frame = DepthFrame(depth, K, T)
+    frame = DepthFrame(depth, K, rigid_pose(T))  # cam_R_w2c is printed with few decimals
     if bin_cfg is not None:
         check_depth(depth, str(found[0]))
     validate_frame(frame, np.inf if bin_cfg is not None else 20.0)

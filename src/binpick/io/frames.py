@@ -16,7 +16,8 @@ Every check raises :class:`~binpick.errors.DepthError` naming the file and what 
 * camera: non-positive focal lengths, a principal point outside the image or far from its centre
   (a K of another resolution: the message names it), fx and fy that disagree, an image whose size
   does not match ``width`` x ``height``, a ``T_world_cam`` that is not a rigid transform;
-* depth: an integer image without ``depth_scale``, NaN/inf or negative values, no valid pixel;
+* depth: an integer image without ``depth_scale``, negative values, no valid pixel; in float
+  depth (NPY, TIFF, and 32FC1 in bags alike: :func:`float_depth`) NaN and inf mark invalid pixels;
 * against the bin (:func:`check_against_bin`): a view that misses the bin's inner volume, and the
   units, from the valid depths' range compared with the bin's distance from the camera: a median
   about 1000x the expected distance is millimetres, about 1/1000 is a ``depth_scale`` that is too
@@ -40,6 +41,9 @@ from binpick.parts import Part
 from binpick.types import DepthFrame, FloatArray
 
 DEPTH_NAMES = ("depth.png", "depth.npy", "depth.tiff", "depth.tif")
+ROTATION_ROUNDING = 2e-3  # |R R^T - I| accepted and re-orthonormalised: a rotation printed to 3 decimals
+# (tf2_echo) is off by up to about 1.5e-3; scale or shear beyond this is refused (ours)
+MAX_CAMERA_DISTANCE = 20.0  # m; a camera farther from the bin's floor centre is a unit error (ours)
 
 
 @dataclass(frozen=True)
@@ -78,10 +82,30 @@ def check_camera(K: NDArray[np.floating], T_world_cam: NDArray[np.floating], wid
         raise DepthError(f"{source}: T_world_cam is not a rigid transform: its last row is {T[3].tolist()}, "
                          "not [0, 0, 0, 1]")
     err = float(np.abs(R @ R.T - np.eye(3)).max())
-    if err > 1e-4 or np.linalg.det(R) < 0:
+    if err > ROTATION_ROUNDING or np.linalg.det(R) < 0:
         raise DepthError(f"{source}: T_world_cam is not a rigid transform: its rotation is not orthonormal "
                          f"and right-handed (|R R^T - I| = {err:.2g}, det {np.linalg.det(R):.3f}); "
                          "give a pose in metres without scale or shear")
+    dist = float(np.linalg.norm(T[:3, 3]))
+    if dist > MAX_CAMERA_DISTANCE:
+        units = next((u for u, f in (("millimetres", 1000.0), ("centimetres", 100.0))
+                      if dist / f <= MAX_CAMERA_DISTANCE), "other units than metres")
+        raise DepthError(f"{source}: the camera pose translation {np.round(T[:3, 3], 3).tolist()} puts the "
+                         f"camera {dist:.4g} m from the bin: the translation looks like {units}; "
+                         "T_world_cam's translation must be metres")
+
+
+def rigid_pose(T_world_cam: NDArray[np.floating]) -> FloatArray:
+    """``T (4, 4)`` with its rotation made exactly orthonormal (the nearest rotation, by SVD): a pose
+    whose rotation was rounded (``tf2_echo`` prints 3 decimals) passes :func:`check_camera` within
+    ``ROTATION_ROUNDING`` and is used re-orthonormalised. An orthonormal rotation (within 1e-9) is
+    kept bit for bit."""
+    T = np.array(T_world_cam, dtype=np.float64)
+    if np.abs(T[:3, :3] @ T[:3, :3].T - np.eye(3)).max() <= 1e-9:
+        return T
+    u, _, vt = np.linalg.svd(T[:3, :3])
+    T[:3, :3] = u @ vt
+    return T
 
 
 DISTORTION_MODELS = ("plumb_bob", "rational_polynomial", "equidistant", "")
@@ -105,8 +129,9 @@ def check_distortion(D: Any, model: str | None, source: str = "camera") -> None:
 
 
 def read_camera(path: str | Path, check: bool = True) -> CameraModel:
-    """The camera model in ``camera.json`` at ``path``, validated by :func:`check_camera` unless
-    ``check`` is False (the caller checks it after comparing the image size)."""
+    """The camera model in ``camera.json`` at ``path``, validated by :func:`check_camera` and its
+    rotation re-orthonormalised (:func:`rigid_pose`) unless ``check`` is False (the caller does both
+    after comparing the image size)."""
     p = Path(path)
     if not p.is_file():
         raise DepthError(f"{p.parent} has no camera.json (K, T_world_cam, width, height, depth_scale)")
@@ -124,6 +149,7 @@ def read_camera(path: str | Path, check: bool = True) -> CameraModel:
         raise DepthError(f"{p}: depth_scale must be metres per count in (0, 1), e.g. 0.001 (got {scale!r})")
     if check:
         check_camera(K, T, width, height, str(p))
+        T = rigid_pose(T)
     return CameraModel(K, T, width, height, None if scale is None else float(scale))
 
 
@@ -159,11 +185,22 @@ def read_depth(path: str | Path, depth_scale: float | None) -> NDArray[np.float3
     else:
         raise DepthError(f"{p}: unsupported depth file; use depth.png (16-bit), depth.npy or depth.tiff")
     if np.issubdtype(raw.dtype, np.floating):
-        return raw.astype(np.float32)
+        return float_depth(raw, str(p))
     if depth_scale is None:
         raise DepthError(f"{p} holds integer counts: camera.json needs depth_scale (metres per count, "
                          "e.g. 0.001 for millimetres)")
     return (raw.astype(np.float64) * depth_scale).astype(np.float32)
+
+
+def float_depth(raw: NDArray[np.floating], source: str = "depth") -> NDArray[np.float32]:
+    """The one rule for float depth from files and bags (NPY, TIFF, 32FC1): metres, NaN and +-inf
+    mark invalid pixels (REP 118) and become 0; a negative value is refused (no writer means it)."""
+    z = np.asarray(raw, dtype=np.float32).copy()
+    z[~np.isfinite(z)] = 0.0
+    if np.any(z < 0):
+        raise DepthError(f"{source} has negative values (min {float(z.min()):.3g}); invalid pixels are 0 "
+                         "(or NaN in float depth)")
+    return z
 
 
 def check_depth(depth: NDArray[np.floating], source: str = "depth") -> None:
@@ -184,11 +221,28 @@ def _bin_corners(bin_cfg: BinConfig, z_extra: float = 0.05) -> FloatArray:
                      for z in (0.0, lz + z_extra)])
 
 
+def check_optical(T_world_cam: NDArray[np.floating], bin_cfg: BinConfig, source: str = "camera") -> None:
+    """Refuse a pose that looks like a camera *body* frame (x forward, y left, z up; REP 103) given
+    where the optical frame (z forward, x right, y down) is expected: the bin's centre lies along the
+    pose's x axis instead of its z axis, and along z once turned to the optical convention."""
+    T = np.asarray(T_world_cam, dtype=np.float64)
+    centre = np.array([0.0, 0.0, 0.5 * bin_cfg.inner_size[2]])
+    d = T[:3, :3].T @ (centre - T[:3, 3])
+    d /= max(float(np.linalg.norm(d)), 1e-12)
+    if d[0] > 0.7 and d[2] < 0.5:
+        raise DepthError(f"{source}: T_world_cam looks like a camera body frame (x forward, y left, z up): "
+                         f"the bin lies along its x axis ({np.round(d, 2).tolist()} in its axes), not its z "
+                         "axis. binpick needs the optical frame (OpenCV axes: z forward, x right, y down, "
+                         "the *_optical_frame in /tf): T_world_optical = T_world_body @ "
+                         "[[0,0,1,0],[-1,0,0,0],[0,-1,0,0],[0,0,0,1]]")
+
+
 def check_against_bin(frame: DepthFrame, bin_cfg: BinConfig, source: str = "frame") -> None:
     """Refuse a frame whose view misses the bin, or whose depth is not in metres (module doc)."""
     from binpick.perception.cloud import backproject, bin_mask, bin_roi
 
     T = frame.T_world_cam
+    check_optical(T, bin_cfg, source)
     pc = (_bin_corners(bin_cfg) - T[:3, 3]) @ T[:3, :3]  # bin corners in the camera frame
     if np.all(pc[:, 2] <= 0):
         raise DepthError(f"{source}: the bin lies behind the camera: the view misses the bin (is T_world_cam "
@@ -252,7 +306,7 @@ def load_frame_dir(folder: str | Path, bin_cfg: BinConfig | None = None) -> Dept
         raise DepthError(f"the depth image {found[0]} is {depth.shape[1]}x{depth.shape[0]} but camera.json "
                          f"says {cam.width}x{cam.height}")
     check_camera(cam.K, cam.T_world_cam, cam.width, cam.height, str(d / "camera.json"))
-    frame = DepthFrame(depth, cam.K, cam.T_world_cam)
+    frame = DepthFrame(depth, cam.K, rigid_pose(cam.T_world_cam))
     if bin_cfg is not None:
         check_depth(depth, str(found[0]))
     # with a bin, the units are judged against the bin's distance, not by a fixed ceiling

@@ -52,6 +52,8 @@ RANSAC_HYPOTHESES = 128  # plane hypotheses of the floor fit (ours: 3-point samp
 RANSAC_POINTS = 1500  # points the hypotheses are scored on (ours)
 YAW_STEP_DEG = 2.5  # the search for a turn about the vertical that explains a mismatch (ours)
 HEIGHT_STEP = 0.005  # ... and for a shift along it, m (ours)
+BODY_TO_OPTICAL = np.array([[0.0, 0.0, 1.0, 0.0], [-1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.0],
+                            [0.0, 0.0, 0.0, 1.0]])  # T_body_optical (REP 103: body x forward, z up)
 
 
 PRINCIPAL_OFF = 0.15  # largest principal point offset from the image centre, share of the size (ours:
@@ -321,6 +323,10 @@ def _causes(frame: DepthFrame, cfg: Config, chk: FrameCheck) -> list[str]:
 
     if fits(measure_frame(frame, cfg, T=np.asarray(np.linalg.inv(T), dtype=np.float64))):
         out.append("T_world_cam is inverted (T_cam_world was given: the frame fits the bin with its inverse)")
+    elif fits(measure_frame(frame, cfg, T=T @ BODY_TO_OPTICAL)):
+        out.append("T_world_cam is a camera body frame (x forward, y left, z up), not the optical frame "
+                   "(z forward, x right, y down): use T_world_body @ "
+                   "[[0,0,1,0],[-1,0,0,0],[0,-1,0,0],[0,0,0,1]]")
     w, h = frame.width, frame.height
     for s in sorted({w / (2 * K[0, 2] + 1), h / (2 * K[1, 2] + 1), 2.0, 0.5}):
         if abs(s - 1) < 0.02:
