@@ -474,6 +474,22 @@ def plan_cmd(
     emit(doc, as_json, human)
 
 
+@app.command("outcome")
+def outcome_cmd(
+    result: Annotated[str, typer.Argument(help="What the executed grasp did: success or failure.")],
+    state: Annotated[Path, typer.Option("--state", help="The state file 'binpick plan --state' wrote.")],
+    as_json: JsonOpt = False,
+) -> None:
+    """Report the outcome of the grasp 'binpick plan --state' proposed last: a failed grasp is not
+    proposed again in this bin."""
+    from binpick.io.state import record_outcome
+
+    if result not in ("success", "failure"):
+        raise BinPickError(f"the outcome must be success or failure (got {result!r})")
+    doc = record_outcome(state, result == "success")
+    emit(doc, as_json, f"recorded {result} in {state}; {doc['failed_grasps']} failed grasp(s) remembered")
+
+
 # --- the service (serve) ---------------------------------------------------------------------
 
 

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from binpick.config import Config, replace
+from binpick.errors import DataError
 from binpick.io.frames import load_frame_dir
 from binpick.io.plan import round_json
 from binpick.parts import get_part
@@ -189,3 +190,33 @@ def test_the_state_file_keeps_the_grasps_that_failed(tmp_path):
         save_state(tmp_path / "s.npz", a, cfg, part)
         load_state(tmp_path / "s.npz", b, cfg, part)
         assert len(b.failed_grasps) == 1 and np.allclose(b.failed_grasps[0], T)
+
+
+def test_a_reported_failure_is_not_proposed_again(scene, tmp_path, run_cli):
+    """plan, outcome failure, plan again on the same frame: another grasp (the failed one is kept
+    in the state file); a second outcome for the same plan is refused."""
+    from binpick.io.plan import run_plan
+    from binpick.io.state import record_outcome
+
+    cfg, part = Config(), get_part("rect")
+    frame = load_frame_dir(scene / "a", cfg.bin)
+    s = tmp_path / "s.npz"
+    first = run_plan(cfg, part, [frame], state=s)
+    assert first["grasp"] is not None
+    r = run_cli("outcome", "failure", "--state", str(s), "--json")
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout.strip().splitlines()[-1])
+    assert doc["failed_grasps"] == 1
+    np.testing.assert_allclose(doc["grasp"], first["grasp"]["T_world_tcp"])
+    with pytest.raises(DataError, match="no proposed grasp waiting"):
+        record_outcome(s, False)
+    again = run_plan(cfg, part, [frame], state=s)
+    assert again["grasp"] is not None
+    A, B = np.asarray(again["grasp"]["T_world_tcp"]), np.asarray(first["grasp"]["T_world_tcp"])
+    moved = np.linalg.norm(A[:3, 3] - B[:3, 3])
+    R = A[:3, :3].T @ B[:3, :3]
+    turned = np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
+    assert moved > cfg.grasping.retry_distance or turned > cfg.grasping.retry_angle_deg
+    assert record_outcome(s, True)["failed_grasps"] == 1  # a success adds nothing
+    r = run_cli("outcome", "maybe", "--state", str(s))
+    assert r.returncode == 2 and "success or failure" in r.stderr

@@ -159,7 +159,9 @@ def run_plan(cfg: Config, part: Part, frames: Sequence[DepthFrame], model: Path 
         rounds = plan_rounds(picker, frames)
         t2 = time.perf_counter()
         if state is not None:
-            save_state(state, picker, cfg, part, picks + 1)
+            best = rounds[-1].best
+            save_state(state, picker, cfg, part, picks + 1,
+                       None if best is None else best.candidate.T_world_tcp)
     doc = plan_document(rounds, cfg, part, "learned" if forest is not None else "naive", picks + 1,
                         None if state is None else str(state))
     timings = {"setup_s": round(t1 - t0, 4), "plan_s": round(t2 - t1, 4)}

@@ -3,8 +3,9 @@
 A real cell can then call ``binpick plan`` once per pick: the merged cloud (Algorithm 1's state,
 downsampled per segment), its segment labels, the pose hypotheses (reused when a segment still
 lies on them), the occupancy grid, and how many captures this bin has had and which view was
-last (the view candidates not to choose again), and the grasps that failed in this bin (not to be
-tried again). No pickle: numpy arrays plus one JSON header.
+last (the view candidates not to choose again), the grasps that failed in this bin (not to be
+tried again) and the grasp proposed last, until its outcome is reported (:func:`record_outcome`,
+``binpick outcome``). No pickle: numpy arrays plus one JSON header.
 
 A state file is tied to its part (name and mesh fingerprint), its config (hash without the seed)
 and the binpick version and state format; any other is refused with a message that names the
@@ -20,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from binpick.config import Config
 from binpick.errors import DataError
@@ -43,8 +45,11 @@ def _meta(cfg: Config, part: Part) -> dict[str, Any]:
             "fingerprint": part.fingerprint, "config": config_key(cfg)}
 
 
-def save_state(path: str | Path, picker: Any, cfg: Config, part: Part, picks: int = 0) -> Path:
-    """Write ``picker``'s kept state to ``path`` (atomically). ``picks``: plan calls so far."""
+def save_state(path: str | Path, picker: Any, cfg: Config, part: Part, picks: int = 0,
+               pending: NDArray[np.floating] | None = None) -> Path:
+    """Write ``picker``'s kept state to ``path`` (atomically). ``picks``: plan calls so far;
+    ``pending``: the ``(4, 4)`` TCP pose of the grasp just proposed, waiting for its outcome
+    (:func:`record_outcome`), or None."""
     p = Path(path)
     per = picker.perceiver
     hyps = tuple(per.hypotheses)
@@ -60,13 +65,48 @@ def save_state(path: str | Path, picker: Any, cfg: Config, part: Part, picks: in
         "hyp_segment": np.array([h.segment for h in hyps], dtype=np.int64),
         "hyp_reused": np.array([h.reused for h in hyps], dtype=bool),
         "failed_grasps": np.asarray(picker.failed_grasps, dtype=np.float64).reshape(-1, 4, 4),
+        "pending_grasp": np.zeros((0, 4, 4)) if pending is None
+        else np.asarray(pending, dtype=np.float64).reshape(1, 4, 4),
     }
+    return _write(p, arrays)
+
+
+def _write(p: Path, arrays: dict[str, NDArray[Any]]) -> Path:
+    """Write the state's ``arrays`` to ``p`` atomically (a temporary file, then a rename)."""
     p.parent.mkdir(parents=True, exist_ok=True)
     tmp = p.with_name(f"{p.name}.{os.getpid()}.tmp.npz")
     # uncompressed: 2 ms for a 9-part bin against 16-25 ms compressed (the file is 1.4x larger)
     np.savez(tmp, **arrays)  # type: ignore[arg-type]
     os.replace(tmp, p)
     return p
+
+
+def record_outcome(path: str | Path, success: bool) -> dict[str, Any]:
+    """Apply the executed grasp's outcome to the state file at ``path`` (``binpick outcome``): the
+    grasp ``binpick plan`` proposed last is remembered as failed (not proposed again in this bin,
+    ``grasping.retry_distance``) when ``success`` is False; either way it no longer waits. Returns
+    ``{"success", "grasp" (4x4), "failed_grasps" (count)}``; DataError when no grasp waits."""
+    p = Path(path)
+    if not p.is_file():
+        raise DataError(f"state file not found: {p} (binpick plan --state writes it)")
+    read_meta(p)
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as exc:
+        raise DataError(f"state {p} is damaged: {exc}") from None
+    pending = arrays.get("pending_grasp", np.zeros((0, 4, 4))).reshape(-1, 4, 4)
+    if not len(pending):
+        raise DataError(f"state {p} has no proposed grasp waiting for an outcome: plan first (binpick plan "
+                        "--state), and report each grasp's outcome once")
+    failed = arrays.get("failed_grasps", np.zeros((0, 4, 4))).reshape(-1, 4, 4)
+    if not success:
+        failed = np.concatenate([failed, pending[:1]])
+    arrays["failed_grasps"] = failed
+    arrays["pending_grasp"] = np.zeros((0, 4, 4))
+    _write(p, arrays)
+    return {"success": bool(success), "grasp": pending[0].tolist(), "failed_grasps": len(failed),
+            "state": str(p)}
 
 
 def read_meta(path: str | Path) -> dict[str, Any]:
