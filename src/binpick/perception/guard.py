@@ -29,7 +29,7 @@ the inner floor, z up) seen from the stated ``T_world_cam`` through the stated `
 On a mismatch :class:`FrameGuardError` names the likely cause, found by trying corrected camera
 models in turn (the inverse pose, K scaled to the image, the pose shifted along or turned about
 the world z axis) and reporting the one the frame fits, with the measured offset; else the
-floor's measured tilt. :func:`check_frame` costs 2-7 ms at 640x480 (``FrameCheck.seconds``;
+floor's measured tilt. :func:`check_frame` costs 3-8 ms at 640x480 (``FrameCheck.seconds``;
 ``timings["guard_s"]`` of a :class:`~binpick.picking.PlanRound`); the cause search runs only on a
 refusal. It never reads ground truth. :func:`check_intrinsics` refuses a ``K`` that does not
 belong to the image size (a principal point far from the centre names the resolution K is for).
@@ -49,7 +49,7 @@ from binpick.types import DepthFrame, FloatArray
 
 FLOOR, WALL, RIM = 1, 2, 3  # labels of the bin surfaces a pixel's ray hits first (0: none)
 RANSAC_HYPOTHESES = 128  # plane hypotheses of the floor fit (ours: 3-point samples, seeded)
-RANSAC_POINTS = 1500  # points the hypotheses are scored on (ours)
+RANSAC_POINTS = 600  # points the hypotheses are scored on (ours)
 YAW_STEP_DEG = 2.5  # the search for a turn about the vertical that explains a mismatch (ours)
 HEIGHT_STEP = 0.005  # ... and for a shift along it, m (ours)
 BODY_TO_OPTICAL = np.array([[0.0, 0.0, 1.0, 0.0], [-1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.0],
@@ -149,25 +149,39 @@ def _bin_depth(frame: DepthFrame, cfg: Config, stride: int,
                ) -> tuple[NDArray[np.int64], FloatArray, FloatArray, FloatArray]:
     """Ray-cast the empty bin from the (stated or given) camera at every ``stride``-th pixel.
 
-    Returns ``label (P,)`` (0 none, FLOOR, WALL, RIM), the expected depth ``(P,)`` (nan where
-    none), the measured depth ``(P,)`` (0 invalid) and the world rays ``(P, 3)`` (camera z = 1,
-    so a ray's parameter is the depth).
+    Only the pixels with a valid depth inside the bin's projected bounding box are cast (the others
+    take part in no check). Returns ``label (P,)`` (0 none, FLOOR, WALL, RIM), the expected depth
+    ``(P,)`` (nan where none), the measured depth ``(P,)`` (> 0) and the world rays ``(P, 3)``
+    (camera z = 1, so a ray's parameter is the depth).
     """
     T = frame.T_world_cam if T is None else T
     K = frame.K if K is None else K
     lx, ly, lz = (float(v) for v in cfg.bin.inner_size)
     w = float(cfg.bin.wall_thickness)
+    r0, r1, c0, c1 = 0, frame.height, 0, frame.width
+    corners = np.array([[sx * (lx / 2 + w), sy * (ly / 2 + w), z] for sx in (-1, 1) for sy in (-1, 1)
+                        for z in (-w, lz)])
+    pc = (corners - T[:3, 3]) @ T[:3, :3]
+    if np.all(pc[:, 2] > 1e-6):  # the bin wholly in front of the camera: cast only its box
+        u = K[0, 0] * pc[:, 0] / pc[:, 2] + K[0, 2]
+        v = K[1, 1] * pc[:, 1] / pc[:, 2] + K[1, 2]
+        c0, c1 = (int(np.clip(x, 0, frame.width)) for x in (np.floor(u.min()), np.ceil(u.max()) + 1))
+        r0, r1 = (int(np.clip(x, 0, frame.height)) for x in (np.floor(v.min()), np.ceil(v.max()) + 1))
     rows = np.arange(stride // 2, frame.height, stride)
     cols = np.arange(stride // 2, frame.width, stride)
-    u = (cols.astype(np.float64) - K[0, 2]) / K[0, 0]
-    v = (rows.astype(np.float64) - K[1, 2]) / K[1, 1]
-    uu, vv = np.meshgrid(u, v)
-    rays = np.stack([uu.ravel(), vv.ravel(), np.ones(uu.size)], axis=1) @ T[:3, :3].T
+    rows, cols = rows[(rows >= r0) & (rows < r1)], cols[(cols >= c0) & (cols < c1)]
+    measured = frame.depth[np.ix_(rows, cols)].astype(np.float64)
+    vi, ui = np.nonzero(measured > 0)
+    measured = measured[vi, ui]
+    u = (cols[ui].astype(np.float64) - K[0, 2]) / K[0, 0]
+    v = (rows[vi].astype(np.float64) - K[1, 2]) / K[1, 1]
+    R = T[:3, :3]
+    rays = np.empty((len(u), 3))
+    for i in range(3):
+        rays[:, i] = R[i, 0] * u + R[i, 1] * v + R[i, 2]
     o = T[:3, 3]
-    measured = frame.depth[np.ix_(rows, cols)].astype(np.float64).ravel()
     best = np.full(len(rays), np.inf)
     label = np.zeros(len(rays), dtype=np.int64)
-
 
     with np.errstate(divide="ignore", invalid="ignore"):
         planes = [(2, 0.0, FLOOR, True), (2, lz, RIM, True)]
@@ -176,8 +190,8 @@ def _bin_depth(frame: DepthFrame, cfg: Config, stride: int,
         for axis, value, lab, inside in planes:
             d = rays[:, axis]
             t = (value - o[axis]) / d
-            p = o + t[:, None] * rays
-            ax, ay, az = np.abs(p[:, 0]), np.abs(p[:, 1]), p[:, 2]
+            ax, ay = np.abs(o[0] + t * rays[:, 0]), np.abs(o[1] + t * rays[:, 1])
+            az = o[2] + t * rays[:, 2]
             inner = (ax <= lx / 2) & (ay <= ly / 2)
             if lab == FLOOR:
                 ok = inner & (d < 0)
@@ -258,7 +272,7 @@ def measure_frame(frame: DepthFrame, cfg: Config, T: FloatArray | None = None,
     T = np.asarray(frame.T_world_cam if T is None else T, dtype=np.float64)
     K = np.asarray(frame.K if K is None else K, dtype=np.float64)
     label, expected, measured, rays = _bin_depth(frame, cfg, g.stride, T, K)
-    valid = (measured > 0) & (label > 0)
+    valid = label > 0
     r = measured - expected
     behind = float(np.mean(r[valid] > g.behind_distance)) if valid.any() else 0.0
     wr = valid & (label == WALL)
