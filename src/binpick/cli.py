@@ -386,6 +386,10 @@ def plan_cmd(
                                                      "cam_R_w2c.")] = None,
     world_frame: Annotated[str | None, typer.Option("--world-frame", help="The bin's /tf frame in --bag "
                                                     "(default: world).")] = None,
+    index: Annotated[list[int] | None, typer.Option("--index", help="Only the K-th image of --bag (0 = "
+                                                    "first; repeat to merge several in order).")] = None,
+    at: Annotated[float | None, typer.Option("--at", help="Only the image of --bag nearest this time (s, "
+                                             "the bag's clock).")] = None,
     bop: Annotated[Path | None, typer.Option("--bop", help="BOP dataset (or split) folder.")] = None,
     scene_id: Annotated[int | None, typer.Option("--scene-id", help="BOP scene id (with --bop).")] = None,
     im_id: Annotated[int | None, typer.Option("--im-id", help="BOP image id (with --bop).")] = None,
@@ -407,8 +411,8 @@ def plan_cmd(
     if len(sources) != 1:
         raise BinPickError("give exactly one input: --frame DIR (repeatable), --bag FILE or --bop DIR"
                            + (f" (got {', '.join(sources)})" if sources else ""))
-    if bag is None and (depth_topic or info_topic or world_frame):
-        raise BinPickError("--depth-topic, --info-topic and --world-frame go with --bag")
+    if bag is None and (depth_topic or info_topic or world_frame or index or at is not None):
+        raise BinPickError("--depth-topic, --info-topic, --world-frame, --index and --at go with --bag")
     if bop is None and (scene_id is not None or im_id is not None):
         raise BinPickError("--scene-id and --im-id go with --bop")
     if bop is not None and (scene_id is None or im_id is None):
@@ -435,15 +439,17 @@ def plan_cmd(
         frames = [load_frame_dir(f, cfg.bin) for f in frame]
         names = [str(f) for f in frame]
     elif bag is not None:
-        from binpick.io.bag import read_bag
+        from binpick.io.bag import read_bag, select_frames
         from binpick.io.frames import check_against_bin, check_depth
 
-        got = read_bag(bag, depth_topic, info_topic, pose, world_frame or "world", cfg.io.tf_max_age)
-        for k, fr in enumerate(got.frames):
-            check_depth(fr.depth, f"bag {bag} image {k}")
-            check_against_bin(fr, cfg.bin, f"bag {bag} image {k}")
+        got = select_frames(read_bag(bag, depth_topic, info_topic, pose, world_frame or "world",
+                                     cfg.io.tf_max_age), index or None, at)
         frames = list(got.frames)
-        names = [f"bag {bag} image {k}" for k in range(len(frames))]
+        names = [f"bag {bag} image {k}" for k in (index or range(len(frames)))] if at is None \
+            else [f"bag {bag} image at {got.stamps[0] / 1e9:.3f} s"]
+        for fr, name in zip(frames, names, strict=True):
+            check_depth(fr.depth, name)
+            check_against_bin(fr, cfg.bin, name)
     else:
         from binpick.io.bop import load_bop_frame
 

@@ -340,8 +340,8 @@ class GuardConfig(_Section):
     enabled: bool = Field(True, description="check every frame before planning (binpick plan, "
                           "perceive --recorded, the Picker); false: only measure (ours)")
     stride: int = Field(6, ge=1, le=16, description="every n-th pixel (rows and columns) is checked: "
-                        "6 keeps the check at 3-8 ms on 640x480, under 2 % of a planning round (ours, measured: "
-                        "benchmarks/guard.py)")
+                        "6 keeps the check at 3-8 ms on 640x480, under 2 % of a planning round (ours, "
+                        "measured: benchmarks/guard.py)")
     behind_distance: float = Field(0.015, gt=0, description="a pixel measured this much beyond the bin's "
                                    "floor or walls sees through the bin: the camera model is wrong, m "
                                    "(ours: noise and depth-edge pixels stay under 1 cm at 0.6 m)")

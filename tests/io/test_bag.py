@@ -240,3 +240,21 @@ def test_bags_without_camera_info_or_with_compressed_depth_say_what_is_missing(t
     with pytest.raises(DataError, match=r"compressed .* which binpick does not decode") as exc:
         read_bag(_hand_bag(tmp_path / "packed", f, T, compressed=True))
     assert "--depth-topic" not in str(exc.value)
+
+
+def test_images_are_chosen_by_index_or_time(tmp_path, run_cli):
+    from binpick.io.bag import select_frames
+
+    frames = [_mm_frame(), _mm_frame(eye=(0.1, 0.05, 0.55)), _mm_frame(eye=(-0.05, 0.02, 0.6))]
+    got = read_bag(write_bag(tmp_path / "b", frames))  # stamps 1.0, 1.1, 1.2 s
+    one = select_frames(got, index=[2])
+    assert len(one.frames) == 1 and one.frames[0] is got.frames[2]
+    assert [f is g for f, g in zip(select_frames(got, index=[1, 0]).frames, got.frames[1::-1], strict=True)]
+    assert select_frames(got, at=1.09).frames[0] is got.frames[1]
+    assert select_frames(got).frames == got.frames
+    with pytest.raises(DataError, match=r"--index 3: the bag has 3 images"):
+        select_frames(got, index=[3])
+    with pytest.raises(DataError, match=r"no image within 1 s; the bag's 3 images span 1\.000 \.\. 1\.200"):
+        select_frames(got, at=7.0)
+    r = run_cli("plan", "--bag", str(tmp_path / "b"), "--index", "5")
+    assert r.returncode == 2 and "--index 5: the bag has 3 images" in r.stderr

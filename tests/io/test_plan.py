@@ -220,3 +220,16 @@ def test_a_reported_failure_is_not_proposed_again(scene, tmp_path, run_cli):
     assert record_outcome(s, True)["failed_grasps"] == 1  # a success adds nothing
     r = run_cli("outcome", "maybe", "--state", str(s))
     assert r.returncode == 2 and "success or failure" in r.stderr
+
+
+def test_timings_are_summed_over_the_rounds(scene):
+    from binpick.io.plan import plan_document
+
+    cfg, part = Config(), get_part("rect")
+    frames = [load_frame_dir(scene / n, cfg.bin) for n in ("a", "b")]
+    with Picker.from_config(cfg, part) as picker:
+        rounds = [picker.plan(f) for f in frames]
+    doc = plan_document(rounds, cfg, part, "naive", 1)
+    for k in ("plan_s", "guard_s", "view_s"):
+        assert doc["timings"][k] == pytest.approx(sum(r.timings[k] for r in rounds), abs=2e-4)
+        assert [r["timings"][k] for r in doc["rounds"]] == [round(r.timings[k], 4) for r in rounds]

@@ -280,6 +280,29 @@ def read_bag(path: str | Path, depth_topic: str | None = None, info_topic: str |
                      "--camera-pose" if camera_pose is not None else "/tf")
 
 
+def select_frames(got: BagFrames, index: list[int] | None = None, at: float | None = None) -> BagFrames:
+    """The images of ``got`` chosen by ``index`` (positions in the bag's order, ``--index``) or the
+    one whose stamp is nearest ``at`` (seconds, the bag's clock, ``--at``); all of them when neither
+    is given. DataError for an index out of range or a time more than 1 s from every image."""
+    n = len(got.frames)
+    if index is not None and at is not None:
+        raise DataError("give --index or --at, not both")
+    if at is not None:
+        t = np.asarray(got.stamps, dtype=np.float64) / 1e9
+        k = int(np.argmin(np.abs(t - at)))
+        if abs(t[k] - at) > 1.0:
+            raise DataError(f"--at {at:.3f}: no image within 1 s; the bag's {n} images span "
+                            f"{t.min():.3f} .. {t.max():.3f} s")
+        index = [k]
+    if index is None:
+        return got
+    bad = [i for i in index if not 0 <= i < n]
+    if bad:
+        raise DataError(f"--index {bad[0]}: the bag has {n} images on {got.depth_topic} (0 .. {n - 1})")
+    return BagFrames(tuple(got.frames[i] for i in index), tuple(got.stamps[i] for i in index),
+                     got.depth_topic, got.info_topic, got.pose_source)
+
+
 def write_bag(path: str | Path, frames: list[DepthFrame] | tuple[DepthFrame, ...],
               storage: Literal["sqlite3", "mcap"] = "mcap", depth_topic: str = DEPTH_TOPIC,
               info_topic: str = INFO_TOPIC, with_tf: bool = True, world_frame: str = WORLD_FRAME,

@@ -117,15 +117,19 @@ def plan_document(rounds: Sequence[Any], cfg: Config, part: Part, policy: str, p
                   state: str | None = None) -> dict[str, Any]:
     """The JSON document ``binpick plan`` prints (and ``binpick serve`` returns) for ``rounds``: the
     last round's :func:`round_json`, the part, the policy ("learned" or "naive"), the frame count,
-    the pick number, the state file, one summary per round and the last round's ``timings`` (s)."""
+    the pick number, the state file, one summary per round and ``timings`` (s) summed over the
+    rounds (each round's own are in ``rounds``)."""
     rnd = rounds[-1]
     doc = round_json(rnd, cfg)
     doc.update({"part": part.name, "policy": policy, "frames": len(rounds), "pick": int(pick),
                 "state": state,
                 "rounds": [{"predicted_success": bool(r.predicted_success),
                             "detected": len(r.perception.hypotheses),
-                            "score": None if r.best is None else _num(r.best.score)} for r in rounds],
-                "timings": {k: round(float(v), 4) for k, v in rnd.timings.items()}})
+                            "score": None if r.best is None else _num(r.best.score),
+                            "timings": {k: round(float(v), 4) for k, v in r.timings.items()}}
+                           for r in rounds],
+                "timings": {k: round(float(sum(r.timings.get(k, 0.0) for r in rounds)), 4)
+                            for k in dict.fromkeys(k for r in rounds for k in r.timings)}})
     return doc
 
 
