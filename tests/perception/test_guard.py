@@ -100,6 +100,8 @@ TRAPS = {  # name: (frame -> (K, T), the cause the message must give)
     "5 cm too low": (lambda f: (f.K, _up(f.T_world_cam, -0.05)), r"wrong height.*mm too low"),
     "turned 20 deg about the vertical": (lambda f: (f.K, _turn(f.T_world_cam, 20, "z", True)),
                                          r"rotated about the vertical.*turned -(1[5-9]|2[0-5]) deg"),
+    "rolled 20 deg about the optical axis": (lambda f: (f.K, _turn(f.T_world_cam, 20, "z", False)),
+                                             r"rotated about the optical axis.*rolled -(1[5-9]|2[0-5]) deg"),
     "tilted 20 deg": (lambda f: (f.K, _turn(f.T_world_cam, 20, "x", False)), r"rotated: the floor .*tilted"),
     "body frame": (lambda f: (f.K, f.T_world_cam @ np.linalg.inv(BODY_TO_OPTICAL)), r"camera body frame"),
     "K scaled 0.8": (lambda f: (_scaled(f.K, 0.8), f.T_world_cam), r"another resolution or scale.*1\.25x"),

@@ -300,11 +300,13 @@ def measure_frame(frame: DepthFrame, cfg: Config, T: FloatArray | None = None,
 
 def _search(frame: DepthFrame, cfg: Config, what: str) -> float | None:
     """The smallest correction of the stated pose that makes ``frame`` fit the bin: a shift along
-    the world z axis (``what="z"``, m, steps of HEIGHT_STEP up to 0.15 m) or a turn about it
-    (``"yaw"``, deg, steps of YAW_STEP_DEG up to 45); None when none fits."""
+    the world z axis (``what="z"``, m, steps of HEIGHT_STEP up to 0.15 m), a turn about it
+    (``"yaw"``) or about the camera's optical axis (``"roll"``) (deg, steps of YAW_STEP_DEG up to
+    45); the middle of the interval of corrections that fit, or None when none fits."""
     T = frame.T_world_cam
     steps = (np.arange(-0.15, 0.1501, HEIGHT_STEP) if what == "z"
              else np.arange(-45.0, 45.01, YAW_STEP_DEG))
+
     def fits(a: float) -> bool:
         M = np.eye(4)
         if what == "z":
@@ -312,7 +314,7 @@ def _search(frame: DepthFrame, cfg: Config, what: str) -> float | None:
         else:
             c, s = np.cos(np.radians(a)), np.sin(np.radians(a))
             M[:2, :2] = [[c, -s], [s, c]]
-        return not measure_frame(frame, cfg, T=M @ T).problems(cfg.guard)
+        return not measure_frame(frame, cfg, T=T @ M if what == "roll" else M @ T).problems(cfg.guard)
 
     step = float(steps[1] - steps[0])
     for a in sorted(steps, key=abs):
@@ -364,6 +366,11 @@ def _causes(frame: DepthFrame, cfg: Config, chk: FrameCheck) -> list[str]:
         if yaw is not None:
             out.append(f"the camera pose is rotated about the vertical: the frame fits the bin with the pose "
                        f"turned {yaw:+.0f} deg about the world z axis")
+    if not out:
+        roll = _search(frame, cfg, "roll")
+        if roll is not None:
+            out.append(f"the camera pose is rotated about the optical axis: the frame fits the bin with the "
+                       f"camera rolled {roll:+.0f} deg about its z axis")
     if not out and chk.floor_tilt_deg is not None and chk.floor_tilt_deg > g.tilt_tolerance_deg:
         out.append(f"the camera pose is rotated: the floor is measured tilted {chk.floor_tilt_deg:.1f} deg "
                    "from the world's x-y plane")
