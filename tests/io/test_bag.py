@@ -258,3 +258,55 @@ def test_images_are_chosen_by_index_or_time(tmp_path, run_cli):
         select_frames(got, at=7.0)
     r = run_cli("plan", "--bag", str(tmp_path / "b"), "--index", "5")
     assert r.returncode == 2 and "--index 5: the bag has 3 images" in r.stderr
+
+
+@pytest.mark.parametrize("organised", [True, False])
+def test_pointcloud2_bag_becomes_the_depth_image(tmp_path, organised):
+    """A 3-D camera that only publishes clouds: PointCloud2 (x, y, z float32 and a padding field) in
+    the optical frame, written with rosbags' own writer, with CameraInfo and /tf."""
+    import rosbags.rosbag2 as rb2
+    from rosbags.typesys import Stores, get_typestore
+    from scipy.spatial.transform import Rotation
+
+    f = floor_frame(CFG)
+    h, w = f.depth.shape
+    v, u = np.mgrid[0:h, 0:w]
+    z = f.depth.astype(np.float64)
+    P = np.stack([(u - f.K[0, 2]) / f.K[0, 0] * z, (v - f.K[1, 2]) / f.K[1, 1] * z, z], -1).reshape(-1, 3)
+    P[z.ravel() == 0] = np.nan  # no return: NaN, as drivers publish organised clouds
+    if not organised:
+        P = P[np.isfinite(P[:, 2])][::-1]
+    rec = np.zeros((len(P), 4), "<f4")  # x, y, z, rgb (ignored)
+    rec[:, :3] = P
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    Ty = ts.types
+    hdr = Ty["std_msgs/msg/Header"](stamp=Ty["builtin_interfaces/msg/Time"](sec=1, nanosec=0), frame_id="cam")
+    fields = [Ty["sensor_msgs/msg/PointField"](name=n, offset=4 * i, datatype=7, count=1)
+              for i, n in enumerate(("x", "y", "z", "rgb"))]
+    rows, cols = (h, w) if organised else (1, len(P))
+    cloud = Ty["sensor_msgs/msg/PointCloud2"](header=hdr, height=rows, width=cols, fields=fields,
+                                              is_bigendian=False, point_step=16, row_step=16 * cols,
+                                              data=np.frombuffer(rec.tobytes(), np.uint8),
+                                              is_dense=not organised)
+    roi = Ty["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
+    info = Ty[INFO](header=hdr, height=h, width=w, distortion_model="plumb_bob", d=np.zeros(5), k=f.K.ravel(),
+                    r=np.eye(3).ravel(), p=np.zeros(12), binning_x=0, binning_y=0, roi=roi)
+    T = f.T_world_cam
+    tr = Ty["geometry_msgs/msg/Transform"](
+        translation=Ty["geometry_msgs/msg/Vector3"](*map(float, T[:3, 3])),
+        rotation=Ty["geometry_msgs/msg/Quaternion"](*map(float, Rotation.from_matrix(T[:3, :3]).as_quat())))
+    tf = Ty["tf2_msgs/msg/TFMessage"](transforms=[Ty["geometry_msgs/msg/TransformStamped"](
+        header=Ty["std_msgs/msg/Header"](stamp=hdr.stamp, frame_id="world"), child_frame_id="cam",
+        transform=tr)])
+    with rb2.Writer(tmp_path / "c", version=9) as wr:
+        cc = wr.add_connection("/cam/points", "sensor_msgs/msg/PointCloud2", typestore=ts)
+        ci = wr.add_connection("/cam/info", INFO, typestore=ts)
+        ct = wr.add_connection("/tf_static", "tf2_msgs/msg/TFMessage", typestore=ts)
+        wr.write(ct, 1, ts.serialize_cdr(tf, "tf2_msgs/msg/TFMessage"))
+        wr.write(ci, 2, ts.serialize_cdr(info, INFO))
+        wr.write(cc, 3, ts.serialize_cdr(cloud, "sensor_msgs/msg/PointCloud2"))
+    got = read_bag(tmp_path / "c")
+    assert got.depth_topic == "/cam/points"
+    fr = got.frames[0]
+    np.testing.assert_allclose(fr.T_world_cam, T, atol=1e-9)
+    np.testing.assert_allclose(fr.depth, f.depth, atol=1e-6)  # every pixel back where it came from

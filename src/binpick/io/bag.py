@@ -4,7 +4,10 @@ Uses the pure-Python ``rosbags`` package (optional extra ``binpick[ros]``).
 
 Reading (:func:`read_bag`): every ``sensor_msgs/msg/Image`` on the depth topic becomes one
 :class:`~binpick.types.DepthFrame`, in the bag's order, with the newest
-``sensor_msgs/msg/CameraInfo`` of the info topic (the one at or before the image, else the first):
+``sensor_msgs/msg/CameraInfo`` of the info topic (the one at or before the image, else the first).
+A ``sensor_msgs/msg/PointCloud2`` topic (organised or not, x/y/z float fields, in the camera's
+optical frame, as 3-D cameras that only give clouds publish it) is used the same way when the bag
+has no Image topic: each cloud becomes the depth image it makes through the CameraInfo's ``K``:
 
 * ``16UC1`` (and ``mono16``): millimetres, 0 = invalid; ``32FC1``: metres, NaN/inf/0 = invalid
   (REP 118) and mapped to 0; any other encoding is refused;
@@ -40,6 +43,7 @@ from binpick.types import DepthFrame, FloatArray
 IMAGE = "sensor_msgs/msg/Image"
 INFO = "sensor_msgs/msg/CameraInfo"
 COMPRESSED = "sensor_msgs/msg/CompressedImage"
+CLOUD = "sensor_msgs/msg/PointCloud2"
 TF = "tf2_msgs/msg/TFMessage"
 DEPTH_TOPIC = "/camera/depth/image_raw"
 INFO_TOPIC = "/camera/depth/camera_info"
@@ -71,10 +75,12 @@ def _pick_topic(topics: dict[str, str], msgtype: str, given: str | None, flag: s
         if given not in topics:
             raise DataError(f"bag {path} has no topic {given!r} ({flag}); its topics: "
                             f"{', '.join(f'{t} [{m}]' for t, m in sorted(topics.items()))}")
-        if topics[given] != msgtype:
+        if topics[given] != msgtype and not (msgtype == IMAGE and topics[given] == CLOUD):
             raise DataError(f"bag {path}: topic {given!r} carries {topics[given]}, not {msgtype} ({flag})")
         return given
     found = sorted(t for t, m in topics.items() if m == msgtype)
+    if not found and msgtype == IMAGE:  # a 3-D camera that publishes clouds only
+        found = sorted(t for t, m in topics.items() if m == CLOUD)
     if not found and msgtype == INFO:
         raise DataError(f"bag {path} has no {INFO} topic: binpick needs the depth camera's CameraInfo (K "
                         "and the image size) recorded with the images (e.g. /camera/depth/camera_info)")
@@ -85,7 +91,7 @@ def _pick_topic(topics: dict[str, str], msgtype: str, given: str | None, flag: s
                             "e.g. compressedDepth), which binpick does not decode: record the raw depth "
                             f"topic ({IMAGE}, 16UC1 or 32FC1), or republish it raw (image_transport "
                             "republish compressedDepth raw)")
-        raise DataError(f"bag {path} has no {IMAGE} topic: there is no depth image to plan on")
+        raise DataError(f"bag {path} has no {IMAGE} or {CLOUD} topic: there is no depth to plan on")
     if len(found) != 1:
         what = "no" if not found else f"{len(found)} ({', '.join(found)})"
         raise DataError(f"bag {path} has {what} {msgtype} topics: choose one with {flag}")
@@ -115,6 +121,53 @@ def image_to_depth(msg: Any, source: str = "image") -> NDArray[np.float32]:
     from binpick.io.frames import float_depth
 
     return float_depth(z, source)  # REP 118: NaN / inf mark invalid pixels, as in NPY and TIFF
+
+
+def cloud_points(msg: Any, source: str = "cloud") -> FloatArray:
+    """The finite ``(N, 3)`` x, y, z of a ``sensor_msgs/PointCloud2`` (organised or not; float32 or
+    float64 fields), in the message's frame."""
+    fields = {str(f.name): f for f in msg.fields}
+    if not all(n in fields for n in "xyz"):
+        raise DepthError(f"{source}: the PointCloud2 has no x, y, z fields (got {', '.join(fields)})")
+    kinds = {7: "f4", 8: "f8"}
+    if any(int(fields[n].datatype) not in kinds for n in "xyz"):
+        raise DepthError(f"{source}: the PointCloud2's x, y, z must be FLOAT32 or FLOAT64")
+    n, step = int(msg.width) * int(msg.height), int(msg.point_step)
+    raw = np.asarray(msg.data, dtype=np.uint8)
+    rows, row_step = int(msg.height), int(msg.row_step)
+    if rows > 1 and row_step > int(msg.width) * step and raw.size >= rows * row_step:  # rows padded
+        raw = raw[: rows * row_step].reshape(rows, row_step)[:, : int(msg.width) * step]
+    if step < 1 or raw.size < n * step:
+        raise DepthError(f"{source}: a PointCloud2 of {n} points of {step} bytes holds only {raw.size} bytes")
+    rec = np.ascontiguousarray(raw).reshape(-1)[: n * step].reshape(n, step)
+    end = ">" if msg.is_bigendian else "<"
+    cols = []
+    for name in "xyz":
+        f = fields[name]
+        kind = kinds[int(f.datatype)]
+        size = int(kind[1])
+        at = int(f.offset)
+        cols.append(np.ascontiguousarray(rec[:, at: at + size]).view(end + kind).ravel())
+    P = np.stack(cols, axis=1).astype(np.float64)
+    return P[np.all(np.isfinite(P), axis=1)]
+
+
+def cloud_to_depth(msg: Any, K: FloatArray, width: int, height: int, source: str = "cloud"
+                   ) -> NDArray[np.float32]:
+    """A ``sensor_msgs/PointCloud2`` in the camera's optical frame -> the ``(height, width)`` depth
+    image it makes through ``K`` (the nearest point per pixel; 0 where none)."""
+    P = cloud_points(msg, source)
+    P = P[P[:, 2] > 0]
+    u = np.rint(K[0, 0] * P[:, 0] / P[:, 2] + K[0, 2]).astype(np.int64)
+    v = np.rint(K[1, 1] * P[:, 1] / P[:, 2] + K[1, 2]).astype(np.int64)
+    ok = (u >= 0) & (u < width) & (v >= 0) & (v < height)
+    depth = np.full(height * width, np.inf)
+    np.minimum.at(depth, v[ok] * width + u[ok], P[ok, 2])
+    depth[~np.isfinite(depth)] = 0.0
+    if not np.any(depth > 0):
+        raise DepthError(f"{source}: no point of the PointCloud2 projects into the {width}x{height} image "
+                         "through K: is the cloud in the camera's optical frame (z forward)?")
+    return depth.reshape(height, width).astype(np.float32)
 
 
 def depth_to_image(depth: NDArray[np.floating], typestore: Any, header: Any) -> Any:
@@ -256,11 +309,13 @@ def read_bag(path: str | Path, depth_topic: str | None = None, info_topic: str |
         older = [i for t, i in infos if t <= stamp]
         info = older[-1] if older else infos[0][1]
         K = np.asarray(info.k, dtype=np.float64).reshape(3, 3)
-        if (int(info.width), int(info.height)) != (int(img.width), int(img.height)):
+        cloud = topics[dtopic] == CLOUD
+        if not cloud and (int(info.width), int(info.height)) != (int(img.width), int(img.height)):
             raise DepthError(f"{src}: the image is {img.width}x{img.height} but {itopic} says "
                              f"{info.width}x{info.height}")
         check_distortion(np.asarray(info.d), str(info.distortion_model), f"{src}: {itopic}")
-        depth = image_to_depth(img, src)
+        depth = (cloud_to_depth(img, K, int(info.width), int(info.height), src) if cloud
+                 else image_to_depth(img, src))
         if camera_pose is not None:
             T = np.asarray(camera_pose, dtype=np.float64)
         else:
