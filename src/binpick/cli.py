@@ -378,7 +378,8 @@ def plan_cmd(
     bag: Annotated[Path | None, typer.Option("--bag", help="ROS 2 bag folder (sqlite3 or MCAP): every "
                                              "depth image in it, in order.")] = None,
     depth_topic: Annotated[str | None, typer.Option("--depth-topic", help="Image topic (16UC1 mm or "
-                                                    "32FC1 m) in --bag (default: the only one).")] = None,
+                                                    "32FC1 m) or PointCloud2 topic in --bag (default: the "
+                                                    "only one).")] = None,
     info_topic: Annotated[str | None, typer.Option("--info-topic", help="CameraInfo topic in --bag "
                                                    "(default: the only one).")] = None,
     camera_pose: Annotated[Path | None, typer.Option("--camera-pose", help="JSON with T_world_cam (hand-eye "
