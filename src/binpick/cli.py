@@ -386,7 +386,8 @@ def plan_cmd(
     bag: Annotated[Path | None, typer.Option("--bag", help="ROS 2 bag folder (sqlite3 or MCAP): every "
                                              "depth image in it, in order.")] = None,
     depth_topic: Annotated[str | None, typer.Option("--depth-topic", help="Image topic (16UC1 mm or "
-                                                    "32FC1 m) in --bag (default: the only one).")] = None,
+                                                    "32FC1 m) or PointCloud2 topic in --bag (default: the "
+                                                    "only one).")] = None,
     info_topic: Annotated[str | None, typer.Option("--info-topic", help="CameraInfo topic in --bag "
                                                    "(default: the only one).")] = None,
     camera_pose: Annotated[Path | None, typer.Option("--camera-pose", help="JSON with T_world_cam (hand-eye "
@@ -394,6 +395,10 @@ def plan_cmd(
                                                      "cam_R_w2c.")] = None,
     world_frame: Annotated[str | None, typer.Option("--world-frame", help="The bin's /tf frame in --bag "
                                                     "(default: world).")] = None,
+    index: Annotated[list[int] | None, typer.Option("--index", help="Only the K-th image of --bag (0 = "
+                                                    "first; repeat to merge several in order).")] = None,
+    at: Annotated[float | None, typer.Option("--at", help="Only the image of --bag nearest this time (s, "
+                                             "the bag's clock).")] = None,
     bop: Annotated[Path | None, typer.Option("--bop", help="BOP dataset (or split) folder.")] = None,
     scene_id: Annotated[int | None, typer.Option("--scene-id", help="BOP scene id (with --bop).")] = None,
     im_id: Annotated[int | None, typer.Option("--im-id", help="BOP image id (with --bop).")] = None,
@@ -415,8 +420,8 @@ def plan_cmd(
     if len(sources) != 1:
         raise BinPickError("give exactly one input: --frame DIR (repeatable), --bag FILE or --bop DIR"
                            + (f" (got {', '.join(sources)})" if sources else ""))
-    if bag is None and (depth_topic or info_topic or world_frame):
-        raise BinPickError("--depth-topic, --info-topic and --world-frame go with --bag")
+    if bag is None and (depth_topic or info_topic or world_frame or index or at is not None):
+        raise BinPickError("--depth-topic, --info-topic, --world-frame, --index and --at go with --bag")
     if bop is None and (scene_id is not None or im_id is not None):
         raise BinPickError("--scene-id and --im-id go with --bop")
     if bop is not None and (scene_id is None or im_id is None):
@@ -441,21 +446,30 @@ def plan_cmd(
         from binpick.io.frames import load_frame_dir
 
         frames = [load_frame_dir(f, cfg.bin) for f in frame]
+        names = [str(f) for f in frame]
     elif bag is not None:
-        from binpick.io.bag import read_bag
+        from binpick.io.bag import read_bag, select_frames
         from binpick.io.frames import check_against_bin, check_depth
 
-        got = read_bag(bag, depth_topic, info_topic, pose, world_frame or "world")
-        for k, fr in enumerate(got.frames):
-            check_depth(fr.depth, f"bag {bag} image {k}")
-            check_against_bin(fr, cfg.bin, f"bag {bag} image {k}")
+        got = select_frames(read_bag(bag, depth_topic, info_topic, pose, world_frame or "world",
+                                     cfg.io.tf_max_age), index or None, at)
         frames = list(got.frames)
+        names = [f"bag {bag} image {k}" for k in (index or range(len(frames)))] if at is None \
+            else [f"bag {bag} image at {got.stamps[0] / 1e9:.3f} s"]
+        for fr, name in zip(frames, names, strict=True):
+            check_depth(fr.depth, name)
+            check_against_bin(fr, cfg.bin, name)
     else:
         from binpick.io.bop import load_bop_frame
 
         assert bop is not None and scene_id is not None and im_id is not None
         frames = [load_bop_frame(bop, scene_id, im_id, pose, cfg.bin)]
+        names = [f"BOP {bop} scene {scene_id} image {im_id}"]
     from binpick.io.plan import run_plan
+    from binpick.perception.guard import check_frame
+
+    for fr, name in zip(frames, names, strict=True):  # before the set-up: a wrong camera model fails fast
+        check_frame(fr, cfg, name)
 
     doc = run_plan(cfg, p, frames, model, state, out, t_start=process_start())
     g = doc["grasp"]
@@ -473,6 +487,22 @@ def plan_cmd(
     if "out" in doc:
         human += f"\nwrote {doc['out']}/plan.json and figures"
     emit(doc, as_json, human)
+
+
+@app.command("outcome")
+def outcome_cmd(
+    result: Annotated[str, typer.Argument(help="What the executed grasp did: success or failure.")],
+    state: Annotated[Path, typer.Option("--state", help="The state file 'binpick plan --state' wrote.")],
+    as_json: JsonOpt = False,
+) -> None:
+    """Report the outcome of the grasp 'binpick plan --state' proposed last: a failed grasp is not
+    proposed again in this bin."""
+    from binpick.io.state import record_outcome
+
+    if result not in ("success", "failure"):
+        raise BinPickError(f"the outcome must be success or failure (got {result!r})")
+    doc = record_outcome(state, result == "success")
+    emit(doc, as_json, f"recorded {result} in {state}; {doc['failed_grasps']} failed grasp(s) remembered")
 
 
 # --- the service (serve) ---------------------------------------------------------------------

@@ -4,14 +4,21 @@ Uses the pure-Python ``rosbags`` package (optional extra ``binpick[ros]``).
 
 Reading (:func:`read_bag`): every ``sensor_msgs/msg/Image`` on the depth topic becomes one
 :class:`~binpick.types.DepthFrame`, in the bag's order, with the newest
-``sensor_msgs/msg/CameraInfo`` of the info topic (the one at or before the image, else the first):
+``sensor_msgs/msg/CameraInfo`` of the info topic (the one at or before the image, else the first).
+A ``sensor_msgs/msg/PointCloud2`` topic (organised or not, x/y/z float fields, in the camera's
+optical frame, as 3-D cameras that only give clouds publish it) is used the same way when the bag
+has no Image topic: each cloud becomes the depth image it makes through the CameraInfo's ``K``:
 
 * ``16UC1`` (and ``mono16``): millimetres, 0 = invalid; ``32FC1``: metres, NaN/inf/0 = invalid
   (REP 118) and mapped to 0; any other encoding is refused;
 * ``K`` from ``CameraInfo.k``; the image must have the size ``CameraInfo`` states;
+* ``CameraInfo.d`` must be all zero (binpick does not undistort: :func:`~binpick.io.frames.check_distortion`);
 * the camera pose: ``camera_pose`` (a hand-eye result, ``T_world_cam`` 4x4) or, without it, the
   bag's ``/tf`` and ``/tf_static``: the chain from ``world_frame`` to the image's
   ``header.frame_id``, which must be an optical frame (OpenCV axes: z forward, x right, y down).
+  A /tf edge is interpolated between the transforms just before and after the image's stamp
+  (Slerp for the rotation); with transforms on one side only, the nearest must lie within
+  ``tf_max_age`` of the stamp.
 
 A topic left as None is found by type when the bag has exactly one of it.
 
@@ -35,6 +42,8 @@ from binpick.types import DepthFrame, FloatArray
 
 IMAGE = "sensor_msgs/msg/Image"
 INFO = "sensor_msgs/msg/CameraInfo"
+COMPRESSED = "sensor_msgs/msg/CompressedImage"
+CLOUD = "sensor_msgs/msg/PointCloud2"
 TF = "tf2_msgs/msg/TFMessage"
 DEPTH_TOPIC = "/camera/depth/image_raw"
 INFO_TOPIC = "/camera/depth/camera_info"
@@ -66,10 +75,23 @@ def _pick_topic(topics: dict[str, str], msgtype: str, given: str | None, flag: s
         if given not in topics:
             raise DataError(f"bag {path} has no topic {given!r} ({flag}); its topics: "
                             f"{', '.join(f'{t} [{m}]' for t, m in sorted(topics.items()))}")
-        if topics[given] != msgtype:
+        if topics[given] != msgtype and not (msgtype == IMAGE and topics[given] == CLOUD):
             raise DataError(f"bag {path}: topic {given!r} carries {topics[given]}, not {msgtype} ({flag})")
         return given
     found = sorted(t for t, m in topics.items() if m == msgtype)
+    if not found and msgtype == IMAGE:  # a 3-D camera that publishes clouds only
+        found = sorted(t for t, m in topics.items() if m == CLOUD)
+    if not found and msgtype == INFO:
+        raise DataError(f"bag {path} has no {INFO} topic: binpick needs the depth camera's CameraInfo (K "
+                        "and the image size) recorded with the images (e.g. /camera/depth/camera_info)")
+    if not found and msgtype == IMAGE:
+        packed = sorted(t for t, m in topics.items() if m == COMPRESSED)
+        if packed:
+            raise DataError(f"bag {path} holds its images compressed ({COMPRESSED} on {', '.join(packed)}, "
+                            "e.g. compressedDepth), which binpick does not decode: record the raw depth "
+                            f"topic ({IMAGE}, 16UC1 or 32FC1), or republish it raw (image_transport "
+                            "republish compressedDepth raw)")
+        raise DataError(f"bag {path} has no {IMAGE} or {CLOUD} topic: there is no depth to plan on")
     if len(found) != 1:
         what = "no" if not found else f"{len(found)} ({', '.join(found)})"
         raise DataError(f"bag {path} has {what} {msgtype} topics: choose one with {flag}")
@@ -95,10 +117,57 @@ def image_to_depth(msg: Any, source: str = "image") -> NDArray[np.float32]:
     z = np.ascontiguousarray(rows).view(dtype).reshape(h, w).astype(np.float64)
     if size == 2:
         z = z * 0.001
-    else:
-        z[~np.isfinite(z)] = 0.0  # REP 118: NaN / inf mark invalid pixels
-        z[z < 0] = 0.0
-    return z.astype(np.float32)
+        return z.astype(np.float32)
+    from binpick.io.frames import float_depth
+
+    return float_depth(z, source)  # REP 118: NaN / inf mark invalid pixels, as in NPY and TIFF
+
+
+def cloud_points(msg: Any, source: str = "cloud") -> FloatArray:
+    """The finite ``(N, 3)`` x, y, z of a ``sensor_msgs/PointCloud2`` (organised or not; float32 or
+    float64 fields), in the message's frame."""
+    fields = {str(f.name): f for f in msg.fields}
+    if not all(n in fields for n in "xyz"):
+        raise DepthError(f"{source}: the PointCloud2 has no x, y, z fields (got {', '.join(fields)})")
+    kinds = {7: "f4", 8: "f8"}
+    if any(int(fields[n].datatype) not in kinds for n in "xyz"):
+        raise DepthError(f"{source}: the PointCloud2's x, y, z must be FLOAT32 or FLOAT64")
+    n, step = int(msg.width) * int(msg.height), int(msg.point_step)
+    raw = np.asarray(msg.data, dtype=np.uint8)
+    rows, row_step = int(msg.height), int(msg.row_step)
+    if rows > 1 and row_step > int(msg.width) * step and raw.size >= rows * row_step:  # rows padded
+        raw = raw[: rows * row_step].reshape(rows, row_step)[:, : int(msg.width) * step]
+    if step < 1 or raw.size < n * step:
+        raise DepthError(f"{source}: a PointCloud2 of {n} points of {step} bytes holds only {raw.size} bytes")
+    rec = np.ascontiguousarray(raw).reshape(-1)[: n * step].reshape(n, step)
+    end = ">" if msg.is_bigendian else "<"
+    cols = []
+    for name in "xyz":
+        f = fields[name]
+        kind = kinds[int(f.datatype)]
+        size = int(kind[1])
+        at = int(f.offset)
+        cols.append(np.ascontiguousarray(rec[:, at: at + size]).view(end + kind).ravel())
+    P = np.stack(cols, axis=1).astype(np.float64)
+    return P[np.all(np.isfinite(P), axis=1)]
+
+
+def cloud_to_depth(msg: Any, K: FloatArray, width: int, height: int, source: str = "cloud"
+                   ) -> NDArray[np.float32]:
+    """A ``sensor_msgs/PointCloud2`` in the camera's optical frame -> the ``(height, width)`` depth
+    image it makes through ``K`` (the nearest point per pixel; 0 where none)."""
+    P = cloud_points(msg, source)
+    P = P[P[:, 2] > 0]
+    u = np.rint(K[0, 0] * P[:, 0] / P[:, 2] + K[0, 2]).astype(np.int64)
+    v = np.rint(K[1, 1] * P[:, 1] / P[:, 2] + K[1, 2]).astype(np.int64)
+    ok = (u >= 0) & (u < width) & (v >= 0) & (v < height)
+    depth = np.full(height * width, np.inf)
+    np.minimum.at(depth, v[ok] * width + u[ok], P[ok, 2])
+    depth[~np.isfinite(depth)] = 0.0
+    if not np.any(depth > 0):
+        raise DepthError(f"{source}: no point of the PointCloud2 projects into the {width}x{height} image "
+                         "through K: is the cloud in the camera's optical frame (z forward)?")
+    return depth.reshape(height, width).astype(np.float32)
 
 
 def depth_to_image(depth: NDArray[np.floating], typestore: Any, header: Any) -> Any:
@@ -138,24 +207,47 @@ class _TfTree:
     def __bool__(self) -> bool:
         return bool(self.static or self.dynamic)
 
-    def _edge(self, child: str, t: int) -> tuple[str, FloatArray] | None:
+    def _edge(self, child: str, t: int, max_age_ns: int) -> tuple[str, FloatArray] | None:
+        """The transform parent -> ``child`` at ``t`` (ns): a static one, or the two /tf transforms
+        around ``t`` interpolated (translation linearly, rotation by Slerp), as tf2 does. With
+        transforms on one side only (tf2 would extrapolate) the nearest is used if it lies within
+        ``max_age_ns`` of ``t``, else :class:`DataError`."""
         if child in self.static:
             return self.static[child]
         hist = self.dynamic.get(child)
         if not hist:
             return None
         before = [h for h in hist if h[0] <= t]
-        _, parent, T = max(before, key=lambda h: h[0]) if before else min(hist, key=lambda h: h[0])
-        return parent, T
+        after = [h for h in hist if h[0] >= t]
+        a = max(before, key=lambda h: h[0]) if before else None
+        b = min(after, key=lambda h: h[0]) if after else None
+        near = min((h for h in (a, b) if h is not None), key=lambda h: abs(h[0] - t))
+        bracketed = a is not None and b is not None and a[1] == b[1]
+        if not bracketed and abs(near[0] - t) > max_age_ns:
+            raise DataError(f"/tf: the transform {near[1]!r} -> {child!r} nearest the image is "
+                            f"{abs(near[0] - t) / 1e9:.3f} s {'older' if near[0] < t else 'newer'} than the "
+                            f"image, more than io.tf_max_age ({max_age_ns / 1e9:g} s): the arm may have "
+                            "moved; record /tf with the images, or give --camera-pose FILE.json")
+        if not bracketed or a is None or b is None or a[0] == b[0]:
+            return near[1], near[2]
+        from scipy.spatial.transform import Slerp
 
-    def lookup(self, world: str, frame: str, t: int) -> FloatArray | None:
-        """``T_world_frame (4, 4)`` at time ``t`` (ns), or None when ``frame`` is not below ``world``."""
+        w = (t - a[0]) / (b[0] - a[0])
+        T = np.eye(4)
+        both = Rotation.from_matrix(np.stack([a[2][:3, :3], b[2][:3, :3]]))
+        T[:3, :3] = Slerp([0.0, 1.0], both)(w).as_matrix()
+        T[:3, 3] = (1 - w) * a[2][:3, 3] + w * b[2][:3, 3]
+        return a[1], T
+
+    def lookup(self, world: str, frame: str, t: int, max_age_ns: int = 50_000_000) -> FloatArray | None:
+        """``T_world_frame (4, 4)`` at time ``t`` (ns), or None when ``frame`` is not below ``world``
+        (see :meth:`_edge` for ``max_age_ns``)."""
         T = np.eye(4)
         cur = frame.lstrip("/")
         for _ in range(64):
             if cur == world:
                 return T
-            edge = self._edge(cur, t)
+            edge = self._edge(cur, t, max_age_ns)
             if edge is None:
                 return None
             cur, T = edge[0], edge[1] @ T
@@ -163,9 +255,11 @@ class _TfTree:
 
 
 def read_bag(path: str | Path, depth_topic: str | None = None, info_topic: str | None = None,
-             camera_pose: FloatArray | None = None, world_frame: str = WORLD_FRAME) -> BagFrames:
-    """All depth frames of the ROS 2 bag at ``path`` (a bag folder, or its .db3/.mcap file)."""
-    from binpick.io.frames import check_camera
+             camera_pose: FloatArray | None = None, world_frame: str = WORLD_FRAME,
+             tf_max_age: float = 0.05) -> BagFrames:
+    """All depth frames of the ROS 2 bag at ``path`` (a bag folder, or its .db3/.mcap file);
+    ``tf_max_age`` (s, ``io.tf_max_age``): a /tf transform farther from an image's stamp is refused."""
+    from binpick.io.frames import check_camera, check_distortion, rigid_pose
 
     rb2, typestore = _rosbags()
     p = Path(path)
@@ -215,24 +309,53 @@ def read_bag(path: str | Path, depth_topic: str | None = None, info_topic: str |
         older = [i for t, i in infos if t <= stamp]
         info = older[-1] if older else infos[0][1]
         K = np.asarray(info.k, dtype=np.float64).reshape(3, 3)
-        if (int(info.width), int(info.height)) != (int(img.width), int(img.height)):
+        cloud = topics[dtopic] == CLOUD
+        if not cloud and (int(info.width), int(info.height)) != (int(img.width), int(img.height)):
             raise DepthError(f"{src}: the image is {img.width}x{img.height} but {itopic} says "
                              f"{info.width}x{info.height}")
-        depth = image_to_depth(img, src)
+        check_distortion(np.asarray(info.d), str(info.distortion_model), f"{src}: {itopic}")
+        depth = (cloud_to_depth(img, K, int(info.width), int(info.height), src) if cloud
+                 else image_to_depth(img, src))
         if camera_pose is not None:
             T = np.asarray(camera_pose, dtype=np.float64)
         else:
             t_img = int(img.header.stamp.sec) * 10**9 + int(img.header.stamp.nanosec)
-            found = tf.lookup(world_frame, str(img.header.frame_id), t_img)
+            try:
+                found = tf.lookup(world_frame, str(img.header.frame_id), t_img, round(tf_max_age * 1e9))
+            except DataError as exc:
+                raise DataError(f"{src}: {exc}") from None
             if found is None:
                 raise DataError(f"{src}: /tf has no chain from {world_frame!r} to the image frame "
                                 f"{img.header.frame_id!r}: give --camera-pose FILE.json (or --world-frame)")
             T = found
         check_camera(K, T, depth.shape[1], depth.shape[0], src)
-        frames.append(DepthFrame(depth, K, T))
+        frames.append(DepthFrame(depth, K, rigid_pose(T)))
         stamps.append(int(stamp))
     return BagFrames(tuple(frames), tuple(stamps), dtopic, itopic,
                      "--camera-pose" if camera_pose is not None else "/tf")
+
+
+def select_frames(got: BagFrames, index: list[int] | None = None, at: float | None = None) -> BagFrames:
+    """The images of ``got`` chosen by ``index`` (positions in the bag's order, ``--index``) or the
+    one whose stamp is nearest ``at`` (seconds, the bag's clock, ``--at``); all of them when neither
+    is given. DataError for an index out of range or a time more than 1 s from every image."""
+    n = len(got.frames)
+    if index is not None and at is not None:
+        raise DataError("give --index or --at, not both")
+    if at is not None:
+        t = np.asarray(got.stamps, dtype=np.float64) / 1e9
+        k = int(np.argmin(np.abs(t - at)))
+        if abs(t[k] - at) > 1.0:
+            raise DataError(f"--at {at:.3f}: no image within 1 s; the bag's {n} images span "
+                            f"{t.min():.3f} .. {t.max():.3f} s")
+        index = [k]
+    if index is None:
+        return got
+    bad = [i for i in index if not 0 <= i < n]
+    if bad:
+        raise DataError(f"--index {bad[0]}: the bag has {n} images on {got.depth_topic} (0 .. {n - 1})")
+    return BagFrames(tuple(got.frames[i] for i in index), tuple(got.stamps[i] for i in index),
+                     got.depth_topic, got.info_topic, got.pose_source)
 
 
 def write_bag(path: str | Path, frames: list[DepthFrame] | tuple[DepthFrame, ...],

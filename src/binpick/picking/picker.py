@@ -8,7 +8,9 @@ Follow one pick through :meth:`Picker.pick_once`; every stage is one call:
    straight down); a later capture of the same pick the pose that would see most of the best
    grasp's *revealable* blue cells (``views.next_view_rule``).
 3. ``robot.move_sensor(pose)`` then ``sensor.capture(pose reached)``.
-4. **Plan** (:meth:`Picker.plan`, one round): perception merges the frame into what it kept
+4. **Plan** (:meth:`Picker.plan`, one round): the frame guard refuses a frame that does not show
+   the bin where its camera model says (:mod:`binpick.perception.guard`); perception merges the
+   frame into what it kept
    (Algorithm 1), segments, estimates poses (reusing those that still fit; segments no frame has
    seen since the last executed pick are not posed), then the policy walks the candidate subsets
    best first: IK and collisions, swept-volume feature, discriminator ``S``, the penalty on blue
@@ -50,6 +52,7 @@ from binpick.grasping.discriminator import Discriminator
 from binpick.grasping.penalty import OcclusionPenalty
 from binpick.grasping.policy import LearnedPolicy, NaivePolicy, PlanningState, Policy, ScoredGrasp
 from binpick.parts import Part
+from binpick.perception.guard import check_frame
 from binpick.perception.pipeline import Perceiver
 from binpick.picking.records import PickRecord, PlanRound, ViewRecord
 from binpick.robot import RobotModel, shared_robot_model
@@ -129,8 +132,13 @@ class Picker:
         (:meth:`ViewPlanner.revealable`). When the best grasp is a predicted failure, ``next_view``
         is the pose that would see most of the revealable blue cells of the candidates that revealing
         them could turn into predicted successes (``PlanResult.rescuable``; None: no view can; rule
-        ``views.next_view_rule``); with no grasp at all, the pose seeing the most occluded cells."""
+        ``views.next_view_rule``); with no grasp at all, the pose seeing the most occluded cells.
+
+        The frame guard (:func:`~binpick.perception.guard.check_frame`, ``guard.enabled``) first
+        refuses a frame that does not show the bin where its camera model says, with
+        :class:`~binpick.perception.guard.FrameGuardError`, before anything is merged."""
         t0 = time.perf_counter()
+        guard = check_frame(frame, self.cfg)
         seen = self.perceiver.observe(frame)
         failed = np.asarray(self.failed_grasps, dtype=np.float64).reshape(-1, 4, 4)
         revealable = self.views.revealable(seen.grid, exclude=self.used_views)
@@ -154,6 +162,7 @@ class Picker:
             next_view = self.views.next_view(seen.grid, exclude=self.used_views, focus=focus)
         timings = {f"perception.{k}": v for k, v in seen.timings.items()}
         timings.update({f"planning.{k}": v for k, v in result.timings.items()})
+        timings["guard_s"] = guard.seconds
         timings["plan_s"] = t1 - t0
         timings["view_s"] = time.perf_counter() - t1
         return PlanRound(frame, seen, result, next_view, timings)
