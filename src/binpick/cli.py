@@ -203,6 +203,8 @@ def demo_cmd(
             forest = _load_model(cfg, trained, part)
             note = (f"learned: random forest on {info['samples']} naive trials ({info['successes']} "
                     f"successes), {info['folds']}-fold accuracy {info['cv_accuracy']:.2f}")
+            if info.get("trials_collected", train_trials) > train_trials:
+                note += f" (collected {info['trials_collected']}: {train_trials} could not teach)"
         except DataError as exc:
             note = f"naive ({exc})"
         except KeyboardInterrupt:
@@ -558,8 +560,12 @@ def train_cmd(runs: Annotated[list[Path], typer.Argument(help="Run folders holdi
               out: Annotated[Path, typer.Option("--out", "-o", help="Model file (.skops).")],
               classifier: Annotated[str | None, typer.Option("--classifier", help="rf, gbdt or svm.")] = None,
               folds: Annotated[int, typer.Option("--folds", help="Cross-validation folds.")] = 5,
+              allow_degenerate: Annotated[bool, typer.Option(
+                  "--allow-degenerate", help="Train even when one outcome is too rare to learn from "
+                  "(fewer than max(5, 15 %) of the trials), with a warning.")] = False,
               config: ConfigOpt = None, seed: SeedOpt = None, as_json: JsonOpt = False) -> None:
-    """Train the discriminator on collected trials; report stratified k-fold accuracy."""
+    """Train the discriminator on collected trials; report stratified k-fold accuracy. A set whose
+    rarer outcome is below max(5, 15 %) of the trials is refused (--allow-degenerate)."""
     from binpick.experiments.training import train_from_runs
     from binpick.io.paths import out_file
 
@@ -569,7 +575,9 @@ def train_cmd(runs: Annotated[list[Path], typer.Argument(help="Run folders holdi
     if folds < 2:
         raise BinPickError(f"--folds must be >= 2 (got {folds})")
     cfg = get_config(config, seed)
-    res = train_from_runs(list(runs), out, cfg, classifier, folds)
+    res = train_from_runs(list(runs), out, cfg, classifier, folds, allow_degenerate=allow_degenerate)
+    if "warning" in res:
+        typer.echo(f"warning: {res['warning']}", err=True)
     emit(res, as_json, f"{res['part']}: {res['classifier']} on {res['samples']} trials ({res['successes']} "
                        f"successes), {res['folds']}-fold accuracy {res['cv_accuracy']:.3f} -> {res['model']}")
 

@@ -383,6 +383,13 @@ class GraspingConfig(_Section):
                                   "and retry_angle_deg of it (the part did not move: the same grasp "
                                   "would fail the same way); 0 = retry freely, m (ours)")
     retry_angle_deg: float = Field(10.0, ge=0, le=180, description="see retry_distance, deg (ours)")
+    naive_target: Literal["stability", "top"] = Field(
+        "stability", description="the naive policy (training trials, the naive ablation): 'stability' "
+        "picks the highest stability index among every part's feasible grasps (paper); 'top' the same "
+        "on the top-most part (highest model point) that has a feasible grasp, as a cell clearing a "
+        "pile from the top would (ours: in 29-part rect piles the paper's rule reached into the "
+        "pile and 2 of 40 naive trials succeeded, a set that cannot teach; the top-most part: 8 of "
+        "40)")
 
 
 class DiscriminatorConfig(_Section):

@@ -63,3 +63,40 @@ def test_learned_policy_scores_and_penalises(small_cfg, rect, rect_db, scene):
     assert res.counts["scored"] > 0
     cmd = g.command(small_cfg.hand.approach_distance)
     assert np.allclose(cmd.T_world_tcp, g.candidate.T_world_tcp) and cmd.opening == g.candidate.opening
+
+
+def test_naive_policy_with_the_top_target_picks_the_top_most_part(small_cfg, rect, rect_db, scene):
+    """naive_target = "top": the highest stability index on the top-most part with a feasible grasp;
+    "stability" (the paper's) may choose a buried one."""
+    from dataclasses import replace as dc_replace
+
+    from binpick.config import replace as cfg_replace
+
+    cone = approach_cone_feasible(60.0)
+    flat = PlanningState(scene.hypotheses, scene.points, scene.grid)
+    j = NaivePolicy(rect_db, rect, small_cfg, cone).plan(flat).best.candidate.hypothesis
+    for k in [i for i in range(len(scene.hypotheses)) if i != j]:
+        T = np.array(scene.hypotheses[k].T_world_obj, dtype=np.float64)
+        T[2, 3] += 0.03  # part k rests 30 mm higher than the others
+        hyps = tuple(dc_replace(h, T_world_obj=T) if i == k else h for i, h in enumerate(scene.hypotheses))
+        state = PlanningState(hyps, scene.points, scene.grid)
+        paper = NaivePolicy(rect_db, rect, small_cfg, cone).plan(state).best
+        if paper is not None and paper.candidate.hypothesis == j:
+            break  # the paper's policy picks another part than the top one
+    else:
+        raise AssertionError("no part whose raising leaves the paper's choice unchanged")
+    top_cfg = cfg_replace(small_cfg, **{"grasping.naive_target": "top"})
+    top = NaivePolicy(rect_db, rect, top_cfg, cone).plan(state)
+    assert top.best is not None and top.best.candidate.hypothesis == k
+    c = make_candidates(rect_db, hyps)
+    on_top = (c.hypothesis == k) & cone(c.T_world_tcp, c.opening) & bin_prune_mask(
+        c.T_world_tcp, c.opening, top_cfg.hand, top_cfg.bin, top_cfg.grasping.floor_clearance)
+    assert top.best.stability == pytest.approx(c.stability[on_top].max())
+    assert np.allclose(top.best.candidate.T_world_tcp, c.T_world_tcp[np.flatnonzero(on_top)][
+        np.argmax(c.stability[on_top])])
+
+    def not_top(Tq, opening):  # the top part has no feasible grasp: the next one down is picked
+        return cone(Tq, opening) & (Tq[:, 2, 3] < T[2, 3] - 0.012)
+
+    g = NaivePolicy(rect_db, rect, top_cfg, not_top)(state)
+    assert g is not None and g.candidate.hypothesis != k

@@ -56,35 +56,83 @@ class DemoPick:
     seconds: float
 
 
+#: the demo collects up to this many times the asked training trials while the set cannot teach
+#: (:func:`~binpick.experiments.training.teachability`) (ours)
+DEMO_EXTEND = 3
+#: the packages a naive trial runs through: their source is part of the demo forest's cache key
+TRIAL_SOURCES = ("grasping", "perception", "picking", "robot", "sim", "config.py", "parts.py", "views.py",
+                 "geometry.py", "shapes.py", "symmetry.py", "types.py", "experiments/collect.py")
+
+
+def code_key() -> str:
+    """Hash of the source files a naive trial runs (:data:`TRIAL_SOURCES`): a forest trained on
+    trials of other code is not read back (~5 ms)."""
+    import hashlib
+
+    import binpick
+
+    root = Path(binpick.__file__).parent
+    h = hashlib.sha256()
+    for name in TRIAL_SOURCES:
+        p = root / name
+        for f in sorted(p.rglob("*.py")) if p.is_dir() else [p]:
+            h.update(f.relative_to(root).as_posix().encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:12]
+
+
 def demo_model_dir(cfg: Config, part_spec: str, trials: int) -> Path:
-    """Cache folder of the demo's discriminator, keyed by part (geometry), config, trial count and
-    the grasp database the naive trials drew from (its key carries the database format): a forest
-    trained on trials of another database is never read back."""
+    """Cache folder of the demo's discriminator, keyed by part (geometry), the scene it trains in
+    (layout, count and bin size, in the name; every other config value through the config hash),
+    trial count, the grasp database the naive trials drew from (its key carries the database
+    format) and the trial code (:func:`code_key`): a forest trained on other trials is never read
+    back."""
     from binpick.experiments.store import config_hash
     from binpick.grasping.database import database_key
 
     part = get_part(part_spec)
     db = database_key(part, cfg.hand, cfg.grasping)
-    return cache_dir("demo") / f"{part.name}-{part.fingerprint}-{config_hash(cfg)}-{db}-{trials}"
+    b = "x".join(f"{v * 1e3:.0f}" for v in cfg.bin.inner_size)
+    scene = f"{cfg.scene.layout}{cfg.scene.count}-bin{b}"
+    return cache_dir("demo") / (f"{part.name}-{part.fingerprint}-{scene}-{config_hash(cfg)}-{db}-"
+                                f"{code_key()}-{trials}")
 
 
 def demo_model(cfg: Config, part_spec: str, trials: int, workers: int = 1,
                on_trial: Callable[[Any, int, int], None] | None = None) -> tuple[Path, dict[str, Any]]:
-    """A discriminator for the demo, trained on ``trials`` naive trials (seeds from TRAIN_SEED).
+    """A discriminator for the demo, trained on ``trials`` naive trials (seeds from TRAIN_SEED) in
+    the demo's own scene (``cfg.scene`` layout and count, ``cfg.bin``).
 
-    Cached under :func:`demo_model_dir`: the first call collects and trains (resuming an
-    interrupted collection), later calls return the saved model at once. Raises DataError when the
-    trials hold only one outcome.
+    While the trials cannot teach (one outcome too rare, :func:`~binpick.experiments.training.
+    teachability`), ``trials`` more are collected, up to ``DEMO_EXTEND * trials``; a set still
+    degenerate then raises :class:`~binpick.experiments.training.DegenerateTrainingSetError` saying
+    what was seen and what to do. Cached under :func:`demo_model_dir`: the first call collects
+    and trains (resuming an interrupted collection), later calls return the saved model at once.
+    Raises DataError when the trials hold only one outcome.
     """
     from binpick.experiments.collect import collect
-    from binpick.experiments.training import train_from_runs
+    from binpick.experiments.store import TrialStore
+    from binpick.experiments.training import check_teachable, teachability, train_from_runs
 
     root = demo_model_dir(cfg, part_spec, trials)
     model, info = root / "model.skops", root / "train.json"
     if model.is_file() and info.is_file():
         return model, json.loads(info.read_text())
-    collect(cfg, part_spec, trials, TRAIN_SEED, root / "run", workers, on_trial)
+    n = trials
+    while True:
+        collect(cfg, part_spec, n, TRAIN_SEED, root / "run", workers, on_trial)
+        with TrialStore(root / "run", create=False) as store:
+            _, y = store.training_data()
+        if teachability(y).ok or n >= DEMO_EXTEND * trials:
+            break
+        n = min(DEMO_EXTEND * trials, n + trials)
+    check_teachable(y, f"the demo's {n} naive trials ({cfg.scene.count} x {get_part(part_spec).name}, "
+                       f"{cfg.scene.layout})",
+                    f"collected up to {DEMO_EXTEND}x the {trials} asked; the demo picks with the naive "
+                    "policy. For a learned one: in piles grasping.naive_target = \"top\" (the naive "
+                    "trials pick the top-most part), or a model trained elsewhere (--model)")
     res = train_from_runs([root / "run"], model, cfg)
+    res["trials_asked"], res["trials_collected"] = trials, n
     info.write_text(json.dumps(res, indent=1) + "\n")
     return model, res
 

@@ -51,6 +51,9 @@ from binpick.experiments.store import TrialRecord, TrialStore, config_hash
 SEED_STRIDE = 1_000_000
 TRAIN_OFFSET, TEST_OFFSET, PICK_OFFSET = 0, 100_000, 200_000
 
+#: step 1 collects up to this many times ``train_trials`` while the training set cannot teach (ours)
+TRAIN_EXTEND = 3
+
 Progress = Callable[[str, int, int], None]
 SINGLE_VIEW = next(a for a in ABLATIONS if a.name == "single_view")
 #: the classifiers whose accuracy curves step 2 draws (the forest's is the paper's)
@@ -203,6 +206,19 @@ class _Run:
         return self.run(f"{key}/{part}", part, seeds,
                         lambda s: TrialJob("naive", self.cfg_json, part, s), stage)
 
+    def training_trials(self, part: str) -> list[TrialRecord]:
+        """Step 1's training trials: ``train_trials``, and while they cannot teach (one outcome too
+        rare, :func:`~binpick.experiments.training.teachability`) ``train_trials`` more, up to
+        ``TRAIN_EXTEND`` times as many (the paper's regime, naive success 40-65 %, never extends)."""
+        from binpick.experiments.training import teachability
+
+        n = self.sizes.train_trials
+        while True:
+            recs = self.naive(part, TRAIN_OFFSET, n, f"{part}: training trials")
+            if teachability(_xy(recs)[1]).ok or n >= TRAIN_EXTEND * self.sizes.train_trials:
+                return recs
+            n = min(TRAIN_EXTEND * self.sizes.train_trials, n + self.sizes.train_trials)
+
     def picks(self, part: str, spec: PlannerSpec, model: Any, seeds: Sequence[int], stage: str,
               tag: str) -> list[TrialRecord]:
         exp = f"pick/{part}/{spec.name}/{tag}"
@@ -324,6 +340,7 @@ def _xy(recs: Sequence[TrialRecord]) -> tuple[np.ndarray, np.ndarray]:
 
 def train_model(cfg: Config, recs: Sequence[TrialRecord], part: str, kind: str) -> Any:
     """A discriminator of ``kind`` on the valid trials ``recs`` (seeded by the run seed)."""
+    from binpick.experiments.training import check_teachable
     from binpick.grasping.discriminator import Discriminator
     from binpick.grasping.swept import FeatureParams
 
@@ -331,6 +348,9 @@ def train_model(cfg: Config, recs: Sequence[TrialRecord], part: str, kind: str) 
     if len(y) == 0 or len(np.unique(y)) < 2:
         raise DataError(f"{part}: the training trials hold {int(y.sum())} successes of {len(y)}: "
                         "the discriminator needs both outcomes")
+    check_teachable(y, f"{part}: the training trials", f"collected up to {TRAIN_EXTEND}x train_trials; "
+                    "in piles set grasping.naive_target = \"top\" (the naive trials pick the top-most "
+                    "part), or run another layout or count")
     return Discriminator.train(X, y, cfg.discriminator, FeatureParams.from_config(cfg.grasping, cfg.hand),
                                part, seed=cfg.seed, kind=kind)
 
@@ -370,7 +390,7 @@ def _reproduce(run: _Run, t0: float) -> dict[str, Any]:
     train: dict[str, list[TrialRecord]] = {}
     test: dict[str, list[TrialRecord]] = {}
     for p in opts.parts:
-        train[p] = run.naive(p, TRAIN_OFFSET, sizes.train_trials, f"{p}: training trials")
+        train[p] = run.training_trials(p)
         test[p] = run.naive(p, TEST_OFFSET, sizes.test_trials, f"{p}: held-out trials")
 
     parts_out: dict[str, Any] = {}

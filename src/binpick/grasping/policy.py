@@ -14,7 +14,8 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 import numpy as np
@@ -170,6 +171,26 @@ def _scored(cands: Candidates, result: WalkResult) -> ScoredGrasp | None:
     )
 
 
+def _walk_parts_in_order(cands: Candidates, order: list[int],
+                         walk: Callable[[Candidates], WalkResult]) -> WalkResult:
+    """``walk`` on the candidates of one hypothesis after another (``order``) until one yields a
+    grasp; the result's indices refer to ``cands`` and its counts add up over the parts walked."""
+    counts: dict[str, int] = {}
+    timings: dict[str, float] = {}
+    res = None
+    for j in order:
+        idx = np.flatnonzero(cands.hypothesis == j)
+        res = walk(cands.take(idx))
+        for k, v in res.counts.items():
+            counts[k] = counts.get(k, 0) + v
+        for k, t in res.timings.items():
+            timings[k] = timings.get(k, 0.0) + t
+        if res.best is not None:
+            return replace(res, best=int(idx[res.best]), members=idx[res.members], counts=counts,
+                           timings=timings)
+    return WalkResult(None, False, -1, np.zeros(0, np.int64), None, counts, timings)
+
+
 class LearnedPolicy:
     """The learned policy (Sec. 6). ``feasible``: ``(N, 4, 4) -> (N,) bool`` (IK + collisions)."""
 
@@ -207,11 +228,20 @@ class LearnedPolicy:
         return self.plan(state).best
 
 
+def top_first(part: Part, hypotheses: tuple[ObjectHypothesis, ...] | list[ObjectHypothesis]) -> list[int]:
+    """Hypothesis indices ordered by the height of their highest model point, top-most first."""
+    V = np.asarray(part.mesh.vertices, dtype=np.float64)
+    tops = [float((V @ np.asarray(h.T_world_obj)[:3, :3].T)[:, 2].max() + h.T_world_obj[2, 3])
+            for h in hypotheses]
+    return [int(i) for i in np.argsort(-np.asarray(tops), kind="stable")]
+
+
 class NaivePolicy:
-    """Highest stability index among feasible candidates (the paper's training-data policy)."""
+    """Highest stability index among feasible candidates (the paper's training-data policy); with
+    ``grasping.naive_target = "top"`` among those of the top-most part that has one."""
 
     def __init__(self, db: GraspDatabase, part: Part, cfg: Config, feasible: Feasibility):
-        self.db, self.cfg, self.feasible = db, cfg, feasible
+        self.db, self.cfg, self.feasible, self.part = db, cfg, feasible, part
         self.scorer = GraspScorer(part, cfg, None, use_penalty=True)
 
     def plan(self, state: PlanningState) -> PlanResult:
@@ -222,16 +252,15 @@ class NaivePolicy:
         def by_stability(c: Candidates) -> SubsetScores:
             return SubsetScores(c.stability.copy(), np.ones(len(c), dtype=bool))
 
-        res = walk_subsets(
-            cands,
-            self.cfg.grasping.subsets,
-            self.cfg.hand,
-            self.cfg.bin,
-            self.cfg.grasping,
-            _avoiding(self.feasible, state, self.cfg),
-            by_stability,
-            stop_at_feasible=True,
-        )
+        def walk(c: Candidates) -> WalkResult:
+            g, ok = self.cfg.grasping, _avoiding(self.feasible, state, self.cfg)
+            return walk_subsets(c, g.subsets, self.cfg.hand, self.cfg.bin, g, ok, by_stability,
+                                stop_at_feasible=True)
+
+        if self.cfg.grasping.naive_target == "top" and len(state.hypotheses) > 1:
+            res = _walk_parts_in_order(cands, top_first(self.part, state.hypotheses), walk)
+        else:
+            res = walk(cands)
         timings.update({k: v for k, v in res.timings.items() if k != "score"})
         best = None
         if res.best is not None:

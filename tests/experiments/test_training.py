@@ -1,0 +1,114 @@
+"""A training set that cannot teach (one outcome nearly absent) is refused, extended or flagged."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from binpick.config import Config, replace
+from binpick.experiments.store import TrialRecord, TrialStore, config_hash
+from binpick.experiments.training import (
+    DegenerateTrainingSetError,
+    teachability,
+    train_from_runs,
+)
+from binpick.grasping.swept import FeatureParams
+
+CFG = replace(Config(), **{"discriminator.n_estimators": 10})
+FP = FeatureParams.from_config(CFG.grasping, CFG.hand).as_dict()
+
+
+def _fill(run, outcomes, first=0):
+    """Trials ``first, first + 1, ...`` of ``outcomes`` (1 = success) into ``run``; a success's
+    feature is an empty swept volume, a failure's a crowded one."""
+    rng = np.random.default_rng(first)
+    with TrialStore(run) as st:
+        st.bind("rect", config_hash(CFG), FP)
+        for k, ok in enumerate(outcomes):
+            f = rng.poisson(1.0, 25).astype(float) + (0 if ok else 6)
+            st.add(TrialRecord(first + k, "rect", bool(ok), True, tuple(f), 0, 0.5, None, (), False, {}, "h",
+                               ""))
+
+
+def test_teachability_needs_the_rarer_outcome_at_max_5_and_15_percent():
+    assert not teachability([1] * 2 + [0] * 38).ok  # the 29-part piles' naive trials
+    assert teachability([1] * 2 + [0] * 38).needed == 6
+    assert teachability([1] * 6 + [0] * 34).ok
+    assert not teachability([1] * 4 + [0] * 6).ok  # fewer than 5
+    assert teachability([0] * 5 + [1] * 5).ok
+    assert not teachability([1] * 22 + [0] * 128).ok and teachability([1] * 23 + [0] * 127).ok
+    assert teachability([1] * 23 + [0] * 17).ok  # the paper's regime (57 % naive success)
+
+
+def test_train_refuses_a_set_that_cannot_teach_unless_allowed(tmp_path):
+    _fill(tmp_path / "run", [1, 1] + [0] * 38)
+    with pytest.raises(DegenerateTrainingSetError, match=r"2 successes and 38 failures in 40 trials "
+                       r"\(the rarer outcome needs >= 6.*binpick collect --trials N"):
+        train_from_runs([tmp_path / "run"], tmp_path / "m.skops", CFG)
+    assert not (tmp_path / "m.skops").exists()
+    res = train_from_runs([tmp_path / "run"], tmp_path / "m.skops", CFG, allow_degenerate=True)
+    assert not res["teachable"] and "degenerate training set" in res["warning"] and "0.95" in res["warning"]
+    _fill(tmp_path / "ok", [1, 0] * 10)
+    res = train_from_runs([tmp_path / "ok"], tmp_path / "m2.skops", CFG)
+    assert res["teachable"] and "warning" not in res
+
+
+def test_train_cli_refuses_then_warns_with_allow_degenerate(tmp_path, run_cli):
+    _fill(tmp_path / "run", [1, 1] + [0] * 38)
+    model = tmp_path / "m.skops"
+    r = run_cli("train", str(tmp_path / "run"), "--out", str(model))
+    assert r.returncode == 2 and "cannot teach" in r.stderr and "--allow-degenerate" in r.stderr
+    assert "Traceback" not in r.stderr and not model.exists()
+    r = run_cli("train", str(tmp_path / "run"), "--out", str(model), "--allow-degenerate", "--json")
+    assert r.returncode == 0 and "warning: degenerate training set" in r.stderr and model.is_file()
+    assert json.loads(r.stdout.strip().splitlines()[-1])["teachable"] is False
+
+
+def _fake_collect(outcome):
+    """A stand-in for collect: trial ``s`` of the run succeeds when ``outcome(s - seed)``."""
+    def collect(cfg, part, trials, seed, run, workers=1, on_trial=None):
+        with TrialStore(run) as st:
+            done = {s - seed for s in st.seeds()}
+        todo = [k for k in range(trials) if k not in done]
+        if todo:
+            for k in todo:
+                _fill(run, [outcome(k)], seed + k)
+    return collect
+
+
+def test_the_demo_collects_more_while_its_trials_cannot_teach(monkeypatch, tmp_path):
+    import binpick.experiments.collect as collect_mod
+    from binpick.experiments.demo import demo_model
+
+    monkeypatch.setenv("BINPICK_CACHE", str(tmp_path))
+    # 2 successes in the first 40, then every other trial succeeds: teachable after 80
+    monkeypatch.setattr(collect_mod, "collect", _fake_collect(lambda k: k in (3, 17) or (k >= 40 and k % 2)))
+    model, info = demo_model(CFG, "rect", 40)
+    assert model.is_file() and info["samples"] == 80 and info["successes"] == 22
+    assert info["trials_asked"] == 40 and info["trials_collected"] == 80 and info["teachable"]
+
+
+def test_the_demo_refuses_a_set_still_degenerate_after_3x(monkeypatch, tmp_path):
+    import binpick.experiments.collect as collect_mod
+    from binpick.experiments.demo import demo_model
+
+    monkeypatch.setenv("BINPICK_CACHE", str(tmp_path))
+    monkeypatch.setattr(collect_mod, "collect", _fake_collect(lambda k: k % 20 == 3))  # 1 in 20 succeeds
+    with pytest.raises(DegenerateTrainingSetError, match=r"the demo's 120 naive trials \(9 x rect, flat\) "
+                       r"cannot teach a discriminator: 6 successes and 114 failures in 120 trials.*"
+                       r"naive_target = \"top\""):
+        demo_model(CFG, "rect", 40)
+
+
+def test_the_demo_forest_is_keyed_by_scene_and_code(monkeypatch, tmp_path):
+    import binpick.experiments.demo as demo
+
+    monkeypatch.setenv("BINPICK_CACHE", str(tmp_path))
+    a = demo.demo_model_dir(CFG, "rect", 40)
+    assert "flat9-bin300x240x60" in a.name
+    assert demo.demo_model_dir(replace(CFG, **{"scene.layout": "pile", "scene.count": 29}), "rect", 40).name \
+        .count("pile29") == 1
+    monkeypatch.setattr(demo, "code_key", lambda: "othercode")
+    assert demo.demo_model_dir(CFG, "rect", 40) != a  # a forest of trials run by other code is not reused
