@@ -383,6 +383,12 @@ class GraspingConfig(_Section):
                                   "and retry_angle_deg of it (the part did not move: the same grasp "
                                   "would fail the same way); 0 = retry freely, m (ours)")
     retry_angle_deg: float = Field(10.0, ge=0, le=180, description="see retry_distance, deg (ours)")
+    wall_tilt_max_deg: float = Field(30.0, ge=0, le=60, description="when no candidate of any part is "
+                                     "feasible (a part against a wall: the hand would enter it), the "
+                                     "candidates are tried again turned about their closing axis by "
+                                     "up to this, so the approach leans away from the wall; 0 = off, "
+                                     "deg (ours: see wall_tilt in README)")
+    wall_tilt_step_deg: float = Field(10.0, gt=0, le=60, description="step of those turns, deg (ours)")
     naive_target: Literal["stability", "top"] = Field(
         "stability", description="the naive policy (training trials, the naive ablation): 'stability' "
         "picks the highest stability index among every part's feasible grasps (paper); 'top' the same "

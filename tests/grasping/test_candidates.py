@@ -153,3 +153,63 @@ def test_robot_feasibility_adapter():
     f = robot_feasibility(r, 0.1)
     T = np.stack([make_pose(DOWN), make_pose(np.eye(3))])
     assert f(T, np.array([0.03, 0.05])).tolist() == [True, False] and r.calls == [(2, 0.1, (0.03, 0.05))]
+
+
+def test_turns_about_the_closing_axis_keep_the_contacts_and_lean_the_approach(rect_db):
+    from binpick.grasping.candidates import tilted_about_closing_axis
+
+    rng = np.random.default_rng(3)
+    c = make_candidates(rect_db, _hyps(rng, 2))
+    t = tilted_about_closing_axis(c, 30.0, 10.0)
+    assert len(t) == 6 * len(c)  # +-10, +-20, +-30 deg
+    T0 = np.tile(c.T_world_tcp, (6, 1, 1))
+    assert np.allclose(t.T_world_tcp[:, :3, 3], T0[:, :3, 3])  # the TCP stays where it was
+    assert np.allclose(t.T_world_tcp[:, :3, 1], T0[:, :3, 1])  # the fingers close along the same axis
+    lean = np.degrees(np.arccos(np.clip(np.einsum("na,na->n", t.T_world_tcp[:, :3, 2], T0[:, :3, 2]), -1, 1)))
+    assert sorted(set(np.round(lean, 6))) == [10.0, 20.0, 30.0]
+    assert np.array_equal(t.grasp, np.tile(c.grasp, 6))
+    assert np.array_equal(t.hypothesis, np.tile(c.hypothesis, 6))
+    assert len(tilted_about_closing_axis(c, 0.0, 10.0)) == 0
+
+
+def test_symmetric_copies_turn_a_rolled_cylinders_grasps_back_down():
+    """A cylinder estimated rolled over its axis (its pose is ambiguous about it) has the database's
+    top-down grasps pointing up; the copies by its revolution hold them pointing down again."""
+    from binpick.config import Config
+    from binpick.geometry import rotation_from_euler
+    from binpick.grasping.candidates import symmetric_copies
+    from binpick.grasping.database import load_or_build
+    from binpick.parts import get_part
+
+    cfg, cyl = Config(), get_part("cyl")
+    db = load_or_build(cyl, cfg.hand, cfg.grasping)
+    down = lambda c: int(np.sum(c.T_world_tcp[:, 2, 2] < -np.cos(np.radians(20))))  # noqa: E731
+    upright = make_candidates(db, [ObjectHypothesis("cyl", make_pose(None, [0, 0, 0.015]), 1.0, 0.0)])
+    rolled = [ObjectHypothesis("cyl", make_pose(rotation_from_euler("x", [np.radians(180)]), [0, 0, 0.015]),
+                               1.0, 0.0)]
+    c = make_candidates(db, rolled)
+    assert down(c) < down(upright) // 4
+    s = cyl.symmetry
+    copies = symmetric_copies(c, rolled, s.discrete, s.axis)
+    assert len(copies) == (12 * s.order - 1) * len(c)  # every 30 deg about the axis, with the flips
+    assert down(copies) >= down(upright)
+    # each copy is the same grasp of the same part: in the part's frame, a symmetry of the original
+    T_o = np.linalg.inv(rolled[0].T_world_obj) @ copies.T_world_tcp
+    V = cyl.mesh.vertices
+    for k in (0, len(copies) // 2):
+        g = T_o[k, :3, :3] @ np.linalg.inv((np.linalg.inv(rolled[0].T_world_obj) @ c.T_world_tcp[
+            k % len(c)])[:3, :3])
+        moved = V @ g.T
+        radius = np.linalg.norm(V[:, 1:], axis=1).max()
+        assert abs(np.linalg.norm(moved[:, 1:], axis=1).max() - radius) < 1e-6
+
+
+def test_nearest_wall():
+    from binpick.grasping.candidates import nearest_wall
+
+    b = BinConfig()
+    hx = b.inner_size[0] / 2
+    assert nearest_wall(np.array([[hx - 0.003, 0.0, 0.01], [hx - 0.03, 0.0, 0.01]]), b) == \
+        pytest.approx(("+x", 0.003))
+    wall, gap = nearest_wall(np.array([[0.0, -b.inner_size[1] / 2 - 0.001, 0.0]]), b)
+    assert wall == "-y" and gap == pytest.approx(-0.001)

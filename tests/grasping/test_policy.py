@@ -100,3 +100,59 @@ def test_naive_policy_with_the_top_target_picks_the_top_most_part(small_cfg, rec
 
     g = NaivePolicy(rect_db, rect, top_cfg, not_top)(state)
     assert g is not None and g.candidate.hypothesis != k
+
+
+#: a cylinder as a 9-part pile left it (seed 0, part 2): lying rolled over its axis, one end 4 mm from the
+#: +x wall; every database grasp would take the hand into the wall or the floor
+CYL_AT_WALL = np.array([[0.98064, -0.19044, 0.04565, 0.11353], [-0.19583, -0.95362, 0.22861, 0.0694],
+                        [0.0, -0.23313, -0.97245, 0.01499], [0.0, 0.0, 0.0, 1.0]])
+
+
+def test_a_part_against_a_wall_gets_a_turned_grasp_that_lifts_it_in_the_sim_cell():
+    from binpick.config import Config, replace
+    from binpick.grasping.candidates import robot_feasibility
+    from binpick.grasping.database import load_or_build
+    from binpick.parts import get_part
+    from binpick.robot import shared_robot_model
+    from binpick.sim.world import SimWorld
+    from binpick.types import ObjectHypothesis
+
+    cfg, cyl = Config(), get_part("cyl")
+    T0 = CYL_AT_WALL.copy()
+    U, _, Vt = np.linalg.svd(T0[:3, :3])
+    T0[:3, :3] = U @ Vt
+    db = load_or_build(cyl, cfg.hand, cfg.grasping)
+    feasible = robot_feasibility(shared_robot_model(cfg), cfg.hand.approach_distance)
+    with SimWorld.from_poses(cfg, cyl, T0[None], settle=0.3) as world:
+        T = world.truth.poses()[0]  # the planner is given the settled pose: this tests grasping
+        state = PlanningState((ObjectHypothesis("cyl", T, 1.0, 0.0),), np.zeros((0, 3)))
+        off = NaivePolicy(db, cyl, replace(cfg, **{"grasping.wall_tilt_max_deg": 0.0}), feasible).plan(state)
+        assert off.best is None and off.counts["pruned"] == off.counts["candidates"] == len(db)
+        plan = NaivePolicy(db, cyl, cfg, feasible).plan(state)
+        assert plan.best is not None and plan.counts["tilted"] > 0 and plan.counts["tilted_feasible"] > 0
+        approach = plan.best.candidate.T_world_tcp[:3, 2]
+        assert approach[2] < -0.5  # from above, not into the wall
+        out = world.robot.execute(plan.best.command(cfg.hand.approach_distance))
+        assert out.success, out.reason  # physics: lifted and held
+
+
+def test_a_part_in_a_corner_stops_with_its_pose_and_wall():
+    from binpick.config import Config
+    from binpick.experiments.demo import no_grasp_reason
+    from binpick.grasping.database import load_or_build
+    from binpick.parts import get_part
+    from binpick.types import ObjectHypothesis
+
+    cfg, rect = Config(), get_part("rect")
+    hx, hy = cfg.bin.inner_size[0] / 2, cfg.bin.inner_size[1] / 2
+    T = np.eye(4)
+    T[:3, 3] = [hx - 0.001 - 0.03, hy - 0.001 - 0.015, 0.01]  # 1 mm from the +x and +y walls
+    db = load_or_build(rect, cfg.hand, cfg.grasping)
+    state = PlanningState((ObjectHypothesis("rect", T, 1.0, 0.0),), np.zeros((0, 3)))
+    plan = NaivePolicy(db, rect, cfg, approach_cone_feasible(90.0)).plan(state)
+    assert plan.best is None  # no grasp, turned or not, keeps the hand out of the walls
+    assert plan.counts["tilted"] > len(db) and plan.counts["tilted_feasible"] == 0
+    why = no_grasp_reason(plan.counts, state.hypotheses, rect, cfg)
+    assert why.startswith(f"of {len(db)} candidates, {len(db)} would take the hand into the bin's wall")
+    assert f"of {plan.counts['tilted']} turned to lean away from a wall" in why
+    assert "part 0 at (119, 104, 10) mm, rotated (0, 0, 0) deg, 1 mm from the +x wall" in why

@@ -237,7 +237,8 @@ def clear_bin(cfg: Config, part: str | Part, forest: Any, *, seed: int | None = 
             tp = time.perf_counter()
             rec = picker.pick_once(world.sensor, world.robot, on_round=hook)
             sim = world.truth.last_outcome if rec.outcome is not None else None
-            rows.append(_row(k, rec, sim.touched if sim is not None else (), time.perf_counter() - tp))
+            rows.append(_row(k, rec, sim.touched if sim is not None else (), time.perf_counter() - tp,
+                             part, cfg))
             records.append(rec if keep_rounds else dc_replace(rec, rounds=()))
             if on_pick is not None:
                 on_pick(rows[-1], records, rows)
@@ -256,7 +257,39 @@ def _write_picks(out: Path, rows: list[DemoPick], records: list[Any]) -> None:
     tmp.replace(out / "picks.json")
 
 
-def _row(k: int, rec: Any, touched: tuple[int, ...], seconds: float) -> DemoPick:
+def no_grasp_reason(counts: dict[str, int], hypotheses: Any = (), part: Part | None = None,
+                    cfg: Config | None = None) -> str:
+    """Why a round found no feasible grasp: where the candidates went (``counts`` of the plan,
+    with the turned ones of :func:`~binpick.grasping.policy.walk_with_wall_tilts`), then each
+    estimated part's pose (position mm, xyz Euler angles deg) and its nearest wall (with ``part``
+    and ``cfg``)."""
+    from scipy.spatial.transform import Rotation
+
+    from binpick.grasping.candidates import nearest_wall
+
+    c = counts
+    text = (f"of {c['candidates']} candidates, {c['pruned']} would take the hand into the bin's"
+            f" wall or floor, {c['checked'] - c['feasible']} out of the arm's collision-free"
+            f" reach or repeating a failed grasp")
+    if c.get("tilted"):
+        text += (f"; of {c['tilted']} turned to lean away from a wall, {c['tilted_pruned']} into the "
+                 f"wall or floor, {c['tilted_feasible']} feasible")
+    poses = []
+    for i, h in enumerate(hypotheses):
+        T = np.asarray(h.T_world_obj, dtype=np.float64)
+        x, y, z = (T[:3, 3] * 1e3).round().astype(int)
+        a, b, g = Rotation.from_matrix(T[:3, :3]).as_euler("xyz", degrees=True).round().astype(int)
+        pose = f"part {i} at ({x}, {y}, {z}) mm, rotated ({a}, {b}, {g}) deg"
+        if part is not None and cfg is not None:
+            V = np.asarray(part.mesh.vertices, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
+            wall, gap = nearest_wall(V, cfg.bin)
+            pose += f", {gap * 1e3:.0f} mm from the {wall} wall"
+        poses.append(pose)
+    return text + ("; " + "; ".join(poses) if poses else "")
+
+
+def _row(k: int, rec: Any, touched: tuple[int, ...], seconds: float, part: Part | None = None,
+         cfg: Config | None = None) -> DemoPick:
     first, last = rec.views[0], rec.views[-1]
     if rec.outcome is None:
         outcome = "skipped" if rec.stop.startswith("predicted failure") else "none"
@@ -264,10 +297,9 @@ def _row(k: int, rec: Any, touched: tuple[int, ...], seconds: float) -> DemoPick
         outcome = "success" if rec.success else ("invalid" if not rec.outcome.valid else "failure")
     reason = rec.outcome.reason if rec.outcome is not None else rec.stop
     if rec.stop == "no feasible grasp" and rec.rounds:
-        c = rec.rounds[-1].plan.counts
-        reason += (f" (of {c['candidates']} candidates, {c['pruned']} would take the hand into the bin's"
-                   f" wall or floor, {c['checked'] - c['feasible']} out of the arm's collision-free"
-                   f" reach or repeating a failed grasp)")
+        rnd = rec.rounds[-1]
+        hyps = getattr(getattr(rnd, "perception", None), "hypotheses", ())
+        reason += f" ({no_grasp_reason(rnd.plan.counts, hyps, part, cfg)})"
     return DemoPick(k, len(rec.views), last.detected, last.reused,
                     None if first.S is None else round(first.S, 3),
                     None if last.S is None else round(last.S, 3),

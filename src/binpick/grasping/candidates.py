@@ -138,6 +138,77 @@ def make_candidates(
     )
 
 
+def tilted_about_closing_axis(cands: Candidates, max_deg: float, step_deg: float) -> Candidates:
+    """The candidates turned about their own closing axis (TCP y, through the TCP) by
+    ``+-step_deg, +-2 step_deg, ...`` up to ``max_deg``: the finger faces stay in their planes and
+    the TCP where it was, so each contact is the same while the approach leans by that angle (a
+    cell's answer to a part against a wall: lean the hand away from it). Angle-major: every
+    candidate at the first angle, then at the next; ``grasp``, ``hypothesis`` and ``stability``
+    are the source candidate's. Empty when ``max_deg`` or ``step_deg`` is 0."""
+    if max_deg <= 0 or step_deg <= 0 or len(cands) == 0:
+        return cands.take(np.zeros(0, np.int64))
+    k = int(np.floor(max_deg / step_deg + 1e-9))
+    angles = np.radians(np.concatenate([[s * i * step_deg for s in (-1, 1)] for i in range(1, k + 1)]))
+    c, s_ = np.cos(angles), np.sin(angles)
+    R = np.zeros((len(angles), 4, 4))
+    R[:, 0, 0], R[:, 0, 2], R[:, 2, 0], R[:, 2, 2] = c, s_, -s_, c
+    R[:, 1, 1] = R[:, 3, 3] = 1.0  # rotation about y
+    T = np.einsum("nab,kbc->knac", cands.T_world_tcp, R).reshape(-1, 4, 4)
+    m = len(angles)
+    return Candidates(T, np.tile(cands.opening, m), np.tile(cands.width, m), np.tile(cands.stability, m),
+                      np.tile(cands.grasp, m), np.tile(cands.hypothesis, m))
+
+
+def symmetric_copies(cands: Candidates, hypotheses: list[ObjectHypothesis] | tuple[ObjectHypothesis, ...],
+                     discrete: FloatArray, axis: FloatArray | None,
+                     axis_step_deg: float = 30.0) -> Candidates:
+    """The candidates carried by the part's symmetries: each grasp of the database at each rotation
+    ``g`` of the symmetry group (``discrete (K, 3, 3)`` and, with a revolution ``axis (3,)``, turns
+    about it every ``axis_step_deg``; object frame, the identity left out) is the same grasp of
+    the same part, ``T_world_obj g T_obj_tcp``: a cylinder estimated rolled over its axis has the
+    database's top-down grasps pointing up, and its copies turn them back down. Symmetry-major."""
+    G = [np.asarray(g, dtype=np.float64) for g in np.asarray(discrete).reshape(-1, 3, 3)]
+    if axis is not None:
+        a = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+        # rotation about a: R = I cos + sin [a]x + (1 - cos) a a^T
+        K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+        turns = [np.eye(3) * np.cos(t) + np.sin(t) * K + (1 - np.cos(t)) * np.outer(a, a)
+                 for t in np.radians(np.arange(0.0, 360.0 - 1e-9, axis_step_deg))]
+        G = [r @ g for r in turns for g in G]
+    G = [g for g in G if not np.allclose(g, np.eye(3), atol=1e-9)]
+    if not G or len(cands) == 0 or not hypotheses:
+        return cands.take(np.zeros(0, np.int64))
+    G4 = np.zeros((len(G), 4, 4))
+    G4[:, :3, :3], G4[:, 3, 3] = np.stack(G), 1.0
+    T_wo = np.stack([np.asarray(h.T_world_obj, dtype=np.float64) for h in hypotheses])[cands.hypothesis]
+    T_ow = np.linalg.inv(T_wo)
+    # T_world_tcp' = T_wo g T_wo^-1 T_world_tcp, for every g and candidate
+    T = np.einsum("nab,kbc,ncd,nde->knae", T_wo, G4, T_ow, cands.T_world_tcp).reshape(-1, 4, 4)
+    m = len(G)
+    return Candidates(T, np.tile(cands.opening, m), np.tile(cands.width, m), np.tile(cands.stability, m),
+                      np.tile(cands.grasp, m), np.tile(cands.hypothesis, m))
+
+
+def concat(*sets: Candidates) -> Candidates:
+    """The candidate sets one after another."""
+    return Candidates(*(np.concatenate([getattr(c, f) for c in sets]) for f in
+                        ("T_world_tcp", "opening", "width", "stability", "grasp", "hypothesis")))
+
+
+WALLS = ("+x", "-x", "+y", "-y")
+
+
+def nearest_wall(points: FloatArray, bin_cfg: BinConfig) -> tuple[str, float]:
+    """The inner wall nearest to ``points (P, 3)`` (world, m) and the gap to it, m (negative: the
+    points reach into it). Walls are named by their outward normal: ``"+x"`` is the wall at
+    ``x = inner_size[0] / 2``."""
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    hx, hy = bin_cfg.inner_size[0] / 2, bin_cfg.inner_size[1] / 2
+    gaps = (hx - P[:, 0].max(), P[:, 0].min() + hx, hy - P[:, 1].max(), P[:, 1].min() + hy)
+    k = int(np.argmin(gaps))
+    return WALLS[k], float(gaps[k])
+
+
 def split_subsets(stability: FloatArray, f: int) -> tuple[list[NDArray[np.int64]], FloatArray]:
     """Split candidate indices into ``f`` subsets by decreasing ``stability`` (sizes equal within one).
 

@@ -28,7 +28,10 @@ from binpick.grasping.candidates import (
     GraspCandidate,
     SubsetScores,
     WalkResult,
+    concat,
     make_candidates,
+    symmetric_copies,
+    tilted_about_closing_axis,
     walk_subsets,
 )
 from binpick.grasping.database import GraspDatabase
@@ -171,6 +174,45 @@ def _scored(cands: Candidates, result: WalkResult) -> ScoredGrasp | None:
     )
 
 
+def wall_fallbacks(cands: Candidates, hypotheses: tuple[ObjectHypothesis, ...] | list[ObjectHypothesis],
+                   part: Part, cfg: Config) -> list[Candidates]:
+    """What :func:`walk_with_wall_tilts` tries, in order, once ``cands`` hold nothing feasible: the
+    same grasps carried by the part's symmetries (exact), then all of them turned about their
+    closing axis up to ``grasping.wall_tilt_max_deg``. Empty when that is 0."""
+    g = cfg.grasping
+    if g.wall_tilt_max_deg <= 0 or len(cands) == 0:
+        return []
+    sym = symmetric_copies(cands, hypotheses, part.symmetry.discrete, part.symmetry.axis)
+    tilted = tilted_about_closing_axis(concat(cands, sym), g.wall_tilt_max_deg, g.wall_tilt_step_deg)
+    return [c for c in (sym, tilted) if len(c)]
+
+
+def walk_with_wall_tilts(cands: Candidates, cfg: Config, walk: Callable[[Candidates], WalkResult],
+                         hypotheses: tuple[ObjectHypothesis, ...] | list[ObjectHypothesis] = (),
+                         part: Part | None = None) -> tuple[Candidates, WalkResult]:
+    """``walk(cands)``; when it finds nothing feasible (every grasp of every part would take the
+    hand into a wall or the floor, or out of reach), ``walk`` again on :func:`wall_fallbacks`
+    (the part's symmetric copies of the grasps, then the grasps turned so the approach leans
+    away from the wall), first that yields a grasp. Returns the candidates the result's indices
+    refer to and the result; its counts are the first walk's plus ``tilted``, ``tilted_pruned``
+    and ``tilted_feasible`` over the fallbacks walked."""
+    res = walk(cands)
+    if res.best is not None or part is None:
+        return cands, res
+    counts = {**res.counts, "tilted": 0, "tilted_pruned": 0, "tilted_feasible": 0}
+    timings = dict(res.timings)
+    for extra in wall_fallbacks(cands, hypotheses, part, cfg):
+        again = walk(extra)
+        counts["tilted"] += len(extra)
+        counts["tilted_pruned"] += again.counts.get("pruned", 0)
+        counts["tilted_feasible"] += again.counts.get("feasible", 0)
+        for k, v in again.timings.items():
+            timings[k] = timings.get(k, 0.0) + v
+        if again.best is not None:
+            return extra, replace(again, counts=counts, timings=timings)
+    return cands, replace(res, counts=counts, timings=timings)
+
+
 def _walk_parts_in_order(cands: Candidates, order: list[int],
                          walk: Callable[[Candidates], WalkResult]) -> WalkResult:
     """``walk`` on the candidates of one hypothesis after another (``order``) until one yields a
@@ -211,15 +253,13 @@ class LearnedPolicy:
         cands = make_candidates(self.db, state.hypotheses)
         feat, pen = self.scorer.prepare(state)
         timings: dict[str, float] = {"candidates": time.perf_counter() - t0}
-        res = walk_subsets(
-            cands,
-            self.cfg.grasping.subsets,
-            self.cfg.hand,
-            self.cfg.bin,
-            self.cfg.grasping,
-            _avoiding(self.feasible, state, self.cfg),
-            lambda c: self.scorer.score(feat, pen, c, timings),
-        )
+
+        def walk(c: Candidates) -> WalkResult:
+            g, ok = self.cfg.grasping, _avoiding(self.feasible, state, self.cfg)
+            return walk_subsets(c, g.subsets, self.cfg.hand, self.cfg.bin, g, ok,
+                                lambda sub: self.scorer.score(feat, pen, sub, timings))
+
+        cands, res = walk_with_wall_tilts(cands, self.cfg, walk, state.hypotheses, self.scorer.part)
         timings.update({k: v for k, v in res.timings.items() if k != "score"})
         timings["total"] = time.perf_counter() - t0
         return PlanResult(_scored(cands, res), res.counts, timings, res.subset, res.funnel)
@@ -258,9 +298,11 @@ class NaivePolicy:
                                 stop_at_feasible=True)
 
         if self.cfg.grasping.naive_target == "top" and len(state.hypotheses) > 1:
-            res = _walk_parts_in_order(cands, top_first(self.part, state.hypotheses), walk)
+            order = top_first(self.part, state.hypotheses)
+            cands, res = walk_with_wall_tilts(cands, self.cfg, lambda c: _walk_parts_in_order(c, order, walk),
+                                              state.hypotheses, self.part)
         else:
-            res = walk(cands)
+            cands, res = walk_with_wall_tilts(cands, self.cfg, walk, state.hypotheses, self.scorer.part)
         timings.update({k: v for k, v in res.timings.items() if k != "score"})
         best = None
         if res.best is not None:
