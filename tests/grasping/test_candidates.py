@@ -213,3 +213,20 @@ def test_nearest_wall():
         pytest.approx(("+x", 0.003))
     wall, gap = nearest_wall(np.array([[0.0, -b.inner_size[1] / 2 - 0.001, 0.0]]), b)
     assert wall == "-y" and gap == pytest.approx(-0.001)
+
+
+def test_a_part_estimated_inside_a_wall_has_its_grasps_moved_out_with_it(rect_db):
+    from binpick.grasping.candidates import out_of_walls
+    from binpick.parts import get_part
+
+    b, rect = BinConfig(), get_part("rect")
+    hx = b.inner_size[0] / 2
+    T_in = make_pose(None, [hx - 0.03 + 0.004, 0.0, 0.01])  # 4 mm into the +x wall
+    T_ok = make_pose(None, [0.0, 0.0, 0.01])
+    hyps = [ObjectHypothesis("rect", T_in, 1.0, 0.0), ObjectHypothesis("rect", T_ok, 1.0, 0.0)]
+    c = make_candidates(rect_db, hyps)
+    moved, shift = out_of_walls(c, hyps, rect.mesh.vertices, b)
+    assert shift == pytest.approx(np.array([[-0.004, 0.0, 0.0], [0.0, 0.0, 0.0]]))
+    d = moved.T_world_tcp[:, :3, 3] - c.T_world_tcp[:, :3, 3]
+    assert np.allclose(d[c.hypothesis == 0], [-0.004, 0, 0]) and np.allclose(d[c.hypothesis == 1], 0)
+    assert np.allclose(moved.T_world_tcp[:, :3, :3], c.T_world_tcp[:, :3, :3])

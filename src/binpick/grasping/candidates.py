@@ -209,6 +209,29 @@ def nearest_wall(points: FloatArray, bin_cfg: BinConfig) -> tuple[str, float]:
     return WALLS[k], float(gaps[k])
 
 
+def out_of_walls(cands: Candidates, hypotheses: list[ObjectHypothesis] | tuple[ObjectHypothesis, ...],
+                 vertices: FloatArray, bin_cfg: BinConfig) -> tuple[Candidates, FloatArray]:
+    """The candidates moved with their part where its estimated pose reaches into a wall (a part
+    cannot: it lies against it, and the estimate is off by the overlap): each hypothesis' model
+    ``vertices (V, 3)`` (object frame, m) are pushed back inside the inner footprint along x and y.
+    Returns the moved candidates and the shift of each hypothesis ``(e, 3)``, m (zero where none
+    reaches into a wall)."""
+    hx, hy = bin_cfg.inner_size[0] / 2, bin_cfg.inner_size[1] / 2
+    shift = np.zeros((len(hypotheses), 3))
+    for j, h in enumerate(hypotheses):
+        T = np.asarray(h.T_world_obj, dtype=np.float64)
+        P = np.asarray(vertices, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
+        for ax, half in ((0, hx), (1, hy)):
+            lo, hi = P[:, ax].min() + half, half - P[:, ax].max()
+            if hi < 0 <= lo + hi:
+                shift[j, ax] = hi
+            elif lo < 0 <= lo + hi:
+                shift[j, ax] = -lo
+    T = cands.T_world_tcp.copy()
+    T[:, :3, 3] += shift[cands.hypothesis] if len(cands) else 0.0
+    return Candidates(T, cands.opening, cands.width, cands.stability, cands.grasp, cands.hypothesis), shift
+
+
 def split_subsets(stability: FloatArray, f: int) -> tuple[list[NDArray[np.int64]], FloatArray]:
     """Split candidate indices into ``f`` subsets by decreasing ``stability`` (sizes equal within one).
 

@@ -30,6 +30,7 @@ from binpick.grasping.candidates import (
     WalkResult,
     concat,
     make_candidates,
+    out_of_walls,
     symmetric_copies,
     tilted_about_closing_axis,
     walk_subsets,
@@ -177,14 +178,17 @@ def _scored(cands: Candidates, result: WalkResult) -> ScoredGrasp | None:
 def wall_fallbacks(cands: Candidates, hypotheses: tuple[ObjectHypothesis, ...] | list[ObjectHypothesis],
                    part: Part, cfg: Config) -> list[Candidates]:
     """What :func:`walk_with_wall_tilts` tries, in order, once ``cands`` hold nothing feasible: the
-    same grasps carried by the part's symmetries (exact), then all of them turned about their
-    closing axis up to ``grasping.wall_tilt_max_deg``. Empty when that is 0."""
+    grasps of a part estimated reaching into a wall, moved with it out of the wall (it lies
+    against it); the same grasps carried by the part's symmetries (exact); then all of them turned
+    about their closing axis up to ``grasping.wall_tilt_max_deg``. Empty when that is 0."""
     g = cfg.grasping
     if g.wall_tilt_max_deg <= 0 or len(cands) == 0:
         return []
-    sym = symmetric_copies(cands, hypotheses, part.symmetry.discrete, part.symmetry.axis)
-    tilted = tilted_about_closing_axis(concat(cands, sym), g.wall_tilt_max_deg, g.wall_tilt_step_deg)
-    return [c for c in (sym, tilted) if len(c)]
+    inside, shift = out_of_walls(cands, hypotheses, np.asarray(part.mesh.vertices), cfg.bin)
+    moved = [inside] if np.any(shift) else []
+    sym = symmetric_copies(inside, hypotheses, part.symmetry.discrete, part.symmetry.axis)
+    tilted = tilted_about_closing_axis(concat(inside, sym), g.wall_tilt_max_deg, g.wall_tilt_step_deg)
+    return [c for c in (*moved, sym, tilted) if len(c)]
 
 
 def walk_with_wall_tilts(cands: Candidates, cfg: Config, walk: Callable[[Candidates], WalkResult],
