@@ -386,8 +386,10 @@ class GraspingConfig(_Section):
     wall_tilt_max_deg: float = Field(30.0, ge=0, le=60, description="when no candidate of any part is "
                                      "feasible (a part against a wall: the hand would enter it), the "
                                      "candidates are tried again turned about their closing axis by "
-                                     "up to this, so the approach leans away from the wall; 0 = off, "
-                                     "deg (ours: see wall_tilt in README)")
+                                     "up to this, so the approach leans away from the wall (after "
+                                     "the grasps carried by the part's symmetries); 0 = off, deg "
+                                     "(ours: cylinders <= 7 mm from a wall in 9-part piles, true "
+                                     "poses: 15 had no feasible grasp, 13 got one, 10 were lifted)")
     wall_tilt_step_deg: float = Field(10.0, gt=0, le=60, description="step of those turns, deg (ours)")
     naive_target: Literal["stability", "top"] = Field(
         "stability", description="the naive policy (training trials, the naive ablation): 'stability' "
