@@ -203,6 +203,10 @@ def demo_cmd(
             forest = _load_model(cfg, trained, part)
             note = (f"learned: random forest on {info['samples']} naive trials ({info['successes']} "
                     f"successes), {info['folds']}-fold accuracy {info['cv_accuracy']:.2f}")
+            if "paper_rule" in info:
+                pr = info["paper_rule"]
+                note += (f"; they pick the top-most part: the paper's naive rule gave {pr['successes']} "
+                         f"successes in {pr['samples']}, a set that cannot teach")
             if info.get("trials_collected", train_trials) > train_trials:
                 note += f" (collected {info['trials_collected']}: {train_trials} could not teach)"
         except DataError as exc:

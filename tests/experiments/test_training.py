@@ -67,15 +67,29 @@ def test_train_cli_refuses_then_warns_with_allow_degenerate(tmp_path, run_cli):
 
 
 def _fake_collect(outcome):
-    """A stand-in for collect: trial ``s`` of the run succeeds when ``outcome(s - seed)``."""
+    """A stand-in for collect: trial ``s`` of the run succeeds when ``outcome(s - seed, naive_target)``."""
     def collect(cfg, part, trials, seed, run, workers=1, on_trial=None):
         with TrialStore(run) as st:
             done = {s - seed for s in st.seeds()}
-        todo = [k for k in range(trials) if k not in done]
-        if todo:
-            for k in todo:
-                _fill(run, [outcome(k)], seed + k)
+        for k in range(trials):
+            if k not in done:
+                _fill(run, [outcome(k, cfg.grasping.naive_target)], seed + k)
     return collect
+
+
+def test_the_demo_turns_to_the_top_most_part_when_the_papers_rule_cannot_teach(monkeypatch, tmp_path):
+    import binpick.experiments.collect as collect_mod
+    from binpick.experiments.demo import demo_model
+
+    monkeypatch.setenv("BINPICK_CACHE", str(tmp_path))
+    # the paper's rule: 2 successes in 40 (buried parts); the top-most part: every third
+    monkeypatch.setattr(collect_mod, "collect", _fake_collect(
+        lambda k, target: k % 3 == 0 if target == "top" else k in (3, 17)))
+    model, info = demo_model(CFG, "rect", 40)
+    assert model.is_file() and info["samples"] == 40 and info["successes"] == 14
+    assert info["naive_target"] == "top" and info["paper_rule"]["successes"] == 2
+    assert (model.parent / "run" / "trials.sqlite").is_file()  # the paper's trials are kept beside
+    assert info["teachable"] and info["trials_collected"] == 40
 
 
 def test_the_demo_collects_more_while_its_trials_cannot_teach(monkeypatch, tmp_path):
@@ -83,11 +97,14 @@ def test_the_demo_collects_more_while_its_trials_cannot_teach(monkeypatch, tmp_p
     from binpick.experiments.demo import demo_model
 
     monkeypatch.setenv("BINPICK_CACHE", str(tmp_path))
+    top = replace(CFG, **{"grasping.naive_target": "top"})
     # 2 successes in the first 40, then every other trial succeeds: teachable after 80
-    monkeypatch.setattr(collect_mod, "collect", _fake_collect(lambda k: k in (3, 17) or (k >= 40 and k % 2)))
-    model, info = demo_model(CFG, "rect", 40)
+    monkeypatch.setattr(collect_mod, "collect",
+                        _fake_collect(lambda k, t: k in (3, 17) or (k >= 40 and k % 2)))
+    model, info = demo_model(top, "rect", 40)
     assert model.is_file() and info["samples"] == 80 and info["successes"] == 22
     assert info["trials_asked"] == 40 and info["trials_collected"] == 80 and info["teachable"]
+    assert "paper_rule" not in info
 
 
 def test_the_demo_refuses_a_set_still_degenerate_after_3x(monkeypatch, tmp_path):
@@ -95,10 +112,10 @@ def test_the_demo_refuses_a_set_still_degenerate_after_3x(monkeypatch, tmp_path)
     from binpick.experiments.demo import demo_model
 
     monkeypatch.setenv("BINPICK_CACHE", str(tmp_path))
-    monkeypatch.setattr(collect_mod, "collect", _fake_collect(lambda k: k % 20 == 3))  # 1 in 20 succeeds
-    with pytest.raises(DegenerateTrainingSetError, match=r"the demo's 120 naive trials \(9 x rect, flat\) "
-                       r"cannot teach a discriminator: 6 successes and 114 failures in 120 trials.*"
-                       r"naive_target = \"top\""):
+    monkeypatch.setattr(collect_mod, "collect", _fake_collect(lambda k, t: k % 20 == 3))  # 1 in 20 succeeds
+    with pytest.raises(DegenerateTrainingSetError, match=r"the demo's 120 naive trials \(9 x rect, flat, "
+                       r"naive_target top\) cannot teach a discriminator: 6 successes and 114 failures in "
+                       r"120 trials.*the paper's naive rule saw 2 successes and 38 failures in 40 trials"):
         demo_model(CFG, "rect", 40)
 
 

@@ -104,37 +104,55 @@ def demo_model(cfg: Config, part_spec: str, trials: int, workers: int = 1,
     the demo's own scene (``cfg.scene`` layout and count, ``cfg.bin``).
 
     While the trials cannot teach (one outcome too rare, :func:`~binpick.experiments.training.
-    teachability`), ``trials`` more are collected, up to ``DEMO_EXTEND * trials``; a set still
+    teachability`), more are collected, up to ``DEMO_EXTEND * trials``: with the paper's naive rule
+    (``grasping.naive_target = "stability"``) the extension picks the top-most part instead, as a
+    cell clearing a pile would (in 29-part piles the paper's rule succeeded 2 times in 40, the
+    top-most part 8), in its own run folder, and the forest learns from those trials. A set still
     degenerate then raises :class:`~binpick.experiments.training.DegenerateTrainingSetError` saying
-    what was seen and what to do. Cached under :func:`demo_model_dir`: the first call collects
-    and trains (resuming an interrupted collection), later calls return the saved model at once.
+    what was seen and what to do. Cached under :func:`demo_model_dir`: the first call collects and
+    trains (resuming an interrupted collection), later calls return the saved model at once.
     Raises DataError when the trials hold only one outcome.
     """
-    from binpick.experiments.collect import collect
-    from binpick.experiments.store import TrialStore
+    from binpick.config import replace
     from binpick.experiments.training import check_teachable, teachability, train_from_runs
 
     root = demo_model_dir(cfg, part_spec, trials)
     model, info = root / "model.skops", root / "train.json"
     if model.is_file() and info.is_file():
         return model, json.loads(info.read_text())
-    n = trials
-    while True:
-        collect(cfg, part_spec, n, TRAIN_SEED, root / "run", workers, on_trial)
-        with TrialStore(root / "run", create=False) as store:
-            _, y = store.training_data()
-        if teachability(y).ok or n >= DEMO_EXTEND * trials:
-            break
+    run, y = root / "run", _collect_y(cfg, part_spec, trials, root / "run", workers, on_trial)
+    first = teachability(y)
+    n, switched = trials, False
+    if not first.ok and cfg.grasping.naive_target == "stability":
+        cfg, run, switched = replace(cfg, **{"grasping.naive_target": "top"}), root / "run-top", True
+        y = _collect_y(cfg, part_spec, n, run, workers, on_trial)
+    while not teachability(y).ok and n < DEMO_EXTEND * trials:
         n = min(DEMO_EXTEND * trials, n + trials)
+        y = _collect_y(cfg, part_spec, n, run, workers, on_trial)
+    tried = f"the paper's naive rule saw {first.describe()}; " if switched else ""
     check_teachable(y, f"the demo's {n} naive trials ({cfg.scene.count} x {get_part(part_spec).name}, "
-                       f"{cfg.scene.layout})",
-                    f"collected up to {DEMO_EXTEND}x the {trials} asked; the demo picks with the naive "
-                    "policy. For a learned one: in piles grasping.naive_target = \"top\" (the naive "
-                    "trials pick the top-most part), or a model trained elsewhere (--model)")
-    res = train_from_runs([root / "run"], model, cfg)
+                       f"{cfg.scene.layout}, naive_target {cfg.grasping.naive_target})",
+                    f"{tried}collected up to {DEMO_EXTEND}x the {trials} asked; the demo picks with the "
+                    "naive policy. For a learned one: another layout or count, or a model trained "
+                    "elsewhere (--model)")
+    res = train_from_runs([run], model, cfg)
     res["trials_asked"], res["trials_collected"] = trials, n
+    res["naive_target"] = cfg.grasping.naive_target
+    if switched:
+        res["paper_rule"] = first.as_dict()
     info.write_text(json.dumps(res, indent=1) + "\n")
     return model, res
+
+
+def _collect_y(cfg: Config, part_spec: str, n: int, run: Path, workers: int,
+               on_trial: Callable[[Any, int, int], None] | None) -> Any:
+    """Collect (resume) ``n`` naive trials into ``run``; the outcomes ``(m,)`` of its valid trials."""
+    from binpick.experiments.collect import collect
+    from binpick.experiments.store import TrialStore
+
+    collect(cfg, part_spec, n, TRAIN_SEED, run, workers, on_trial)
+    with TrialStore(run, create=False) as store:
+        return store.training_data()[1]
 
 
 def run_demo(cfg: Config, part_spec: str, out: Path, max_picks: int = 15, model: Any = None,
