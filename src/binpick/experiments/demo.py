@@ -5,8 +5,9 @@ The demo is the Picker's pick loop (:mod:`binpick.picking.picker`) on one simula
 merges, perceives and plans, looks again from a planned pose while the best grasp is a predicted
 failure (up to ``views.max_views`` captures), then executes in physics. The policy is the learned
 one: ``--model``, or a forest trained for the demo on ``--train-trials`` naive trials in other
-seeded bins (the paper's procedure, cached on disk); with ``--train-trials 0`` the naive policy
-(highest stability index) picks.
+seeded bins of the demo's own layout and count (the paper's procedure, cached on disk; a set that
+cannot teach is extended or refused, :func:`demo_model`); with ``--train-trials 0`` the naive
+policy (highest stability index) picks.
 
 The planner sees only depth frames. The world's evaluation-only truth is read after each pick, for
 the report (which parts are left, whether a finger touched a neighbour).
@@ -61,7 +62,8 @@ class DemoPick:
 DEMO_EXTEND = 3
 #: the packages a naive trial runs through: their source is part of the demo forest's cache key
 TRIAL_SOURCES = ("grasping", "perception", "picking", "robot", "sim", "config.py", "parts.py", "views.py",
-                 "geometry.py", "shapes.py", "symmetry.py", "types.py", "experiments/collect.py")
+                 "geometry.py", "shapes.py", "symmetry.py", "types.py", "experiments/collect.py",
+                 "experiments/store.py")
 
 
 def code_key() -> str:
