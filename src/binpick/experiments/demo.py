@@ -5,8 +5,9 @@ The demo is the Picker's pick loop (:mod:`binpick.picking.picker`) on one simula
 merges, perceives and plans, looks again from a planned pose while the best grasp is a predicted
 failure (up to ``views.max_views`` captures), then executes in physics. The policy is the learned
 one: ``--model``, or a forest trained for the demo on ``--train-trials`` naive trials in other
-seeded bins (the paper's procedure, cached on disk); with ``--train-trials 0`` the naive policy
-(highest stability index) picks.
+seeded bins of the demo's own layout and count (the paper's procedure, cached on disk; a set that
+cannot teach is extended or refused, :func:`demo_model`); with ``--train-trials 0`` the naive
+policy (highest stability index) picks.
 
 The planner sees only depth frames. The world's evaluation-only truth is read after each pick, for
 the report (which parts are left, whether a finger touched a neighbour).
@@ -61,37 +62,104 @@ class DemoPick:
     seconds: float
 
 
+#: the demo collects up to this many times the asked training trials while the set cannot teach
+#: (:func:`~binpick.experiments.training.teachability`) (ours)
+DEMO_EXTEND = 3
+#: the packages a naive trial runs through: their source is part of the demo forest's cache key
+TRIAL_SOURCES = ("grasping", "perception", "picking", "robot", "sim", "config.py", "parts.py", "views.py",
+                 "geometry.py", "shapes.py", "symmetry.py", "types.py", "experiments/collect.py",
+                 "experiments/store.py")
+
+
+def code_key() -> str:
+    """Hash of the source files a naive trial runs (:data:`TRIAL_SOURCES`): a forest trained on
+    trials of other code is not read back (~5 ms)."""
+    import hashlib
+
+    import binpick
+
+    root = Path(binpick.__file__).parent
+    h = hashlib.sha256()
+    for name in TRIAL_SOURCES:
+        p = root / name
+        for f in sorted(p.rglob("*.py")) if p.is_dir() else [p]:
+            h.update(f.relative_to(root).as_posix().encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:12]
+
+
 def demo_model_dir(cfg: Config, part_spec: str, trials: int) -> Path:
-    """Cache folder of the demo's discriminator, keyed by part (geometry), config, trial count and
-    the grasp database the naive trials drew from (its key carries the database format): a forest
-    trained on trials of another database is never read back."""
+    """Cache folder of the demo's discriminator, keyed by part (geometry), the scene it trains in
+    (layout, count and bin size, in the name; every other config value through the config hash),
+    trial count, the grasp database the naive trials drew from (its key carries the database
+    format) and the trial code (:func:`code_key`): a forest trained on other trials is never read
+    back."""
     from binpick.experiments.store import config_hash
     from binpick.grasping.database import database_key
 
     part = get_part(part_spec)
     db = database_key(part, cfg.hand, cfg.grasping)
-    return cache_dir("demo") / f"{part.name}-{part.fingerprint}-{config_hash(cfg)}-{db}-{trials}"
+    b = "x".join(f"{v * 1e3:.0f}" for v in cfg.bin.inner_size)
+    scene = f"{cfg.scene.layout}{cfg.scene.count}-bin{b}"
+    return cache_dir("demo") / (f"{part.name}-{part.fingerprint}-{scene}-{config_hash(cfg)}-{db}-"
+                                f"{code_key()}-{trials}")
 
 
 def demo_model(cfg: Config, part_spec: str, trials: int, workers: int = 1,
                on_trial: Callable[[Any, int, int], None] | None = None) -> tuple[Path, dict[str, Any]]:
-    """A discriminator for the demo, trained on ``trials`` naive trials (seeds from TRAIN_SEED).
+    """A discriminator for the demo, trained on ``trials`` naive trials (seeds from TRAIN_SEED) in
+    the demo's own scene (``cfg.scene`` layout and count, ``cfg.bin``).
 
-    Cached under :func:`demo_model_dir`: the first call collects and trains (resuming an
-    interrupted collection), later calls return the saved model at once. Raises DataError when the
-    trials hold only one outcome.
+    While the trials cannot teach (one outcome too rare, :func:`~binpick.experiments.training.
+    teachability`), more are collected, up to ``DEMO_EXTEND * trials``: with the paper's naive rule
+    (``grasping.naive_target = "stability"``) the extension picks the top-most part instead, as a
+    cell clearing a pile would (in 29-part piles the paper's rule succeeded 2 times in 40, the
+    top-most part 8), in its own run folder, and the forest learns from those trials. A set still
+    degenerate then raises :class:`~binpick.experiments.training.DegenerateTrainingSetError` saying
+    what was seen and what to do. Cached under :func:`demo_model_dir`: the first call collects and
+    trains (resuming an interrupted collection), later calls return the saved model at once.
+    Raises DataError when the trials hold only one outcome.
     """
-    from binpick.experiments.collect import collect
-    from binpick.experiments.training import train_from_runs
+    from binpick.config import replace
+    from binpick.experiments.training import check_teachable, teachability, train_from_runs
 
     root = demo_model_dir(cfg, part_spec, trials)
     model, info = root / "model.skops", root / "train.json"
     if model.is_file() and info.is_file():
         return model, json.loads(info.read_text())
-    collect(cfg, part_spec, trials, TRAIN_SEED, root / "run", workers, on_trial)
-    res = train_from_runs([root / "run"], model, cfg)
+    run, y = root / "run", _collect_y(cfg, part_spec, trials, root / "run", workers, on_trial)
+    first = teachability(y)
+    n, switched = trials, False
+    if not first.ok and cfg.grasping.naive_target == "stability":
+        cfg, run, switched = replace(cfg, **{"grasping.naive_target": "top"}), root / "run-top", True
+        y = _collect_y(cfg, part_spec, n, run, workers, on_trial)
+    while not teachability(y).ok and n < DEMO_EXTEND * trials:
+        n = min(DEMO_EXTEND * trials, n + trials)
+        y = _collect_y(cfg, part_spec, n, run, workers, on_trial)
+    tried = f"the paper's naive rule saw {first.describe()}; " if switched else ""
+    check_teachable(y, f"the demo's {n} naive trials ({cfg.scene.count} x {get_part(part_spec).name}, "
+                       f"{cfg.scene.layout}, naive_target {cfg.grasping.naive_target})",
+                    f"{tried}collected up to {DEMO_EXTEND}x the {trials} asked; the demo picks with the "
+                    "naive policy. For a learned one: another layout or count, or a model trained "
+                    "elsewhere (--model)")
+    res = train_from_runs([run], model, cfg)
+    res["trials_asked"], res["trials_collected"] = trials, n
+    res["naive_target"] = cfg.grasping.naive_target
+    if switched:
+        res["paper_rule"] = first.as_dict()
     info.write_text(json.dumps(res, indent=1) + "\n")
     return model, res
+
+
+def _collect_y(cfg: Config, part_spec: str, n: int, run: Path, workers: int,
+               on_trial: Callable[[Any, int, int], None] | None) -> Any:
+    """Collect (resume) ``n`` naive trials into ``run``; the outcomes ``(m,)`` of its valid trials."""
+    from binpick.experiments.collect import collect
+    from binpick.experiments.store import TrialStore
+
+    collect(cfg, part_spec, n, TRAIN_SEED, run, workers, on_trial)
+    with TrialStore(run, create=False) as store:
+        return store.training_data()[1]
 
 
 def run_demo(cfg: Config, part_spec: str, out: Path, max_picks: int | None = None, model: Any = None,
@@ -197,7 +265,8 @@ def clear_bin(cfg: Config, part: str | Part, forest: Any, *, seed: int | None = 
             tp = time.perf_counter()
             rec = picker.pick_once(world.sensor, world.robot, on_round=hook)
             sim = world.truth.last_outcome if rec.outcome is not None else None
-            rows.append(_row(k, rec, sim.touched if sim is not None else (), time.perf_counter() - tp))
+            rows.append(_row(k, rec, sim.touched if sim is not None else (), time.perf_counter() - tp,
+                             part, cfg))
             records.append(rec if keep_rounds else dc_replace(rec, rounds=()))
             if on_pick is not None:
                 on_pick(rows[-1], records, rows)
@@ -216,7 +285,39 @@ def _write_picks(out: Path, rows: list[DemoPick], records: list[Any]) -> None:
     tmp.replace(out / "picks.json")
 
 
-def _row(k: int, rec: Any, touched: tuple[int, ...], seconds: float) -> DemoPick:
+def no_grasp_reason(counts: dict[str, int], hypotheses: Any = (), part: Part | None = None,
+                    cfg: Config | None = None) -> str:
+    """Why a round found no feasible grasp: where the candidates went (``counts`` of the plan,
+    with the turned ones of :func:`~binpick.grasping.policy.walk_with_wall_tilts`), then each
+    estimated part's pose (position mm, xyz Euler angles deg) and its nearest wall (with ``part``
+    and ``cfg``)."""
+    from scipy.spatial.transform import Rotation
+
+    from binpick.grasping.candidates import nearest_wall
+
+    c = counts
+    text = (f"of {c['candidates']} candidates, {c['pruned']} would take the hand into the bin's"
+            f" wall or floor, {c['checked'] - c['feasible']} out of the arm's collision-free"
+            f" reach or repeating a failed grasp")
+    if c.get("tilted"):
+        text += (f"; of {c['tilted']} turned to lean away from a wall, {c['tilted_pruned']} into the "
+                 f"wall or floor, {c['tilted_feasible']} feasible")
+    poses = []
+    for i, h in enumerate(hypotheses):
+        T = np.asarray(h.T_world_obj, dtype=np.float64)
+        x, y, z = (T[:3, 3] * 1e3).round().astype(int)
+        a, b, g = Rotation.from_matrix(T[:3, :3]).as_euler("xyz", degrees=True).round().astype(int)
+        pose = f"part {i} at ({x}, {y}, {z}) mm, rotated ({a}, {b}, {g}) deg"
+        if part is not None and cfg is not None:
+            V = np.asarray(part.mesh.vertices, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
+            wall, gap = nearest_wall(V, cfg.bin)
+            pose += f", {gap * 1e3:.0f} mm from the {wall} wall"
+        poses.append(pose)
+    return text + ("; " + "; ".join(poses) if poses else "")
+
+
+def _row(k: int, rec: Any, touched: tuple[int, ...], seconds: float, part: Part | None = None,
+         cfg: Config | None = None) -> DemoPick:
     first, last = rec.views[0], rec.views[-1]
     if rec.outcome is None:
         outcome = "skipped" if rec.stop.startswith("predicted failure") else "none"
@@ -224,10 +325,9 @@ def _row(k: int, rec: Any, touched: tuple[int, ...], seconds: float) -> DemoPick
         outcome = "success" if rec.success else ("invalid" if not rec.outcome.valid else "failure")
     reason = rec.outcome.reason if rec.outcome is not None else rec.stop
     if rec.stop == "no feasible grasp" and rec.rounds:
-        c = rec.rounds[-1].plan.counts
-        reason += (f" (of {c['candidates']} candidates, {c['pruned']} would take the hand into the bin's"
-                   f" wall or floor, {c['checked'] - c['feasible']} out of the arm's collision-free"
-                   f" reach or repeating a failed grasp)")
+        rnd = rec.rounds[-1]
+        hyps = getattr(getattr(rnd, "perception", None), "hypotheses", ())
+        reason += f" ({no_grasp_reason(rnd.plan.counts, hyps, part, cfg)})"
     return DemoPick(k, len(rec.views), last.detected, last.reused,
                     None if first.S is None else round(first.S, 3),
                     None if last.S is None else round(last.S, 3),

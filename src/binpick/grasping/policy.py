@@ -14,7 +14,8 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 import numpy as np
@@ -28,7 +29,11 @@ from binpick.grasping.candidates import (
     GraspCandidate,
     SubsetScores,
     WalkResult,
+    concat,
     make_candidates,
+    out_of_walls,
+    symmetric_copies,
+    tilted_about_closing_axis,
     walk_subsets,
 )
 from binpick.grasping.database import GraspDatabase
@@ -187,6 +192,68 @@ def _scored(cands: Candidates, result: WalkResult) -> ScoredGrasp | None:
     )
 
 
+def wall_fallbacks(cands: Candidates, hypotheses: tuple[ObjectHypothesis, ...] | list[ObjectHypothesis],
+                   part: Part, cfg: Config) -> list[Candidates]:
+    """What :func:`walk_with_wall_tilts` tries, in order, once ``cands`` hold nothing feasible: the
+    grasps of a part estimated reaching into a wall, moved with it out of the wall (it lies
+    against it); the same grasps carried by the part's symmetries (exact); then all of them turned
+    about their closing axis up to ``grasping.wall_tilt_max_deg``. Empty when that is 0."""
+    g = cfg.grasping
+    if g.wall_tilt_max_deg <= 0 or len(cands) == 0:
+        return []
+    inside, shift = out_of_walls(cands, hypotheses, np.asarray(part.mesh.vertices), cfg.bin)
+    moved = [inside] if np.any(shift) else []
+    sym = symmetric_copies(inside, hypotheses, part.symmetry.discrete, part.symmetry.axis)
+    tilted = tilted_about_closing_axis(concat(inside, sym), g.wall_tilt_max_deg, g.wall_tilt_step_deg)
+    return [c for c in (*moved, sym, tilted) if len(c)]
+
+
+def walk_with_wall_tilts(cands: Candidates, cfg: Config, walk: Callable[[Candidates], WalkResult],
+                         hypotheses: tuple[ObjectHypothesis, ...] | list[ObjectHypothesis] = (),
+                         part: Part | None = None) -> tuple[Candidates, WalkResult]:
+    """``walk(cands)``; when it finds nothing feasible (every grasp of every part would take the
+    hand into a wall or the floor, or out of reach), ``walk`` again on :func:`wall_fallbacks`
+    (the part's symmetric copies of the grasps, then the grasps turned so the approach leans
+    away from the wall), first that yields a grasp. Returns the candidates the result's indices
+    refer to and the result; its counts are the first walk's plus ``tilted``, ``tilted_pruned``
+    and ``tilted_feasible`` over the fallbacks walked."""
+    res = walk(cands)
+    if res.best is not None or part is None:
+        return cands, res
+    counts = {**res.counts, "tilted": 0, "tilted_pruned": 0, "tilted_feasible": 0}
+    timings = dict(res.timings)
+    for extra in wall_fallbacks(cands, hypotheses, part, cfg):
+        again = walk(extra)
+        counts["tilted"] += len(extra)
+        counts["tilted_pruned"] += again.counts.get("pruned", 0)
+        counts["tilted_feasible"] += again.counts.get("feasible", 0)
+        for k, v in again.timings.items():
+            timings[k] = timings.get(k, 0.0) + v
+        if again.best is not None:
+            return extra, replace(again, counts=counts, timings=timings)
+    return cands, replace(res, counts=counts, timings=timings)
+
+
+def _walk_parts_in_order(cands: Candidates, order: list[int],
+                         walk: Callable[[Candidates], WalkResult]) -> WalkResult:
+    """``walk`` on the candidates of one hypothesis after another (``order``) until one yields a
+    grasp; the result's indices refer to ``cands`` and its counts add up over the parts walked."""
+    counts: dict[str, int] = {}
+    timings: dict[str, float] = {}
+    res = None
+    for j in order:
+        idx = np.flatnonzero(cands.hypothesis == j)
+        res = walk(cands.take(idx))
+        for k, v in res.counts.items():
+            counts[k] = counts.get(k, 0) + v
+        for k, t in res.timings.items():
+            timings[k] = timings.get(k, 0.0) + t
+        if res.best is not None:
+            return replace(res, best=int(idx[res.best]), members=idx[res.members], counts=counts,
+                           timings=timings)
+    return WalkResult(None, False, -1, np.zeros(0, np.int64), None, counts, timings)
+
+
 class LearnedPolicy:
     """The learned policy (Sec. 6). ``feasible``: ``(N, 4, 4) -> (N,) bool`` (IK + collisions)."""
 
@@ -218,15 +285,11 @@ class LearnedPolicy:
                 hopes.append((float(hope[i]), c.get(int(i))))
             return sc
 
-        res = walk_subsets(
-            cands,
-            self.cfg.grasping.subsets,
-            self.cfg.hand,
-            self.cfg.bin,
-            self.cfg.grasping,
-            _avoiding(self.feasible, state, self.cfg),
-            score,
-        )
+        def walk(c: Candidates) -> WalkResult:
+            return walk_subsets(c, g.subsets, self.cfg.hand, self.cfg.bin, g,
+                                _avoiding(self.feasible, state, self.cfg), score)
+
+        cands, res = walk_with_wall_tilts(cands, self.cfg, walk, state.hypotheses, self.scorer.part)
         timings.update({k: v for k, v in res.timings.items() if k != "score"})
         timings["total"] = time.perf_counter() - t0
         rescuable: tuple[GraspCandidate, ...] = ()
@@ -239,11 +302,20 @@ class LearnedPolicy:
         return self.plan(state).best
 
 
+def top_first(part: Part, hypotheses: tuple[ObjectHypothesis, ...] | list[ObjectHypothesis]) -> list[int]:
+    """Hypothesis indices ordered by the height of their highest model point, top-most first."""
+    V = np.asarray(part.mesh.vertices, dtype=np.float64)
+    tops = [float((V @ np.asarray(h.T_world_obj)[:3, :3].T)[:, 2].max() + h.T_world_obj[2, 3])
+            for h in hypotheses]
+    return [int(i) for i in np.argsort(-np.asarray(tops), kind="stable")]
+
+
 class NaivePolicy:
-    """Highest stability index among feasible candidates (the paper's training-data policy)."""
+    """Highest stability index among feasible candidates (the paper's training-data policy); with
+    ``grasping.naive_target = "top"`` among those of the top-most part that has one."""
 
     def __init__(self, db: GraspDatabase, part: Part, cfg: Config, feasible: Feasibility):
-        self.db, self.cfg, self.feasible = db, cfg, feasible
+        self.db, self.cfg, self.feasible, self.part = db, cfg, feasible, part
         self.scorer = GraspScorer(part, cfg, None, use_penalty=True)
 
     def plan(self, state: PlanningState) -> PlanResult:
@@ -254,16 +326,17 @@ class NaivePolicy:
         def by_stability(c: Candidates) -> SubsetScores:
             return SubsetScores(c.stability.copy(), np.ones(len(c), dtype=bool))
 
-        res = walk_subsets(
-            cands,
-            self.cfg.grasping.subsets,
-            self.cfg.hand,
-            self.cfg.bin,
-            self.cfg.grasping,
-            _avoiding(self.feasible, state, self.cfg),
-            by_stability,
-            stop_at_feasible=True,
-        )
+        def walk(c: Candidates) -> WalkResult:
+            g, ok = self.cfg.grasping, _avoiding(self.feasible, state, self.cfg)
+            return walk_subsets(c, g.subsets, self.cfg.hand, self.cfg.bin, g, ok, by_stability,
+                                stop_at_feasible=True)
+
+        if self.cfg.grasping.naive_target == "top" and len(state.hypotheses) > 1:
+            order = top_first(self.part, state.hypotheses)
+            cands, res = walk_with_wall_tilts(cands, self.cfg, lambda c: _walk_parts_in_order(c, order, walk),
+                                              state.hypotheses, self.part)
+        else:
+            cands, res = walk_with_wall_tilts(cands, self.cfg, walk, state.hypotheses, self.scorer.part)
         timings.update({k: v for k, v in res.timings.items() if k != "score"})
         best = None
         if res.best is not None:
