@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import statistics
 import sys
 import time
@@ -56,7 +57,8 @@ def _rows(smoke: bool, counts: dict[str, int]) -> list[tuple[str, str, int]]:
 def _bin_entry(run: Any, sim_s: float) -> dict[str, Any]:
     """What one cleared bin contributes to a row (JSON-able)."""
     recs = run.records
-    why = Counter(r.reason.split(" (")[0] for r in run.rows if r.outcome not in ("success",))
+    why = Counter(re.sub(r"\d+(\.\d+)?", "#", r.reason.split(" (")[0])  # "stalled # mm short ..."
+                  for r in run.rows if r.outcome != "success")
     return {
         "parts": run.parts, "left": run.left, "stop": run.stop,
         "attempts": sum(r.attempted for r in recs), "picked": sum(r.success for r in recs),

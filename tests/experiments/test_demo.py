@@ -77,3 +77,25 @@ def test_a_stop_on_no_feasible_grasp_says_where_the_candidates_went():
     assert row.outcome == "none"
     assert row.reason.startswith("no feasible grasp (of 172 candidates, 150 would take the hand into")
     assert "22 out of the arm's collision-free reach" in row.reason
+
+
+def test_pick_limit_follows_the_bin_size():
+    from binpick.experiments.demo import default_picks
+
+    assert default_picks(9) == 15 and default_picks(30) == 50 and default_picks(1) == 2
+
+
+def test_cli_demo_runs_the_example_deep_pile(run_cli, monkeypatch, tmp_path):
+    from pathlib import Path
+
+    monkeypatch.setenv("BINPICK_CACHE", str(tmp_path / "cache"))
+    example = Path(__file__).resolve().parents[2] / "configs" / "deep-pile.toml"
+    r = run_cli("demo", "--runs", str(tmp_path), "--config", str(example), "--picks", "1",
+                "--train-trials", "0", "--seed", "900", "--json")
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout.strip().splitlines()[-1])
+    assert s["parts"] == 30 and s["layout"] == "pile" and s["attempts"] <= 1
+    run = tmp_path / s["out"].split("/")[-1]
+    assert 'preset = "deep"' in (run / "config.toml").read_text()
+    scene = json.loads((run / "scene" / "scene.json").read_text())
+    assert scene["bin"]["inner_size"] == [0.30, 0.24, 0.15]  # the world was built with the deep bin
