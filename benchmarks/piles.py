@@ -61,6 +61,7 @@ def _bin_entry(run: Any, sim_s: float) -> dict[str, Any]:
                   for r in run.rows if r.outcome != "success")
     return {
         "parts": run.parts, "left": run.left, "stop": run.stop,
+        "stop_reason": run.rows[-1].reason if run.rows and run.left else "",
         "attempts": sum(r.attempted for r in recs), "picked": sum(r.success for r in recs),
         "views": [len(r.views) for r in recs], "rescued": sum(r.rescued for r in recs),
         "predicted_failure_executed": sum(r.outcome is not None and not r.predicted_success for r in recs),
