@@ -179,7 +179,7 @@ def main() -> None:
             row_out["bins_cleared_gain_views"] = a["bins_cleared"] - b["bins_cleared"]
             results[f"{name}/{row}"] = row_out
     for name in parts:
-        rows = {r: results[f"{name}/{r}"] for r in (row for _, row, _ in _rows(args.smoke, {"tray": 0}))
+        rows = {r: results[f"{name}/{r}"] for r in (row for row, _, _ in _rows(args.smoke, {"tray": 0}))
                 if f"{name}/{r}" in results}
         baseline = next(iter(rows.values()), None)
         for res in rows.values():
