@@ -10,6 +10,8 @@ Physics decides every pick. Rows:
 * ``tray-cap``: a pile at the tray's capacity (``binpick.sim.piles.pile_capacity``: 29 rect, 19 cyl);
 * ``deep-30``: 30 parts in a pile in the deep bin (``bin.preset = "deep"``).
 
+Every pile settles until at rest (``scene.settle_until_rest``) before the first capture.
+
 Keys per row and view count: ``success_rate`` (of the attempts), ``bins_cleared``,
 ``cleared_fraction`` (of the parts), ``views_per_pick``, ``rescued`` (first view predicted failure,
 executed a predicted success that succeeded), ``predicted_failure_executed``, ``plan_s_median`` (one
@@ -124,7 +126,7 @@ def main() -> None:
     seeds = args.seeds or (1 if args.smoke else 3 if args.quick else 10)
     parts = (args.parts or ("rect" if args.smoke else "rect,cyl")).split(",")
     trials = args.train_trials if args.train_trials is not None else (0 if args.smoke else 40)
-    base = replace(load_config(args.config), **{"scene.layout": "pile"})
+    base = replace(load_config(args.config), **{"scene.layout": "pile", "scene.settle_until_rest": True})
     out_dir = Path(args.out or f"runs/bench-piles-{mode}")
     out_dir.mkdir(parents=True, exist_ok=True)
     store = out_dir / "bins.jsonl"

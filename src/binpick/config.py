@@ -110,6 +110,12 @@ class SceneConfig(_Section):
         "parts laid close, as a bin settles them; the paper's bins hold them nearly touching, and "
         "wider gaps leave most grasps free of neighbours, docs/regime.md)")
     settle_time: float = Field(0.6, gt=0, description="simulated settling time, s (ours)")
+    settle_until_rest: bool = Field(
+        False, description="after settle_time, step on until every part is at rest (5 mm/s, 0.5 rad/s; "
+        "at most 3 s more). Off keeps the scenes of every seed as they were; on, cylinders no longer "
+        "roll at capture: in 9-part tray piles they still rolled at up to 9 rad/s after settle_time and "
+        "came to rest up to 45 mm away. A pile's lower layers always settle until at rest before the "
+        "next is dropped (ours, measured)")
 
     @field_validator("gap_range")
     @classmethod

@@ -112,7 +112,8 @@ def test_mesh_part_scene_lies_on_its_largest_stable_face(tmp_path, monkeypatch):
 
 
 def _deep(count: int = 30) -> Config:
-    return replace(Config(), **{"bin.preset": "deep", "scene.layout": "pile", "scene.count": count})
+    return replace(Config(), **{"bin.preset": "deep", "scene.layout": "pile", "scene.count": count,
+                                "scene.settle_until_rest": True})
 
 
 @pytest.mark.parametrize(("name", "seed"), [("rect", 901), ("cyl", 903)])
@@ -155,3 +156,17 @@ def test_pile_capacity_follows_the_bin_volume_and_is_named_when_exceeded():
                                              r" \(bin.preset 'deep'"):
             scene_poses(_deep(), part, np.random.default_rng(0), "pile", deep_cap + 1)
         scene_poses(_deep(), part, np.random.default_rng(0), "pile", deep_cap)  # at capacity: fine
+
+
+def test_settle_until_rest_takes_effect():
+    from binpick.sim.piles import REST_SPEED, REST_SPIN, part_speeds
+
+    cfg = replace(Config(), **{"scene.layout": "pile"})
+    off = build_scene(cfg, get_part("cyl"), np.random.default_rng(900))
+    lin, ang = part_speeds(off)
+    assert np.any(lin > REST_SPEED) or np.any(ang > REST_SPIN)  # still rolling after settle_time
+    on_cfg = replace(cfg, **{"scene.settle_until_rest": True})
+    on = build_scene(on_cfg, get_part("cyl"), np.random.default_rng(900))
+    lin, ang = part_speeds(on)
+    assert np.all(lin < REST_SPEED) and np.all(ang < REST_SPIN)
+    assert on.settle_time_used > off.settle_time_used

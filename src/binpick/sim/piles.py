@@ -16,8 +16,9 @@ Layouts (``cfg.scene.layout``):
   once fell from up to 1.3 m and threw a part out of the deep bin). Nine-part piles are one layer.
   A pile holds at most :func:`pile_capacity` parts (25 % of the bin's inner volume).
 
-Then physics runs for ``cfg.scene.settle_time`` (``pile``: plus each layer's fall time) and on,
-in steps of ``REST_STEP``, until every part is at rest (``REST_SPEED``, ``REST_SPIN``) or
+Then physics runs for ``cfg.scene.settle_time`` (``pile``: plus each layer's fall time) and, with
+``cfg.scene.settle_until_rest`` (always for a pile layer that another is dropped on), on in steps
+of ``REST_STEP`` until every part is at rest (``REST_SPEED``, ``REST_SPIN``) or
 ``MAX_EXTRA_SETTLE`` more seconds passed (cylinders dropped in a pile still rolled at 9 rad/s after
 the nominal time); ``SimCell.settle_time_used`` says how long it took. A part that left the bin
 raises :class:`~binpick.errors.SceneError`. The same ``rng`` state gives identical poses; a
@@ -335,12 +336,12 @@ def part_speeds(cell: SimCell) -> tuple[FloatArray, FloatArray]:
     return lin, ang
 
 
-def settle_until_rest(cell: SimCell, duration: float) -> float:
-    """Settle ``duration`` s, then on in ``REST_STEP`` steps until every present part is at rest or
-    ``MAX_EXTRA_SETTLE`` more seconds passed. Returns the simulated seconds spent."""
+def settle_until_rest(cell: SimCell, duration: float, until_rest: bool = True) -> float:
+    """Settle ``duration`` s, then (``until_rest``) on in ``REST_STEP`` steps until every present
+    part is at rest or ``MAX_EXTRA_SETTLE`` more seconds passed. Returns the simulated seconds spent."""
     cell.settle(duration)
     spent = duration
-    while spent < duration + MAX_EXTRA_SETTLE - 1e-9:
+    while until_rest and spent < duration + MAX_EXTRA_SETTLE - 1e-9:
         lin, ang = part_speeds(cell)
         if np.all(lin < REST_SPEED) and np.all(ang < REST_SPIN):
             break
@@ -356,7 +357,8 @@ def _drop_layers(cell: SimCell, rel: FloatArray, layers: NDArray[np.int64]) -> f
     for i in range(cell.count):
         cell.remove_part(i)
     spent = 0.0
-    for layer in range(int(layers.max()) + 1):
+    last = int(layers.max())
+    for layer in range(last + 1):
         members = np.flatnonzero(layers == layer)
         present = cell.present()
         top = float(cell.truth_poses()[present, 2, 3].max()) + radius if present else 0.0
@@ -367,7 +369,8 @@ def _drop_layers(cell: SimCell, rel: FloatArray, layers: NDArray[np.int64]) -> f
             cell._restore_part(m)
         cell.set_part_poses(poses)
         fall = float(np.sqrt(2 * max(float(rel[members, 2, 3].max()), 0.0) / 9.81))
-        spent += settle_until_rest(cell, cell.cfg.scene.settle_time + fall)
+        rest = layer < last or cell.cfg.scene.settle_until_rest
+        spent += settle_until_rest(cell, cell.cfg.scene.settle_time + fall, rest)
     return spent
 
 
@@ -384,14 +387,14 @@ def _check_inside(cell: SimCell) -> None:
 def build_scene(cfg: Config, part: Part, rng: np.random.Generator, layout: str | None = None,
                 count: int | None = None) -> SimCell:
     """A seeded scene: ``count`` parts (default ``cfg.scene.count``) in ``layout`` (default
-    ``cfg.scene.layout``), settled by physics until at rest (a pile layer by layer); the hand parked
-    out of view. ``cell.settle_time_used`` holds the simulated settling seconds."""
+    ``cfg.scene.layout``), settled by physics (a pile layer by layer; see the module doc); the hand
+    parked out of view. ``cell.settle_time_used`` holds the simulated settling seconds."""
     layout, poses, layers = _initial(cfg, part, rng, layout, count)
     cell = SimCell(cfg, part, poses.shape[0])
     if layout == "pile":
         cell.settle_time_used = _drop_layers(cell, poses, layers)
     else:
         cell.set_part_poses(poses)
-        cell.settle_time_used = settle_until_rest(cell, cfg.scene.settle_time)
+        cell.settle_time_used = settle_until_rest(cell, cfg.scene.settle_time, cfg.scene.settle_until_rest)
     _check_inside(cell)
     return cell
