@@ -10,6 +10,8 @@ Physics decides every pick. Rows:
 * ``tray-cap``: a pile at the tray's capacity (``binpick.sim.piles.pile_capacity``: 29 rect, 19 cyl);
 * ``deep-30``: 30 parts in a pile in the deep bin (``bin.preset = "deep"``).
 
+Every pile settles until at rest (``scene.settle_until_rest``) before the first capture.
+
 Keys per row and view count: ``success_rate`` (of the attempts), ``bins_cleared``,
 ``cleared_fraction`` (of the parts), ``views_per_pick``, ``rescued`` (first view predicted failure,
 executed a predicted success that succeeded), ``predicted_failure_executed``, ``plan_s_median`` (one
@@ -33,6 +35,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import statistics
 import sys
 import time
@@ -56,9 +59,11 @@ def _rows(smoke: bool, counts: dict[str, int]) -> list[tuple[str, str, int]]:
 def _bin_entry(run: Any, sim_s: float) -> dict[str, Any]:
     """What one cleared bin contributes to a row (JSON-able)."""
     recs = run.records
-    why = Counter(r.reason.split(" (")[0] for r in run.rows if r.outcome not in ("success",))
+    why = Counter(re.sub(r"\d+(\.\d+)?", "#", r.reason.split(" (")[0])  # "stalled # mm short ..."
+                  for r in run.rows if r.outcome != "success")
     return {
         "parts": run.parts, "left": run.left, "stop": run.stop,
+        "stop_reason": run.rows[-1].reason if run.rows and run.left else "",
         "attempts": sum(r.attempted for r in recs), "picked": sum(r.success for r in recs),
         "views": [len(r.views) for r in recs], "rescued": sum(r.rescued for r in recs),
         "predicted_failure_executed": sum(r.outcome is not None and not r.predicted_success for r in recs),
@@ -121,7 +126,7 @@ def main() -> None:
     seeds = args.seeds or (1 if args.smoke else 3 if args.quick else 10)
     parts = (args.parts or ("rect" if args.smoke else "rect,cyl")).split(",")
     trials = args.train_trials if args.train_trials is not None else (0 if args.smoke else 40)
-    base = replace(load_config(args.config), **{"scene.layout": "pile"})
+    base = replace(load_config(args.config), **{"scene.layout": "pile", "scene.settle_until_rest": True})
     out_dir = Path(args.out or f"runs/bench-piles-{mode}")
     out_dir.mkdir(parents=True, exist_ok=True)
     store = out_dir / "bins.jsonl"
@@ -176,7 +181,7 @@ def main() -> None:
             row_out["bins_cleared_gain_views"] = a["bins_cleared"] - b["bins_cleared"]
             results[f"{name}/{row}"] = row_out
     for name in parts:
-        rows = {r: results[f"{name}/{r}"] for r in (row for _, row, _ in _rows(args.smoke, {"tray": 0}))
+        rows = {r: results[f"{name}/{r}"] for r in (row for row, _, _ in _rows(args.smoke, {"tray": 0}))
                 if f"{name}/{r}" in results}
         baseline = next(iter(rows.values()), None)
         for res in rows.values():
