@@ -14,22 +14,21 @@ ratios measured in the same run, and one JSON object as the last line:
 
 Targets (issue 2): scene <= 0.1 s, capture <= 30 ms, pick <= 0.3 s on one core.
 
-    python benchmarks/cell.py [--quick]
+    python benchmarks/cell.py [--quick | --smoke]
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import statistics
-import sys
 import time
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np
+
+from _bench import emit, parser, size
 
 
 def _grasp(T_part: np.ndarray, opening: float):
@@ -46,8 +45,7 @@ def _grasp(T_part: np.ndarray, opening: float):
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="fewer repeats")
+    ap = parser(__doc__, quick="fewer repeats", smoke="1 scene per part, 2 captures")
     args = ap.parse_args()
     try:
         os.sched_setaffinity(0, {0})
@@ -62,7 +60,7 @@ def main() -> None:
     from binpick.sim.piles import build_scene
 
     cfg = Config()
-    reps = 3 if args.quick else 10
+    reps = size(args, 10, 3, 1)
     out: dict[str, object] = {"benchmark": "cell", "quick": args.quick, "pinned_one_core": pinned,
                               "repeats": reps}
     for name in ("rect", "cyl"):
@@ -111,7 +109,7 @@ def main() -> None:
     with SimDepthSensor(cell.model, cell.data, cfg, np.random.default_rng(0)) as sensor:
         sensor.capture(T_cam)  # first capture: GL context, shader compilation, uploads
         cap_t, clean_t = [], []
-        for _ in range(5 if args.quick else 20):
+        for _ in range(size(args, 20, 5, 2)):
             t0 = time.perf_counter()
             sensor.capture(T_cam)
             cap_t.append(time.perf_counter() - t0)
@@ -126,8 +124,7 @@ def main() -> None:
           f"{clean_s * 1000:.1f} ms (x{capture_s / clean_s:.2f} with the noise model)")
     out["targets"] = {"scene_s": 0.1, "capture_s": 0.03, "pick_s": 0.3}
     print("timings are noisy on this shared machine; the ratios are measured in the same run")
-    sys.stdout.flush()
-    print(json.dumps(out))
+    emit(out, args)
 
 
 if __name__ == "__main__":

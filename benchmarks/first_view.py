@@ -1,6 +1,6 @@
 """Does iterative recognition rescue picks, and from which first view? (the paper's Sec. 7.4 claim)
 
-    python benchmarks/first_view.py [--quick] [--bins N] [--parts rect,cyl] [--config FILE]
+    python benchmarks/first_view.py [--quick | --smoke] [--bins N] [--parts rect,cyl] [--config FILE]
 
 The paper reports that 27 of 50 (object 1) and 25 of 50 (object 2) predicted successes were
 first predicted failure and rescued by merging more views. In this cell the first-view rule
@@ -23,8 +23,6 @@ success rate with one view and with up to three; ``success_ratio`` = up to three
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import time
 from typing import Any
@@ -32,10 +30,14 @@ from typing import Any
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+from _bench import DEMO_TRIALS, emit, parser, size
 
-def run(cfg: Any, parts: list[str], bins: int, progress: Any = None) -> dict[str, Any]:
+
+def run(cfg: Any, parts: list[str], bins: int, progress: Any = None, trials: int = 40,
+        views: int | None = None) -> dict[str, Any]:
     """The reproduction's first-view study (``PlannerSpec.first_view``, ``run_pick_trial``) on
-    ``bins`` fresh bins per part and first view, with the demo's forest instead of 150 trials."""
+    ``bins`` fresh bins per part and first view, with the demo's forest (``trials`` naive trials)
+    instead of 150 trials; ``views``: only the first that many first views (None: all)."""
     import numpy as np
 
     from binpick.experiments.demo import demo_model
@@ -51,11 +53,11 @@ def run(cfg: Any, parts: list[str], bins: int, progress: Any = None) -> dict[str
     out: dict[str, Any] = {"tilt_deg": [round(t, 1) for t in tilt],
                            "distance_m": [round(float(d), 3) for d in cands.distance], "parts": {}}
     for name in parts:
-        model_path, _ = demo_model(cfg, name, 40)
+        model_path, _ = demo_model(cfg, name, trials)
         forest = Discriminator.load(model_path, FeatureParams.from_config(cfg.grasping, cfg.hand),
                                     get_part(name).name)
         rows = []
-        for i in range(len(cands.T_reached)):
+        for i in range(len(cands.T_reached))[:views]:
             row: dict[str, Any] = {"view": i, "tilt_deg": round(tilt[i], 1)}
             for key, views in (("one_view", 1), ("iterative", cfg.views.max_views)):
                 spec = PlannerSpec(f"first_view_{i}_v{views}", max_views=views, first_view=i)
@@ -76,23 +78,25 @@ def main() -> None:
     from binpick.config import load_config, replace
     from binpick.picking.picker import shared_view_planner
 
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="rect only, 2 bins")
+    ap = parser(__doc__, quick="rect only, 2 bins",
+                smoke="rect only, 1 bin, the first 2 first views, a forest of 8 naive trials")
     ap.add_argument("--bins", type=int, default=None, help="fresh bins per part and first view (default 10)")
     ap.add_argument("--parts", default=None, help="comma-separated parts (default rect,cyl)")
     ap.add_argument("--config", default=None, help="TOML config")
     a = ap.parse_args()
     cfg = replace(load_config(a.config), **{"scene.count": 9})
-    parts = a.parts.split(",") if a.parts else (["rect"] if a.quick else ["rect", "cyl"])
-    bins = a.bins or (2 if a.quick else 10)
-    n = len(shared_view_planner(cfg).candidates.T_reached)
+    parts = a.parts.split(",") if a.parts else size(a, ["rect", "cyl"], ["rect"], ["rect"])
+    bins = a.bins or size(a, 10, 2, 1)
+    views = size(a, None, None, 2)
+    n = len(shared_view_planner(cfg).candidates.T_reached[:views])
     total = len(parts) * n * 2 * bins
     from rich.progress import Progress
 
     t0 = time.perf_counter()
     with Progress(transient=True) as bar:
         task = bar.add_task("picks", total=total)
-        res = run(cfg, parts, bins, progress=lambda: bar.advance(task))
+        res = run(cfg, parts, bins, progress=lambda: bar.advance(task), trials=size(a, *DEMO_TRIALS),
+                  views=views)
     res["bins"] = bins
     res["wall_s"] = round(time.perf_counter() - t0, 1)
     for name, rows in res["parts"].items():
@@ -105,7 +109,7 @@ def main() -> None:
                   f"{one['predicted_success_first']:>12.0%}  {one['success_rate']:>6.0%}  "
                   f"{it['success_rate']:>9.0%}  {it['rescued']:>7}  "
                   f"{r['success_ratio'] or float('nan'):>5.2f}")
-    print(json.dumps(res))
+    emit(res, a)
 
 
 if __name__ == "__main__":

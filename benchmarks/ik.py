@@ -1,6 +1,6 @@
 """Batch IK throughput of the left arm on reachable targets, against a one-at-a-time loop.
 
-    python benchmarks/ik.py [--quick]
+    python benchmarks/ik.py [--quick | --smoke]
 
 Targets are the tool poses of seeded random collision-free arm configurations (reachable by
 construction). The batch form (vectorised damped least squares, ``RobotModel.ik_batch``) and the
@@ -17,12 +17,11 @@ import os
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
     os.environ[_var] = "1"
 
-import argparse  # noqa: E402
-import json  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from _bench import emit, parser, size  # noqa: E402
 from binpick.config import load_config  # noqa: E402
 from binpick.geometry import rotation_angle  # noqa: E402
 from binpick.robot import RobotModel  # noqa: E402
@@ -39,11 +38,10 @@ def _best_of(fn, repeats: int) -> tuple[float, object]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="fewer targets and repeats")
+    ap = parser(__doc__, quick="fewer targets and repeats", smoke="100 targets, 20 in the loop, 1 repeat")
     ap.add_argument("--arm", default="left", choices=["left", "right"])
     args = ap.parse_args()
-    n_batch, n_loop, repeats = (1000, 200, 3) if args.quick else (5000, 1000, 5)
+    n_batch, n_loop, repeats = size(args, (5000, 1000, 5), (1000, 200, 3), (100, 20, 1))
 
     robot = RobotModel.from_config(load_config())
     rng = np.random.default_rng(2024)  # not the seed-table's generator: targets must be new poses
@@ -101,7 +99,7 @@ def main() -> None:
           f"(IK + collision), feasible {res['grasp_feasible_rate']:.3f}")
     print(f"grasp_feasible: {res['grasp_feasible_random_per_s']:.0f} candidates/s on {n_rand} grasps in "
           f"random orientations over the bin, feasible {res['grasp_feasible_random_rate']:.3f}")
-    print(json.dumps(res, sort_keys=True))
+    emit(res, args, sort_keys=True)
 
 
 if __name__ == "__main__":

@@ -12,15 +12,16 @@ Targets (issue): success >= 99 % of attempts, >= 9 of 10 bins cleared, <= 1.05 a
 
     python benchmarks/picking.py              # both parts, flat and tight, 10 seeds (~30-60 min)
     python benchmarks/picking.py --quick      # rect, flat, 3 seeds
+    python benchmarks/picking.py --smoke      # rect, flat, 1 bin of 3 parts, forest of 8 trials
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import statistics
 import time
+
+from _bench import DEMO_TRIALS, emit, parser, size
 
 
 def _pin_one_core() -> bool:
@@ -32,13 +33,16 @@ def _pin_one_core() -> bool:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="rect, flat, 3 seeds")
+    ap = parser(__doc__, quick="rect, flat, 3 seeds",
+                smoke="rect, flat, 1 bin of 3 parts, a forest of 8 naive trials")
     ap.add_argument("--seeds", type=int, default=None, help="bins per part and layout (default 10)")
     ap.add_argument("--parts", default=None, help="comma-separated parts (default rect,cyl)")
     ap.add_argument("--layouts", default=None, help="comma-separated layouts (default flat,tight)")
     ap.add_argument("--views", type=int, default=3, help="captures per pick at most (default 3)")
-    ap.add_argument("--train-trials", type=int, default=40)
+    ap.add_argument("--train-trials", type=int, default=None, help="naive trials behind the forest "
+                    "(default 40; 8 with --smoke)")
+    ap.add_argument("--count", type=int, default=None, help="parts per cleared bin (default the "
+                    "config's scene.count; 3 with --smoke); the forest is trained on the config's")
     ap.add_argument("--config", default=None, help="TOML config")
     args = ap.parse_args()
     pinned = _pin_one_core()
@@ -50,22 +54,25 @@ def main() -> None:
     from binpick.grasping.swept import FeatureParams
     from binpick.parts import get_part
 
-    seeds = args.seeds or (3 if args.quick else 10)
-    parts = (args.parts or ("rect" if args.quick else "rect,cyl")).split(",")
-    layouts = (args.layouts or ("flat" if args.quick else "flat,tight")).split(",")
+    seeds = args.seeds or size(args, 10, 3, 1)
+    parts = (args.parts or size(args, "rect,cyl", "rect", "rect")).split(",")
+    layouts = (args.layouts or size(args, "flat,tight", "flat", "flat")).split(",")
+    train_trials = args.train_trials or size(args, *DEMO_TRIALS)
     base = load_config(args.config)
-    out: dict[str, object] = {"benchmark": "picking", "quick": args.quick, "seeds": seeds,
+    count = args.count or size(args, base.scene.count, base.scene.count, 3)
+    out: dict[str, object] = {"benchmark": "picking", "quick": args.quick, "seeds": seeds, "count": count,
                               "pinned_one_core": pinned, "views": args.views, "results": {}}
     results: dict[str, dict[str, object]] = {}
     t_all = time.perf_counter()
     for name in parts:
         for layout in layouts:
             cfg = replace(base, **{"scene.layout": layout})
-            model, info = demo_model(cfg, name, args.train_trials)
+            model, info = demo_model(cfg, name, train_trials)
             forest = Discriminator.load(model, FeatureParams.from_config(cfg.grasping, cfg.hand),
                                         get_part(name).name)
             for k in (args.views, 1):
-                runs = [clear_bin(replace(cfg, seed=s), name, forest, views=k, keep_rounds=False)
+                runs = [clear_bin(replace(cfg, seed=s, **{"scene.count": count}), name, forest, views=k,
+                                  keep_rounds=False)
                         for s in range(seeds)]
                 recs = [r for run in runs for r in run.records]
                 attempts = sum(r.attempted for r in recs)
@@ -96,7 +103,7 @@ def main() -> None:
             print(f"{name}/{layout}: success rate with up to {args.views} views / with 1 view = {ratio:.3f}")
     out["results"] = results
     out["seconds"] = round(time.perf_counter() - t_all, 1)
-    print(json.dumps(out))
+    emit(out, args)
 
 
 if __name__ == "__main__":

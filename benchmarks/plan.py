@@ -1,6 +1,6 @@
 """One ``binpick plan`` call on a recorded frame: start-up vs planning, with a same-run ratio.
 
-    python benchmarks/plan.py [--quick]
+    python benchmarks/plan.py [--quick | --smoke]
 
 A seeded 9-part flat ``rect`` scene is written with ``binpick scene``; then ``binpick plan
 --frame DIR --json`` runs as a fresh process (what a real cell does once per pick), ``--repeats``
@@ -16,7 +16,6 @@ The grasp database is built (or read from the cache) before timing.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import statistics
@@ -29,13 +28,14 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 SRC = Path(__file__).resolve().parents[1] / "src"
 
+from _bench import emit, parser, size  # noqa: E402
+
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="fewer repeats")
-    ap.add_argument("--repeats", type=int, default=None, help="plan calls (default 3, --quick 1)")
+    ap = parser(__doc__, quick="1 plan call", smoke="1 plan call, 1 in-process round")
+    ap.add_argument("--repeats", type=int, default=None, help="plan calls (default 3, --quick/--smoke 1)")
     args = ap.parse_args()
-    reps = args.repeats or (1 if args.quick else 3)
+    reps = args.repeats or size(args, 3, 1, 1)
 
     from binpick.config import Config, replace
     from binpick.grasping.database import load_or_build
@@ -64,7 +64,7 @@ def main() -> None:
         with Picker.from_config(cfg, part) as picker:
             picker.plan(frame)  # warm-up (thread pool, caches)
             inproc = []
-            for _ in range(max(reps, 3)):
+            for _ in range(max(reps, size(args, 3, 3, 1))):
                 picker.reset()
                 t = time.perf_counter()
                 picker.plan(frame)
@@ -82,7 +82,7 @@ def main() -> None:
           f"{res['setup_s']:.2f} s + planning {res['plan_s']:.2f} s + output/exit {res['exit_s']:.2f} s")
     print(f"in-process planning round (warm Picker): {res['inproc_s']:.2f} s; "
           f"ratio call / in-process {res['ratio_call_over_inproc']:.1f}x")
-    print(json.dumps(res, sort_keys=True))
+    emit(res, args, sort_keys=True)
 
 
 if __name__ == "__main__":

@@ -30,14 +30,15 @@ Prints the figures and one JSON object as the last line (keys in the issue: ``ta
 ``p90_r_err_deg``, ``detected_of_9``, ``min_detected_of_9``, ``undersegmented_fraction``, plus the
 ``tight`` figures and per-stage medians).
 
-    python benchmarks/pose_timing.py [--quick] [--scenes N]
+``--smoke``: one scene per part and layout of rect only, table rows 1 and 9 with 1 and 2 process
+workers, the bracket alone among the user meshes.
+
+    python benchmarks/pose_timing.py [--quick | --smoke] [--scenes N]
 """
 
 from __future__ import annotations
 
-import argparse
 import copy
-import json
 import os
 import sys
 import time
@@ -47,6 +48,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np
+
+from _bench import emit, parser, size
 
 
 def _pin(cpus: set[int]) -> None:
@@ -110,9 +113,10 @@ def _bin_occluders(cfg) -> list:
 VISIBLE_CLASSES = (("visible >= 90%", 0.9, 1.01), ("50-90%", 0.5, 0.9), ("< 50%", 0.0, 0.5))
 
 
-def _user_meshes(cfg, n_scenes: int, repeats: int, all_cpus, b_t, b_r, b_det, b_time, b_cpu) -> dict:
-    """The user-mesh section: the four example shapes (generated in code, loaded from STL like a
-    user's file), ``n_scenes`` seeded scenes each, ``flat`` and ``pile``; the built-ins' flat
+def _user_meshes(cfg, n_scenes: int, repeats: int, all_cpus, b_t, b_r, b_det, b_time, b_cpu,
+                 shapes=None) -> dict:
+    """The user-mesh section: the four example shapes (or ``shapes``; generated in code, loaded
+    from STL like a user's file), ``n_scenes`` seeded scenes each, ``flat`` and ``pile``; the built-ins' flat
     figures from the same run beside them. Besides "found of all" (within 10 mm / 10 deg), the
     parts are split by whether the segmentation is right for them (one segment holds at least 80 %
     of their points and is at least 80 % theirs: ``perception.evaluate.segmented_right``) and by
@@ -145,7 +149,7 @@ def _user_meshes(cfg, n_scenes: int, repeats: int, all_cpus, b_t, b_r, b_det, b_
                               "median_ms": round(float(np.median(b_time)) * 1e3, 1),
                               "median_cpu_ms": round(float(np.median(b_cpu)) * 1e3, 1)}}
     with tempfile.TemporaryDirectory() as d:
-        for name in EXAMPLE_SHAPES:
+        for name in shapes or EXAMPLE_SHAPES:
             part = get_part(write_example(name, d))
             for layout in ("flat", "pile"):
                 te, re, det, tm, cpu, parts = [], [], [], [], [], []
@@ -213,12 +217,13 @@ def _user_meshes(cfg, n_scenes: int, repeats: int, all_cpus, b_t, b_r, b_det, b_
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="3 scenes per part and layout, 1 repeat")
+    ap = parser(__doc__, quick="3 scenes per part and layout, 1 repeat",
+                smoke="1 rect scene per layout, table rows 1 and 9, the bracket alone")
     ap.add_argument("--scenes", type=int, default=None, help="scenes per part and layout (default 10)")
     args = ap.parse_args()
-    n_scenes = args.scenes or (3 if args.quick else 10)
-    repeats = 1 if args.quick else 3
+    n_scenes = args.scenes or size(args, 10, 3, 1)
+    repeats = size(args, 3, 1, 1)
+    parts = size(args, ("rect", "cyl"), ("rect", "cyl"), ("rect",))
 
     from binpick.config import Config, replace
     from binpick.parts import get_part
@@ -244,7 +249,7 @@ def main() -> None:
     reused_counts: list[int] = []
     frames = []
 
-    for name in ("rect", "cyl"):
+    for name in parts:
         part = get_part(name)
         for layout in ("flat", "tight"):
             for s in range(n_scenes):
@@ -307,10 +312,12 @@ def main() -> None:
     from binpick.experiments.pose_timing import table_frames, time_table
 
     table_scenes = min(n_scenes, 5)
-    frames_by_n = table_frames(cfg, ["rect", "cyl"], range(1, 9), table_scenes)
+    frames_by_n = table_frames(cfg, list(parts), size(args, range(1, 9), range(1, 9), [1]), table_scenes)
     frames_by_n[9] = frames
-    print(f"table: flat scenes of 1-9 parts built ({table_scenes} per part and row)", file=sys.stderr)
-    for wkey, workers, backend in (("1", 1, "process"), ("2", 2, "process"), ("thread_2", 2, "thread")):
+    print(f"table: flat scenes of {sorted(frames_by_n)} parts built ({table_scenes} per part and row)",
+          file=sys.stderr)
+    columns = (("1", 1, "process"), ("2", 2, "process"), ("thread_2", 2, "thread"))
+    for wkey, workers, backend in size(args, columns, columns, columns[:2]):
         if workers > 1 and ncpu < 2:
             continue
         t = time_table(cfg, frames_by_n, [workers], repeats, backend)
@@ -326,7 +333,7 @@ def main() -> None:
     print("Perception time, depth image -> poses [s] (median over scenes; objects = parts in the scene)")
     cols = list(tab)
     print("objects | " + " | ".join(f"workers={c}" for c in cols) + " | ratio 2/1 | ratio thread_2/1")
-    for n in range(1, 10):
+    for n in sorted(frames_by_n):
         vals = [tab[c].get(n, float("nan")) for c in cols]
         r2 = tab["1"][n] / tab["2"][n] if "2" in tab else float("nan")
         rt = tab["1"][n] / tab["thread_2"][n] if "thread_2" in tab else float("nan")
@@ -350,7 +357,8 @@ def main() -> None:
     print(f"second capture after one pick: with reuse {med(reuse_on) * 1e3:.1f} ms, without "
           f"{med(reuse_off) * 1e3:.1f} ms -> {speed:.2f}x (pose stage {pose_speed:.2f}x); "
           f"poses reused: median {med(reused_counts)} of 8")
-    users = _user_meshes(cfg, n_scenes, repeats, all_cpus, t_err, r_err, detected, worst9, cpu9)
+    users = _user_meshes(cfg, n_scenes, repeats, all_cpus, t_err, r_err, detected, worst9, cpu9,
+                         shapes=size(args, None, None, ("bracket",)))
     out = {
         "user_meshes": users,
         "table": {w: {str(n): v for n, v in rows.items()} for w, rows in tab.items()},
@@ -371,7 +379,7 @@ def main() -> None:
         "scenes_per_part": n_scenes, "source": "simulated sensor (MuJoCo EGL + noise model)",
         "load_avg": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
     }
-    print(json.dumps(out))
+    emit(out, args)
 
 
 if __name__ == "__main__":

@@ -21,18 +21,16 @@ on the same seeds: ``success_ratio`` and ``share_ratio`` (setting / as landed) a
 Targets (issue 10, step 0), for both parts: naive success 0.40-0.65, contact share of
 successes 0.20-0.45, cv_margin >= 0.05.
 
-    python benchmarks/regime.py [--quick] [--trials N] [--seed S] [--settings a,b] [--parts rect,cyl]
-        [--workers W] [--keep DIR]
+    python benchmarks/regime.py [--quick | --smoke] [--trials N] [--seed S] [--settings a,b]
+        [--parts rect,cyl] [--workers W] [--keep DIR]
 
 ``--quick``: 12 trials per part of the as-landed and calibrated settings only (a smoke run of
-about a minute; the figures are then noise). The full
+about a minute; the figures are then noise). ``--smoke``: 6 trials of rect, as landed only. The full
 sweep of docs/regime.md used ``--trials 80`` (about 12 minutes on one core).
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import sys
 import tempfile
@@ -44,6 +42,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np
+
+from _bench import emit, parser, size
 
 #: the first wave's cell: square fingertips, a bare (0.4) bin, aluminium, gaps 0-15 mm
 AS_LANDED: dict[str, Any] = {
@@ -102,17 +102,6 @@ def measure(recs: list[Any], cfg: Any) -> dict[str, Any]:
     return out
 
 
-def _finite(v: Any) -> Any:
-    """NaN (CV impossible with one outcome) as null, so the last line is strict JSON."""
-    if isinstance(v, dict):
-        return {k: _finite(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_finite(x) for x in v]
-    if isinstance(v, float | np.floating) and not np.isfinite(v):
-        return None
-    return float(v) if isinstance(v, np.floating) else v
-
-
 def in_targets(row: dict[str, Any]) -> bool:
     lo, hi = TARGETS["naive_success"]
     slo, shi = TARGETS["contact_share_of_successes"]
@@ -121,13 +110,14 @@ def in_targets(row: dict[str, Any]) -> bool:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="12 trials per part and setting")
+    ap = parser(__doc__, quick="12 trials per part and setting",
+                smoke="6 trials of rect, as landed only")
     ap.add_argument("--trials", type=int, default=None, help="trials per part and setting (default 80)")
     ap.add_argument("--seed", type=int, default=20000, help="first trial seed (default 20000)")
     ap.add_argument("--settings", default=None, help=f"comma list of {', '.join(SETTINGS)} (default: "
-                    f"{','.join(MAIN_SWEEP)}; with --quick as_landed,calibrated)")
-    ap.add_argument("--parts", default="rect,cyl", help="comma list of built-in parts")
+                    f"{','.join(MAIN_SWEEP)}; with --quick as_landed,calibrated; with --smoke as_landed)")
+    ap.add_argument("--parts", default=None, help="comma list of built-in parts (default rect,cyl; "
+                    "rect with --smoke)")
     ap.add_argument("--workers", type=int, default=1, help="trial processes (default 1)")
     ap.add_argument("--keep", type=Path, default=None, help="keep the run folders here (default: temporary)")
     args = ap.parse_args()
@@ -137,10 +127,10 @@ def main() -> int:
     from binpick.experiments.collect import collect
     from binpick.experiments.store import TrialStore
 
-    trials = args.trials if args.trials is not None else (12 if args.quick else 80)
-    chosen = args.settings or ("as_landed,calibrated" if args.quick else ",".join(MAIN_SWEEP))
+    trials = args.trials if args.trials is not None else size(args, 80, 12, 6)
+    chosen = args.settings or size(args, ",".join(MAIN_SWEEP), "as_landed,calibrated", "as_landed")
     names = [s for s in chosen.split(",") if s]
-    parts = [p for p in args.parts.split(",") if p]
+    parts = [p for p in (args.parts or size(args, "rect,cyl", "rect,cyl", "rect")).split(",") if p]
     unknown = [s for s in names if s not in SETTINGS]
     if unknown or trials < 2 or args.workers < 1:
         print(f"error: unknown settings {unknown}" if unknown else "error: --trials must be >= 2 and "
@@ -202,7 +192,7 @@ def main() -> int:
     summary = {"benchmark": "regime", "quick": args.quick, "trials": trials, "seed": args.seed,
                "parts": parts, "targets": TARGETS, "settings": results,
                "wall_seconds": round(time.perf_counter() - t0, 1)}
-    print(json.dumps(_finite(summary)))
+    emit(summary, args)  # NaN (CV impossible with one outcome) as null
     return 0
 
 

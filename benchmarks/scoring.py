@@ -19,7 +19,7 @@ Measured in the same run:
 453); ``candidates_per_s``: all of G_c (d * e) scored with no early stop, divided by the time.
 Targets: >= 5,000 candidates/s on one core, 453 candidates in <= 0.1 s.
 
-    python benchmarks/scoring.py [--quick]
+    python benchmarks/scoring.py [--quick | --smoke]
 """
 
 from __future__ import annotations
@@ -29,12 +29,11 @@ import os
 for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
 
-import argparse  # noqa: E402
-import json  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from _bench import emit, parser, size  # noqa: E402
 from binpick.config import Config  # noqa: E402
 from binpick.grasping.candidates import Candidates, bin_prune_mask, make_candidates, split_subsets  # noqa: E402
 from binpick.grasping.database import load_or_build  # noqa: E402
@@ -53,9 +52,9 @@ def _busy(seconds: float) -> None:
         pass
 
 
-def stub_feasible(T: np.ndarray) -> np.ndarray:
+def stub_feasible(T: np.ndarray, opening: np.ndarray) -> np.ndarray:
     _busy(IK_COST_S * len(T))
-    return approach_cone_feasible(60.0)(T)
+    return approach_cone_feasible(60.0)(T, opening)
 
 
 FEASIBLE = stub_feasible
@@ -68,7 +67,7 @@ def score(cfg: Config, scorer: GraspScorer, state: PlanningState, c: Candidates,
     keep = bin_prune_mask(c.T_world_tcp, c.opening, cfg.hand, cfg.bin, cfg.grasping.floor_clearance)
     t1 = time.perf_counter()
     c = c.take(keep)
-    ok = FEASIBLE(c.T_world_tcp) if len(c) else np.zeros(0, bool)
+    ok = FEASIBLE(c.T_world_tcp, c.opening) if len(c) else np.zeros(0, bool)
     t2 = time.perf_counter()
     c = c.take(ok)
     stages["prune"] = stages.get("prune", 0.0) + t1 - t0
@@ -88,7 +87,7 @@ def one_at_a_time(cfg: Config, scorer: GraspScorer, state: PlanningState, c: Can
             0
         ]:
             continue
-        if not FEASIBLE(one.T_world_tcp)[0]:
+        if not FEASIBLE(one.T_world_tcp, one.opening)[0]:
             continue
         scorer.score(feat, pen, one, {})
     return time.perf_counter() - t0
@@ -106,14 +105,13 @@ def sim_state(cfg: Config, part) -> PlanningState:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="fewer repeats")
+    ap = parser(__doc__, quick="fewer repeats", smoke="1 repeat, 20 candidates one at a time")
     ap.add_argument("--part", default="rect")
     ap.add_argument("--ik", choices=("robot", "stub"), default="robot", help="feasibility check")
     ap.add_argument("--scene", choices=("sim", "synthetic"), default="sim", help="scene to score")
     args = ap.parse_args()
     global FEASIBLE
-    reps = 3 if args.quick else 10
+    reps = size(args, 10, 3, 1)
     cfg = Config()
     ik_label = "stub 0.2 ms/candidate"
     if args.ik == "robot":
@@ -155,7 +153,7 @@ def main() -> None:
         t_all.append(time.perf_counter() - t0)
     sec_sub = float(np.median(t_sub))
     per_s = len(cands) / float(np.median(t_all))
-    n_one = min(len(first), 120 if args.quick else len(first))
+    n_one = min(len(first), size(args, len(first), 120, 20))
     sample = first.take(np.random.default_rng(1).choice(len(first), n_one, replace=False))
     t_one = one_at_a_time(cfg, scorer, state, sample)
     one_per_s = n_one / t_one
@@ -177,22 +175,21 @@ def main() -> None:
         f"{per_s / one_per_s:.1f}x faster"
     )
     print("(shared 2-core machine: absolute times are noisy; the ratio is measured in this run)")
-    print(
-        json.dumps(
-            {
-                "candidates_per_s": round(per_s, 1),
-                "seconds_453": round(sec_sub, 5),
-                "subset_size": len(first),
-                "candidates": len(cands),
-                "feasible_in_subset": n_feasible,
-                "one_at_a_time_per_s": round(one_per_s, 1),
-                "speedup": round(per_s / one_per_s, 2),
-                "stages_ms": {k: round(v * 1e3, 2) for k, v in stages.items()},
-                "scene": args.scene,
-                "ik": ik_label,
-            },
-            sort_keys=True,
-        )
+    emit(
+        {
+            "candidates_per_s": round(per_s, 1),
+            "seconds_453": round(sec_sub, 5),
+            "subset_size": len(first),
+            "candidates": len(cands),
+            "feasible_in_subset": n_feasible,
+            "one_at_a_time_per_s": round(one_per_s, 1),
+            "speedup": round(per_s / one_per_s, 2),
+            "stages_ms": {k: round(v * 1e3, 2) for k, v in stages.items()},
+            "scene": args.scene,
+            "ik": ik_label,
+        },
+        args,
+        sort_keys=True,
     )
 
 

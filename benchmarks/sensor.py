@@ -1,6 +1,6 @@
 """Depth sensor benchmark: one 640x480 capture (render + noise) on one core, with same-run ratios.
 
-    python benchmarks/sensor.py [--quick] [--cores N]
+    python benchmarks/sensor.py [--quick | --smoke] [--cores N]
 
 Figures (medians over repeats, seconds, on a seeded 9-part flat ``rect`` scene, default view):
   capture_s       one ``SimDepthSensor.capture`` (EGL depth render + noise model); target <= 0.03
@@ -14,13 +14,13 @@ The machine is shared: absolute times are noisy, the ratios less so.
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import statistics
 import time
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+
+from _bench import emit, parser, size
 
 
 def _median_time(fn, repeats: int) -> float:
@@ -33,8 +33,7 @@ def _median_time(fn, repeats: int) -> float:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="fewer repeats")
+    ap = parser(__doc__, quick="fewer repeats", smoke="2 repeats")
     ap.add_argument("--cores", type=int, default=1, help="CPU cores to run on (default 1)")
     args = ap.parse_args()
     if args.cores >= 1 and hasattr(os, "sched_setaffinity"):
@@ -49,7 +48,7 @@ def main() -> None:
     from binpick.sim.piles import build_scene
     from binpick.sim.sensor import SimDepthSensor, add_depth_noise, default_sensor_pose
 
-    reps = 5 if args.quick else 30
+    reps = size(args, 30, 5, 2)
     cfg = load_config()
     cell = build_scene(cfg, get_part("rect"), np.random.default_rng(3), count=9)
     cell.park_hand()
@@ -105,7 +104,7 @@ def main() -> None:
           f"noise {1000 * min(noise_t):.1f} ms")
     print(f"  ratios: capture / clean = {result['ratio_capture_vs_clean']:.2f}, "
           f"ray cast / EGL = {result['ratio_raycast_vs_egl']:.2f}")
-    print(json.dumps(result, sort_keys=True))
+    emit(result, args, sort_keys=True)
 
 
 if __name__ == "__main__":

@@ -10,12 +10,12 @@ throughput with 1, 2 and 4 cells, errors, and memory after 1,000 requests agains
 3. Light requests (GET a cell, the list, /metrics, an unknown id): the server's resident memory
    after 100 and after 1,000 of them.
 
-Prints the figures, then one JSON object as the last line. ``--quick``: 3 parts in the bin.
+Prints the figures, then one JSON object as the last line. ``--quick``: 3 parts in the bin;
+``--smoke``: 2 parts, 1 pick, 1 cell.
 """
 
 from __future__ import annotations
 
-import argparse
 import io
 import json
 import os
@@ -36,6 +36,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import httpx  # noqa: E402
 import psutil  # noqa: E402
 
+from _bench import parser, size  # noqa: E402
 from binpick.config import Config, replace  # noqa: E402
 from binpick.io.frames import camera_doc  # noqa: E402
 from binpick.types import GraspCommand  # noqa: E402
@@ -143,13 +144,13 @@ def replay(base: str, steps: list, errors: Errors, lat: list[float], lock: threa
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="3 parts in the bin (default 9)")
+    ap = parser(__doc__, quick="3 parts in the bin (default 9)", smoke="2 parts, 1 pick, 1 cell")
     ap.add_argument("--seed", type=int, default=4)
-    ap.add_argument("--cells", default="1,2,4", help="concurrent cells per throughput run")
+    ap.add_argument("--cells", default=None, help="concurrent cells per throughput run (default 1,2,4; "
+                    "1 with --smoke)")
     args = ap.parse_args()
-    counts = [int(x) for x in args.cells.split(",")]
-    cfg = replace(Config(), seed=args.seed, **{"scene.count": 3 if args.quick else 9})
+    counts = [int(x) for x in (args.cells or size(args, "1,2,4", "1,2,4", "1")).split(",")]
+    cfg = replace(Config(), seed=args.seed, **{"scene.count": size(args, 9, 3, 2)})
     errors = Errors()
     with tempfile.TemporaryDirectory() as tmp:
         tf = Path(tmp) / "token"
@@ -175,7 +176,7 @@ def main() -> None:
                     raise SystemExit(f"binpick serve did not start: {why}")
                 time.sleep(0.3)
 
-            steps, lat1 = clear_bin(base, cfg, errors, 4 if args.quick else 12)
+            steps, lat1 = clear_bin(base, cfg, errors, size(args, 12, 4, 1))
             inproc = in_process(cfg, steps)
             p50 = float(np.percentile(lat1, 50))
             ip50 = float(np.percentile(inproc, 50))

@@ -1,6 +1,6 @@
 """Sensor-pose planning benchmark: occluded cells revealed by the planned next view vs a random one.
 
-    python benchmarks/views.py [--quick] [--scenes N] [--layout L] [--cores N] [--config FILE]
+    python benchmarks/views.py [--quick | --smoke] [--scenes N] [--layout L] [--cores N] [--config FILE]
 
 For each built-in part, ``--scenes`` seeded scenes (9 parts, ``cfg.scene.layout`` unless
 ``--layout``) are built with ``binpick.sim.piles.build_scene``. In each, the right arm places the
@@ -29,8 +29,6 @@ Prints the figures and one JSON object as the last line.
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import statistics
 import time
@@ -39,11 +37,13 @@ from typing import Any
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+from _bench import DEMO_TRIALS, emit, parser, size
 
-def plan_cycle_seconds(cfg: Any, quick: bool) -> tuple[float, float]:
+
+def plan_cycle_seconds(cfg: Any, args: Any) -> tuple[float, float]:
     """Median seconds of one Picker planning round for 9 parts on one core (capture to chosen grasp,
     physics excluded; target <= 0.1 s), and of perception alone on the same frames (the same-run
-    baseline). The forest is the demo's (trained once on 40 naive trials, cached)."""
+    baseline). The forest is the demo's (trained once on 40 naive trials, cached; 8 with --smoke)."""
     from binpick.config import replace
     from binpick.experiments.demo import demo_model
     from binpick.grasping.discriminator import Discriminator
@@ -55,16 +55,16 @@ def plan_cycle_seconds(cfg: Any, quick: bool) -> tuple[float, float]:
 
     cfg = replace(cfg, **{"scene.count": 9})
     part = get_part("rect")
-    model, _ = demo_model(cfg, "rect", 40)
+    model, _ = demo_model(cfg, "rect", size(args, *DEMO_TRIALS))
     forest = Discriminator.load(model, FeatureParams.from_config(cfg.grasping, cfg.hand), part.name)
     rounds, percept = [], []
-    for seed in range(3 if quick else 8):
+    for seed in range(size(args, 8, 3, 1)):
         with SimWorld.build(cfg, part, seed) as world, Picker.from_config(cfg, part, forest) as picker:
             world.robot.park()
             looked = picker.look(world.sensor, world.robot)
             assert looked is not None
             frame = looked[1]
-            for _ in range(3):
+            for _ in range(size(args, 3, 3, 1)):
                 picker.reset()
                 rounds.append(picker.plan(frame).plan_s)
                 with Perceiver(cfg, part) as per:
@@ -84,9 +84,10 @@ def _median_time(fn: Any, repeats: int) -> float:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="2 scenes per part, fewer timing repeats")
-    ap.add_argument("--scenes", type=int, default=None, help="scenes per part (default 5; 2 with --quick)")
+    ap = parser(__doc__, quick="2 scenes per part, fewer timing repeats",
+                smoke="1 rect scene, 3 timing repeats, 1 planning round")
+    ap.add_argument("--scenes", type=int, default=None,
+                    help="scenes per part (default 5; 2 with --quick, 1 with --smoke)")
     ap.add_argument("--layout", choices=("flat", "pile", "tight"), default=None,
                     help="scene layout (default: the config's scene.layout)")
     ap.add_argument("--cores", type=int, default=1, help="CPU cores to run on (default 1)")
@@ -95,10 +96,10 @@ def main() -> None:
     if args.cores >= 1 and hasattr(os, "sched_setaffinity"):
         cpus = sorted(os.sched_getaffinity(0))[: args.cores]
         os.sched_setaffinity(0, set(cpus))
-    n_scenes = args.scenes if args.scenes is not None else (2 if args.quick else 5)
+    n_scenes = args.scenes if args.scenes is not None else size(args, 5, 2, 1)
     if n_scenes < 1:
         ap.error("--scenes must be at least 1")
-    reps = 20 if args.quick else 100
+    reps = size(args, 100, 20, 3)
 
     import numpy as np
     from scipy.stats import spearmanr
@@ -131,7 +132,7 @@ def main() -> None:
 
     planned_rev, random_rev, mean_rev, best_hits, corr = [], [], [], [], []
     plan_t, base_t = [], []
-    for part_name in BUILTIN_PARTS:
+    for part_name in size(args, BUILTIN_PARTS, BUILTIN_PARTS, BUILTIN_PARTS[:1]):
         part = get_part(part_name)
         for seed in range(n_scenes):
             scene_seq, sensor_seq, pick_seq = np.random.SeedSequence([seed, 17]).spawn(3)
@@ -183,7 +184,7 @@ def main() -> None:
     ratio_mean = sum(planned_rev) / max(sum(mean_rev), 1e-9)
     view_s = statistics.median(plan_t)
     base_s = statistics.median(base_t)
-    cycle, percept = plan_cycle_seconds(cfg, args.quick)
+    cycle, percept = plan_cycle_seconds(cfg, args)
     print(f"revealed_ratio {ratio:.2f} (target >= 1.2; vs the mean of all other candidates "
           f"{ratio_mean:.2f}); planned view revealed the most in {np.mean(best_hits):.0%} of scenes; "
           f"predicted/revealed rank correlation median {np.nanmedian(corr):.2f}")
@@ -213,7 +214,7 @@ def main() -> None:
         "cores": args.cores,
         "load_avg": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
     }
-    print(json.dumps(out))
+    emit(out, args)
 
 
 if __name__ == "__main__":
