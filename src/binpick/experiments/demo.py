@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from binpick.cache import cache_dir
+from binpick.cache import cache_dir, locked, replacing
 from binpick.config import Config, to_toml
 from binpick.errors import BinPickError
 from binpick.parts import Part, get_part
@@ -73,7 +73,8 @@ def demo_model(cfg: Config, part_spec: str, trials: int, workers: int = 1,
     """A discriminator for the demo, trained on ``trials`` naive trials (seeds from TRAIN_SEED).
 
     Cached under :func:`demo_model_dir`: the first call collects and trains (resuming an
-    interrupted collection), later calls return the saved model at once. Raises DataError when the
+    interrupted collection), later calls return the saved model at once; a call made while another
+    process builds the same entry waits for it and returns its model. Raises DataError when the
     trials hold only one outcome.
     """
     from binpick.experiments.collect import collect
@@ -83,9 +84,13 @@ def demo_model(cfg: Config, part_spec: str, trials: int, workers: int = 1,
     model, info = root / "model.skops", root / "train.json"
     if model.is_file() and info.is_file():
         return model, json.loads(info.read_text())
-    collect(cfg, part_spec, trials, TRAIN_SEED, root / "run", workers, on_trial)
-    res = train_from_runs([root / "run"], model, cfg)
-    info.write_text(json.dumps(res, indent=1) + "\n")
+    with locked(root.with_name(root.name + ".lock")):
+        if model.is_file() and info.is_file():  # built by another process while this one waited
+            return model, json.loads(info.read_text())
+        collect(cfg, part_spec, trials, TRAIN_SEED, root / "run", workers, on_trial)
+        res = train_from_runs([root / "run"], model, cfg)
+        with replacing(info) as tmp:
+            tmp.write_text(json.dumps(res, indent=1) + "\n")
     return model, res
 
 
@@ -203,9 +208,8 @@ def clear_bin(cfg: Config, part: str | Part, forest: Any, *, seed: int | None = 
 
 def _write_picks(out: Path, rows: list[DemoPick], records: list[Any]) -> None:
     picks = [{**asdict(r), "record": rec.as_dict()} for r, rec in zip(rows, records, strict=True)]
-    tmp = out / "picks.json.tmp"
-    tmp.write_text(json.dumps(picks, indent=1) + "\n")
-    tmp.replace(out / "picks.json")
+    with replacing(out / "picks.json") as tmp:
+        tmp.write_text(json.dumps(picks, indent=1) + "\n")
 
 
 def _row(k: int, rec: Any, touched: tuple[int, ...], seconds: float) -> DemoPick:

@@ -58,7 +58,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -67,7 +66,7 @@ import numpy as np
 import trimesh
 from numpy.typing import NDArray
 
-from binpick.cache import cache_dir
+from binpick.cache import cache_dir, replacing
 from binpick.config import GraspingConfig, HandConfig
 from binpick.errors import DataError, PartError
 from binpick.geometry import FloatArray
@@ -128,13 +127,11 @@ class GraspDatabase:
     def save(self, path: str | Path) -> Path:
         """Write the database as an ``.npz`` (no pickled objects)."""
         p = Path(path)
-        p.parent.mkdir(parents=True, exist_ok=True)
         meta = json.dumps(
             {"format": DB_FORMAT, "part": self.part, "fingerprint": self.fingerprint, "key": self.key}
         )
-        tmp = p.with_name(f"{p.name}.{os.getpid()}.tmp.npz")  # workers may build the same file at once
-        np.savez(tmp, meta=np.array(meta), **{k: getattr(self, k) for k in self._ARRAYS})
-        os.replace(tmp, p)
+        with replacing(p) as tmp:  # workers may build the same file at once
+            np.savez(tmp, meta=np.array(meta), **{k: getattr(self, k) for k in self._ARRAYS})
         return p
 
     @classmethod

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from binpick.cache import replacing
 from binpick.config import DiscriminatorConfig
 from binpick.errors import DataError, ModelFileError
 from binpick.geometry import FloatArray
@@ -211,8 +212,9 @@ class Discriminator:
         import skops.io as sio
 
         p = Path(path)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        sio.dump({"estimator": self.estimator, "metadata": json.dumps(self.metadata, sort_keys=True)}, p)
+        with replacing(p) as tmp:  # the demo's cached model may be written by two processes at once
+            meta = json.dumps(self.metadata, sort_keys=True)
+            sio.dump({"estimator": self.estimator, "metadata": meta}, tmp)
         return p
 
     @classmethod

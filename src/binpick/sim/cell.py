@@ -74,7 +74,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from binpick.cache import cache_dir
+from binpick.cache import cache_dir, replacing
 from binpick.config import Config
 from binpick.errors import SceneError, SimulationError
 from binpick.geometry import FloatArray
@@ -154,14 +154,12 @@ def convex_pieces(part: Part, max_pieces: int = 16) -> list[tuple[FloatArray, ND
                            np.asarray(hull.faces, dtype=np.int64)))
     if not pieces:
         raise SimulationError(f"convex decomposition of part {part.name!r} produced no pieces")
-    path.parent.mkdir(parents=True, exist_ok=True)
     arrays: dict[str, NDArray[np.generic]] = {"n": np.array(len(pieces))}
     for k, (v, f) in enumerate(pieces):
         arrays[f"v{k}"] = v
         arrays[f"f{k}"] = f
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, **arrays)  # type: ignore[arg-type]
-    tmp.replace(path)
+    with replacing(path) as tmp:
+        np.savez(tmp, **arrays)  # type: ignore[arg-type]
     return pieces
 
 
