@@ -1,6 +1,8 @@
 # binpick: two commands set everything up on a fresh machine.
 #   make demo   - create .venv, install binpick, run the demo on the embedded simulated cell
-#   make test   - the same set-up, then ruff, mypy and the test suite
+#   make test   - the same set-up, then ruff, mypy and the test suite (2 xdist workers; it runs
+#                 every benchmark's --smoke form too: tests/test_benchmarks.py)
+#   make bench  - every benchmark's --quick form (make bench SIZE=smoke: the tiny form)
 PYTHON ?= python3.11
 VENV   := .venv
 BIN    := $(VENV)/bin
@@ -22,14 +24,16 @@ test: $(STAMP)
 	@$(MAKE) --no-print-directory debs DEBS="$(TEST_DEBS)"
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/mypy
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n auto --maxprocesses 2 --dist loadfile
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/mypy
 
+# every benchmark's --quick form (minutes); SIZE=smoke for the tiny form that make test runs too
+SIZE ?= quick
 bench: $(STAMP)
-	@for b in benchmarks/*.py; do echo "== $$b"; $(BIN)/python $$b --quick || exit 1; done
+	@for b in benchmarks/[!_]*.py; do echo "== $$b"; $(BIN)/python $$b --$(SIZE) || exit 1; done
 
 venv: $(STAMP)
 
