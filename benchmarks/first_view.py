@@ -34,10 +34,10 @@ from _bench import DEMO_TRIALS, emit, parser, size
 
 
 def run(cfg: Any, parts: list[str], bins: int, progress: Any = None, trials: int = 40,
-        views: int | None = None) -> dict[str, Any]:
+        first_views: int | None = None) -> dict[str, Any]:
     """The reproduction's first-view study (``PlannerSpec.first_view``, ``run_pick_trial``) on
     ``bins`` fresh bins per part and first view, with the demo's forest (``trials`` naive trials)
-    instead of 150 trials; ``views``: only the first that many first views (None: all)."""
+    instead of 150 trials; ``first_views``: only the first that many first views (None: all)."""
     import numpy as np
 
     from binpick.experiments.demo import demo_model
@@ -57,7 +57,7 @@ def run(cfg: Any, parts: list[str], bins: int, progress: Any = None, trials: int
         forest = Discriminator.load(model_path, FeatureParams.from_config(cfg.grasping, cfg.hand),
                                     get_part(name).name)
         rows = []
-        for i in range(len(cands.T_reached))[:views]:
+        for i in range(len(cands.T_reached))[:first_views]:
             row: dict[str, Any] = {"view": i, "tilt_deg": round(tilt[i], 1)}
             for key, views in (("one_view", 1), ("iterative", cfg.views.max_views)):
                 spec = PlannerSpec(f"first_view_{i}_v{views}", max_views=views, first_view=i)
@@ -87,8 +87,8 @@ def main() -> None:
     cfg = replace(load_config(a.config), **{"scene.count": 9})
     parts = a.parts.split(",") if a.parts else size(a, ["rect", "cyl"], ["rect"], ["rect"])
     bins = a.bins or size(a, 10, 2, 1)
-    views = size(a, None, None, 2)
-    n = len(shared_view_planner(cfg).candidates.T_reached[:views])
+    first_views = size(a, None, None, 2)
+    n = len(shared_view_planner(cfg).candidates.T_reached[:first_views])
     total = len(parts) * n * 2 * bins
     from rich.progress import Progress
 
@@ -96,7 +96,7 @@ def main() -> None:
     with Progress(transient=True) as bar:
         task = bar.add_task("picks", total=total)
         res = run(cfg, parts, bins, progress=lambda: bar.advance(task), trials=size(a, *DEMO_TRIALS),
-                  views=views)
+                  first_views=first_views)
     res["bins"] = bins
     res["wall_s"] = round(time.perf_counter() - t0, 1)
     for name, rows in res["parts"].items():
