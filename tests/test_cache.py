@@ -73,3 +73,4 @@ def test_locked_lets_one_builder_in_at_a_time(tmp_path):
     for t in threads:
         t.join()
     assert events == ["first in", "first out", "second in"]
+

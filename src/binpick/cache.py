@@ -26,10 +26,11 @@ def cache_dir(name: str) -> Path:
 def replacing(path: str | Path) -> Iterator[Path]:
     """A temporary file beside ``path`` to write; it atomically replaces ``path`` on success.
 
-    The name is unique to this process and thread and keeps ``path``'s suffix (``np.savez`` adds
-    ``.npz`` to a name without it), so concurrent writers of the same entry each replace it whole
-    and a reader sees the old file or a new one, never a partial one. The parent folder is
-    created; on an error the temporary file is removed and ``path`` is left as it was.
+    The name is unique to this process and thread and keeps ``path``'s suffix, so concurrent
+    writers of the same entry each replace it whole and a reader sees the old file or a new one,
+    never a partial one. The parent folder is created; on an error the temporary file is removed
+    and ``path`` is left as it was. ``np.savez`` appends ``.npz`` to a name without it: for a path
+    of another suffix, hand it the opened file.
     """
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)

@@ -127,6 +127,13 @@ def test_save_load_round_trip_and_refuses_garbage(tmp_path, rect_db):
         GraspDatabase.load(bad)
 
 
+def test_a_database_is_written_exactly_at_any_suffix(tmp_path, rect_db):
+    out = tmp_path / "rect.grasps"  # not .npz: savez must not add one, the temporary must not stay
+    assert rect_db.save(out) == out
+    assert [p.name for p in tmp_path.iterdir()] == ["rect.grasps"]
+    assert len(GraspDatabase.load(out)) == len(rect_db)
+
+
 def test_sampling_is_seeded(small_cfg, rect):
     g = replace(small_cfg, **{"grasping.database_size": 8}).grasping
     a = build_database(rect, small_cfg.hand, g, np.random.default_rng(3))

@@ -130,8 +130,9 @@ class GraspDatabase:
         meta = json.dumps(
             {"format": DB_FORMAT, "part": self.part, "fingerprint": self.fingerprint, "key": self.key}
         )
-        with replacing(p) as tmp:  # workers may build the same file at once
-            np.savez(tmp, meta=np.array(meta), **{k: getattr(self, k) for k in self._ARRAYS})
+        # workers may build the same file at once; an open file, so savez keeps any suffix of p's
+        with replacing(p) as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, meta=np.array(meta), **{k: getattr(self, k) for k in self._ARRAYS})
         return p
 
     @classmethod
