@@ -27,7 +27,6 @@ most of its time).
 
 from __future__ import annotations
 
-import argparse
 import io
 import json
 import os
@@ -49,6 +48,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import httpx  # noqa: E402
 import psutil  # noqa: E402
 
+from _bench import parser, size  # noqa: E402
 from binpick.config import Config, replace  # noqa: E402
 from binpick.io.frames import camera_doc  # noqa: E402
 from binpick.types import GraspCommand  # noqa: E402
@@ -265,18 +265,15 @@ def restart(tmp: Path, tf: Path, n: int, errors: Errors) -> dict[str, float]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="3 parts in the bin (default 9)")
-    ap.add_argument("--smoke", action="store_true",
-                    help="2 parts, one pick, no throughput runs, 1 cell restarted")
+    ap = parser(__doc__, quick="3 parts in the bin (default 9)",
+                smoke="2 parts, one pick, no throughput runs, 1 cell restarted")
     ap.add_argument("--seed", type=int, default=4)
     ap.add_argument("--cells", default="1,2,4", help="concurrent cells per throughput run")
     ap.add_argument("--restart-cells", type=int, default=16, help="cells registered before the restart")
     args = ap.parse_args()
     counts = [] if args.smoke else [int(x) for x in args.cells.split(",")]  # smoke: phase 4 replays one
     n_restart = 1 if args.smoke else args.restart_cells
-    parts = 2 if args.smoke else 3 if args.quick else 9
-    cfg = replace(Config(), seed=args.seed, **{"scene.count": parts})
+    cfg = replace(Config(), seed=args.seed, **{"scene.count": size(args, 9, 3, 2)})
     errors = Errors()
     with tempfile.TemporaryDirectory() as tmp:
         tf = Path(tmp) / "token"
@@ -287,7 +284,7 @@ def main() -> None:
         # the first start, on an empty folder: restart_s's baseline
         proc, empty_s = start_server(Path(tmp) / "state", tf, port, max(counts, default=1) + 2)
         try:
-            steps, lat1 = clear_bin(base, cfg, errors, 1 if args.smoke else 4 if args.quick else 12)
+            steps, lat1 = clear_bin(base, cfg, errors, size(args, 12, 4, 1))
             inproc = in_process(cfg, steps)
             inproc_warm = in_process(cfg, steps)
             p50 = float(np.percentile(lat1, 50))

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from binpick.cache import cache_dir
+from binpick.cache import cache_dir, locked, replacing
 from binpick.config import Config, to_toml
 from binpick.errors import BinPickError
 from binpick.parts import Part, get_part
@@ -118,6 +118,7 @@ def demo_model(cfg: Config, part_spec: str, trials: int, workers: int = 1,
     degenerate then raises :class:`~binpick.experiments.training.DegenerateTrainingSetError` saying
     what was seen and what to do. Cached under :func:`demo_model_dir`: the first call collects and
     trains (resuming an interrupted collection), later calls return the saved model at once.
+    A call made while another process builds the same entry waits for it and returns its model.
     Raises DataError when the trials hold only one outcome.
     """
     from binpick.config import replace
@@ -127,27 +128,31 @@ def demo_model(cfg: Config, part_spec: str, trials: int, workers: int = 1,
     model, info = root / "model.skops", root / "train.json"
     if model.is_file() and info.is_file():
         return model, json.loads(info.read_text())
-    run, y = root / "run", _collect_y(cfg, part_spec, trials, root / "run", workers, on_trial)
-    first = teachability(y)
-    n, switched = trials, False
-    if not first.ok and cfg.grasping.naive_target == "stability":
-        cfg, run, switched = replace(cfg, **{"grasping.naive_target": "top"}), root / "run-top", True
-        y = _collect_y(cfg, part_spec, n, run, workers, on_trial)
-    while not teachability(y).ok and n < DEMO_EXTEND * trials:
-        n = min(DEMO_EXTEND * trials, n + trials)
-        y = _collect_y(cfg, part_spec, n, run, workers, on_trial)
-    tried = f"the paper's naive rule saw {first.describe()}; " if switched else ""
-    check_teachable(y, f"the demo's {n} naive trials ({cfg.scene.count} x {get_part(part_spec).name}, "
-                       f"{cfg.scene.layout}, naive_target {cfg.grasping.naive_target})",
-                    f"{tried}collected up to {DEMO_EXTEND}x the {trials} asked; the demo picks with the "
-                    "naive policy. For a learned one: another layout or count, or a model trained "
-                    "elsewhere (--model)")
-    res = train_from_runs([run], model, cfg)
-    res["trials_asked"], res["trials_collected"] = trials, n
-    res["naive_target"] = cfg.grasping.naive_target
-    if switched:
-        res["paper_rule"] = first.as_dict()
-    info.write_text(json.dumps(res, indent=1) + "\n")
+    with locked(root.with_name(root.name + ".lock")):
+        if model.is_file() and info.is_file():  # built by another process while this one waited
+            return model, json.loads(info.read_text())
+        run, y = root / "run", _collect_y(cfg, part_spec, trials, root / "run", workers, on_trial)
+        first = teachability(y)
+        n, switched = trials, False
+        if not first.ok and cfg.grasping.naive_target == "stability":
+            cfg, run, switched = replace(cfg, **{"grasping.naive_target": "top"}), root / "run-top", True
+            y = _collect_y(cfg, part_spec, n, run, workers, on_trial)
+        while not teachability(y).ok and n < DEMO_EXTEND * trials:
+            n = min(DEMO_EXTEND * trials, n + trials)
+            y = _collect_y(cfg, part_spec, n, run, workers, on_trial)
+        tried = f"the paper's naive rule saw {first.describe()}; " if switched else ""
+        check_teachable(y, f"the demo's {n} naive trials ({cfg.scene.count} x {get_part(part_spec).name}, "
+                           f"{cfg.scene.layout}, naive_target {cfg.grasping.naive_target})",
+                        f"{tried}collected up to {DEMO_EXTEND}x the {trials} asked; the demo picks with the "
+                        "naive policy. For a learned one: another layout or count, or a model trained "
+                        "elsewhere (--model)")
+        res = train_from_runs([run], model, cfg)
+        res["trials_asked"], res["trials_collected"] = trials, n
+        res["naive_target"] = cfg.grasping.naive_target
+        if switched:
+            res["paper_rule"] = first.as_dict()
+        with replacing(info) as tmp:
+            tmp.write_text(json.dumps(res, indent=1) + "\n")
     return model, res
 
 
@@ -280,9 +285,8 @@ def clear_bin(cfg: Config, part: str | Part, forest: Any, *, seed: int | None = 
 
 def _write_picks(out: Path, rows: list[DemoPick], records: list[Any]) -> None:
     picks = [{**asdict(r), "record": rec.as_dict()} for r, rec in zip(rows, records, strict=True)]
-    tmp = out / "picks.json.tmp"
-    tmp.write_text(json.dumps(picks, indent=1) + "\n")
-    tmp.replace(out / "picks.json")
+    with replacing(out / "picks.json") as tmp:
+        tmp.write_text(json.dumps(picks, indent=1) + "\n")
 
 
 def no_grasp_reason(counts: dict[str, int], hypotheses: Any = (), part: Part | None = None,
