@@ -198,3 +198,29 @@ def test_wrong_advice_is_corrected(good):
         got = load_frame_dir(good, CFG.bin).depth
         assert got[5, 5] == 0 and got[6, 6] == 0 and got[7, 7] == z[7, 7]
         (good / name).unlink()
+
+
+def _cloud_of(frame):
+    """The frame's valid pixels as an (N, 3) cloud in the camera's optical frame (as a 3-D camera
+    that gives only clouds would send it)."""
+    v, u = np.nonzero(frame.depth > 0)
+    z = frame.depth[v, u].astype(np.float64)
+    K = frame.K
+    return np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], axis=1)
+
+
+def test_a_point_cloud_frame_is_the_depth_image_it_projects_to(good):
+    ref = load_frame_dir(good, CFG.bin)
+    (good / "depth.png").unlink()
+    P = _cloud_of(ref)
+    np.save(good / "cloud.npy", np.vstack([P, [[np.nan, np.nan, np.nan]]]).astype(np.float32))  # NaN: dropped
+    got = load_frame_dir(good, CFG.bin).depth
+    np.testing.assert_allclose(got, ref.depth, atol=1e-4)
+    np.save(good / "cloud.npy", P.reshape(1, -1, 3))  # organised (H, W, 3) works too
+    np.testing.assert_allclose(load_frame_dir(good, CFG.bin).depth, ref.depth, atol=1e-4)
+    np.save(good / "cloud.npy", P[:, :2])
+    with pytest.raises(DepthError, match=r"\(N, 3\)"):
+        load_frame_dir(good, CFG.bin)
+    np.save(good / "cloud.npy", P * np.array([1.0, 1.0, -1.0]))  # behind the camera: not optical
+    with pytest.raises(DepthError, match="optical frame"):
+        load_frame_dir(good, CFG.bin)

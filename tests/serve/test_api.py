@@ -203,3 +203,28 @@ def test_every_bad_request_is_a_json_error_never_a_500(make_client, frame):
     refused(c.post("/cells", content=b"{bad", headers={**auth(), "content-type": "application/json"}), 422,
             "invalid request")
     assert len(c.get("/cells", headers=auth()).json()["cells"]) == 1  # nothing was registered
+
+
+def test_a_point_cloud_upload_plans_like_its_depth_image(make_client, frame):
+    """A camera that gives only clouds posts an (N, 3) .npy in its optical frame as the depth."""
+    import io
+    import json
+
+    from binpick.io.frames import camera_doc
+
+    v, u = np.nonzero(frame.depth > 0)
+    z = frame.depth[v, u].astype(np.float64)
+    K = frame.K
+    P = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], axis=1)
+    buf = io.BytesIO()
+    np.save(buf, P.astype(np.float32))
+    files = {"depth": ("cloud.npy", buf.getvalue()),
+             "camera": ("camera.json", json.dumps(camera_doc(frame)).encode())}
+    docs = []
+    c = make_client()
+    for f in (files, upload(frame)):
+        cid = c.post("/cells", json={"part": "rect", "policy": "naive"}, headers=auth()).json()["id"]
+        assert c.post(f"/cells/{cid}/frames", files=f, headers=auth()).status_code == 200
+        docs.append(c.post(f"/cells/{cid}/plan", headers=auth()).json())
+    assert docs[0]["detected"] == docs[1]["detected"] >= 1 and docs[0]["action"] == docs[1]["action"]
+    np.testing.assert_allclose(docs[0]["grasp"]["T_world_tcp"], docs[1]["grasp"]["T_world_tcp"], atol=2e-3)

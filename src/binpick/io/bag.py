@@ -156,18 +156,9 @@ def cloud_to_depth(msg: Any, K: FloatArray, width: int, height: int, source: str
                    ) -> NDArray[np.float32]:
     """A ``sensor_msgs/PointCloud2`` in the camera's optical frame -> the ``(height, width)`` depth
     image it makes through ``K`` (the nearest point per pixel; 0 where none)."""
-    P = cloud_points(msg, source)
-    P = P[P[:, 2] > 0]
-    u = np.rint(K[0, 0] * P[:, 0] / P[:, 2] + K[0, 2]).astype(np.int64)
-    v = np.rint(K[1, 1] * P[:, 1] / P[:, 2] + K[1, 2]).astype(np.int64)
-    ok = (u >= 0) & (u < width) & (v >= 0) & (v < height)
-    depth = np.full(height * width, np.inf)
-    np.minimum.at(depth, v[ok] * width + u[ok], P[ok, 2])
-    depth[~np.isfinite(depth)] = 0.0
-    if not np.any(depth > 0):
-        raise DepthError(f"{source}: no point of the PointCloud2 projects into the {width}x{height} image "
-                         "through K: is the cloud in the camera's optical frame (z forward)?")
-    return depth.reshape(height, width).astype(np.float32)
+    from binpick.io.frames import points_to_depth
+
+    return points_to_depth(cloud_points(msg, source), K, width, height, source)
 
 
 def depth_to_image(depth: NDArray[np.floating], typestore: Any, header: Any) -> Any:

@@ -9,7 +9,10 @@ A frame folder holds
   (:func:`check_distortion`: binpick does not undistort);
 * exactly one depth image: ``depth.png`` (16-bit counts x ``depth_scale``), ``depth.npy``
   (``(H, W)`` float metres) or ``depth.tiff`` / ``depth.tif`` (32-bit float metres, or 16-bit
-  counts x ``depth_scale``). ``0`` marks an invalid pixel.
+  counts x ``depth_scale``). ``0`` marks an invalid pixel. Or, for a camera that gives only a
+  point cloud, ``cloud.npy``: ``(N, 3)`` float x, y, z metres in the camera's optical frame
+  (organised clouds flattened; NaN points dropped), made into the depth image it projects to
+  through ``K`` (:func:`points_to_depth`, the nearest point per pixel).
 
 Every check raises :class:`~binpick.errors.DepthError` naming the file and what was expected:
 
@@ -40,7 +43,7 @@ from binpick.errors import DepthError, PartError
 from binpick.parts import Part
 from binpick.types import DepthFrame, FloatArray
 
-DEPTH_NAMES = ("depth.png", "depth.npy", "depth.tiff", "depth.tif")
+DEPTH_NAMES = ("depth.png", "depth.npy", "depth.tiff", "depth.tif", "cloud.npy")
 ROTATION_ROUNDING = 2e-3  # |R R^T - I| accepted and re-orthonormalised: a rotation printed to 3 decimals
 # (tf2_echo) is off by up to about 1.5e-3; scale or shear beyond this is refused (ours)
 MAX_CAMERA_DISTANCE = 20.0  # m; a camera farther from the bin's floor centre is a unit error (ours)
@@ -151,6 +154,39 @@ def read_camera(path: str | Path, check: bool = True) -> CameraModel:
         check_camera(K, T, width, height, str(p))
         T = rigid_pose(T)
     return CameraModel(K, T, width, height, None if scale is None else float(scale))
+
+
+def read_cloud(path: str | Path) -> NDArray[np.float64]:
+    """The finite ``(N, 3)`` points of a ``cloud.npy`` (``(N, 3)`` or organised ``(H, W, 3)`` float
+    metres, the camera's optical frame)."""
+    p = Path(path)
+    try:
+        raw = np.load(p, allow_pickle=False)
+    except (ValueError, OSError) as exc:
+        raise DepthError(f"{p} is not a numpy array file: {exc}") from None
+    if raw.shape[-1:] != (3,) or raw.ndim not in (2, 3) or not np.issubdtype(raw.dtype, np.floating):
+        raise DepthError(f"{p} must hold (N, 3) or (H, W, 3) float x, y, z metres (got {raw.dtype} "
+                         f"{raw.shape})")
+    P = raw.reshape(-1, 3).astype(np.float64)
+    return P[np.all(np.isfinite(P), axis=1)]
+
+
+def points_to_depth(P: NDArray[np.floating], K: NDArray[np.floating], width: int, height: int,
+                    source: str = "cloud") -> NDArray[np.float32]:
+    """Points ``(N, 3)`` in the camera's optical frame (metres) -> the ``(height, width)`` depth
+    image they make through ``K`` (the nearest point per pixel; 0 where none)."""
+    P = np.asarray(P, dtype=np.float64).reshape(-1, 3)
+    P = P[P[:, 2] > 0]
+    u = np.rint(K[0, 0] * P[:, 0] / P[:, 2] + K[0, 2]).astype(np.int64)
+    v = np.rint(K[1, 1] * P[:, 1] / P[:, 2] + K[1, 2]).astype(np.int64)
+    ok = (u >= 0) & (u < width) & (v >= 0) & (v < height)
+    depth = np.full(height * width, np.inf)
+    np.minimum.at(depth, v[ok] * width + u[ok], P[ok, 2])
+    depth[~np.isfinite(depth)] = 0.0
+    if not np.any(depth > 0):
+        raise DepthError(f"{source}: no point of the cloud projects into the {width}x{height} image "
+                         "through K: is the cloud in the camera's optical frame (z forward)?")
+    return depth.reshape(height, width).astype(np.float32)
 
 
 def read_depth(path: str | Path, depth_scale: float | None) -> NDArray[np.float32]:
@@ -301,7 +337,10 @@ def load_frame_dir(folder: str | Path, bin_cfg: BinConfig | None = None) -> Dept
     if len(found) > 1:
         names = ", ".join(p.name for p in found)
         raise DepthError(f"{d} holds {len(found)} depth images ({names}): keep one")
-    depth = read_depth(found[0], cam.depth_scale)
+    if found[0].name == "cloud.npy":
+        depth = points_to_depth(read_cloud(found[0]), cam.K, cam.width, cam.height, str(found[0]))
+    else:
+        depth = read_depth(found[0], cam.depth_scale)
     if depth.shape != (cam.height, cam.width):
         raise DepthError(f"the depth image {found[0]} is {depth.shape[1]}x{depth.shape[0]} but camera.json "
                          f"says {cam.width}x{cam.height}")

@@ -80,8 +80,11 @@ def _image_size(depth: bytes) -> tuple[str, int, int]:
             shape, _, _ = read(f)
         except (ValueError, OSError, SyntaxError, TypeError) as exc:
             raise DepthError(f"depth: a damaged .npy file: {exc}") from None
+        if len(shape) in (2, 3) and shape[-1] == 3:  # a point cloud, (N, 3) or organised (H, W, 3)
+            return "cloud.npy", int(np.prod(shape[:-1])), 1
         if len(shape) != 2:
-            raise DepthError(f"depth: the .npy array must be (H, W) float metres (got shape {shape})")
+            raise DepthError(f"depth: the .npy array must be (H, W) float metres or an (N, 3) cloud "
+                             f"(got shape {shape})")
         return "depth.npy", int(shape[1]), int(shape[0])
     if depth[:4] in (b"II*\x00", b"MM\x00*"):
         w, h = _tiff_size(depth)
