@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -25,8 +26,11 @@ def _run_cli(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess[
 
 
 def _start_cli(*args: str) -> subprocess.Popen[str]:
+    # Ctrl-C reaches the child even from a pytest-xdist worker, which ignores SIGINT (and an
+    # ignored signal stays ignored across exec)
     return subprocess.Popen([sys.executable, "-m", "binpick", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=_env())
+                            stderr=subprocess.PIPE, text=True, env=_env(),
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 
 @pytest.fixture

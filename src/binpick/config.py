@@ -586,7 +586,7 @@ class ViewsConfig(_Section):
     max_search_views: int = Field(
         6, ge=1, description="captures a pick may make while it has no grasp at all ('no part seen', "
         "'no feasible grasp'), looking from the other reachable poses before it gives up; at least "
-        "max_views (ours)")
+        "max_views; with max_views 1 a pick makes exactly one capture (the 1-view ablations) (ours)")
     rim_margin: float = Field(0.05, ge=0, description="a candidate camera must be at least this far "
                               "above the bin's rim, m (ours: lower views see the floor only past the "
                               "walls)")

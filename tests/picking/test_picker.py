@@ -234,11 +234,12 @@ class LateCell(FakeCell):
 def test_no_part_seen_looks_from_the_other_poses_before_giving_up(scene):
     cfg, part, poses = scene
     cell = LateCell(cfg, part, poses, hidden=2)
-    with _picker(cfg, part, max_views=1) as picker:
+    with _picker(cfg, part, max_views=2) as picker:  # beyond max_views, up to max_search_views
         rec = picker.pick_once(cell, cell)
     assert len(rec.views) == 3 and rec.executed is not None and rec.success
     assert [v.detected for v in rec.views][:2] == [0, 0]
-    cell = LateCell(cfg, part, poses, hidden=2)
-    with _picker(replace(cfg, **{"views.max_search_views": 1}), part, max_views=1) as picker:
-        rec = picker.pick_once(cell, cell)
-    assert len(rec.views) == 1 and rec.executed is None and rec.stop == "no part seen"
+    for kw, views in (({"views.max_search_views": 2}, 2), ({}, 1)):  # max_views 1: exactly one view
+        cell = LateCell(cfg, part, poses, hidden=2)
+        with _picker(replace(cfg, **kw), part, max_views=2 if kw else 1) as picker:
+            rec = picker.pick_once(cell, cell)
+        assert len(rec.views) == views and rec.executed is None and rec.stop == "no part seen"

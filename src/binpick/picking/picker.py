@@ -80,6 +80,8 @@ class Picker:
         if self.max_views < 1:
             raise BinPickError(f"max_views must be >= 1 (got {self.max_views})")
         self.on_failure: OnFailure = cfg.views.on_failure if on_failure is None else on_failure
+        # captures a pick may make while it has no grasp at all; one view means one capture
+        self.search_views = 1 if self.max_views == 1 else max(self.max_views, cfg.views.max_search_views)
         if self.on_failure not in ("execute", "skip", "attention"):
             raise BinPickError("on_failure must be 'execute', 'skip' or 'attention' "
                                f"(got {self.on_failure!r})")
@@ -219,14 +221,15 @@ class Picker:
         success; "capture" again while a predicted failure could be rescued (some unused pose could
         reveal the blue cells of a candidate it would turn into a success, within ``max_views``) or
         while there is no grasp at all (up to ``views.max_search_views`` captures: the parts may be
-        hidden from here); otherwise "stop" with no grasp, and with a predicted failure what
+        hidden from here; with ``max_views`` 1 a pick makes exactly one capture); otherwise "stop"
+        with no grasp, and with a predicted failure what
         ``on_failure`` says ("execute", "skip" or "attention"). ``binpick serve`` asks the same."""
         if rnd.predicted_success:
             return "execute"
         if can_look:
             if rnd.best is not None and captures < self.max_views and rnd.next_view is not None:
                 return "capture"
-            if rnd.best is None and captures < max(self.max_views, self.cfg.views.max_search_views):
+            if rnd.best is None and captures < self.search_views:
                 return "capture"
         if rnd.best is None:
             return "stop"

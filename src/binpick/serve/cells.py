@@ -239,8 +239,7 @@ class Cell:
         self.pending = []
         self.pick_views += len(rounds)
         rnd = rounds[-1]
-        budget = self.picker.max_views if rnd.best is not None else max(
-            self.picker.max_views, self.cfg.views.max_search_views)
+        budget = self.picker.max_views if rnd.best is not None else self.picker.search_views
         views_left = max(budget - self.pick_views, 0)
         nxt: ViewChoice | None = None
         action = self.picker.next_action(rnd, self.pick_views)  # the Picker's own decision
