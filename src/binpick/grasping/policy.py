@@ -127,7 +127,8 @@ class PlanResult:
     rescuable: the candidates (at most :data:`RESCUABLE`, most hopeful first) that are predicted
     failures only for blue cells another view could reveal: with those cells seen free they would
     be predicted successes (``S - alpha_hidden * hidden >= threshold``). Empty when the best grasp
-    is a predicted success, or when no view can change any candidate's verdict."""
+    is a predicted success, or when no view can change any candidate's verdict. focus: ``(K, 3)``
+    centres (world, m) of their revealable blue cells, each once: what the next view should see."""
 
     best: ScoredGrasp | None
     counts: dict[str, int] = field(default_factory=dict)
@@ -135,6 +136,7 @@ class PlanResult:
     subset: int = -1
     funnel: dict[str, int] = field(default_factory=dict)
     rescuable: tuple[GraspCandidate, ...] = ()
+    focus: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
 
 
 RESCUABLE = 5  # candidates whose revealable blue cells the next view looks at (ours)
@@ -293,10 +295,13 @@ class LearnedPolicy:
         timings.update({k: v for k, v in res.timings.items() if k != "score"})
         timings["total"] = time.perf_counter() - t0
         rescuable: tuple[GraspCandidate, ...] = ()
-        if not res.success:
+        focus = np.zeros((0, 3))
+        if not res.success and hopes:
             hopes.sort(key=lambda h: -h[0])
             rescuable = tuple(c for _, c in hopes[:RESCUABLE])
-        return PlanResult(_scored(cands, res), res.counts, timings, res.subset, res.funnel, rescuable)
+            focus = pen.revealable_blue(np.array([c.T_world_tcp for c in rescuable]),
+                                        np.array([c.opening for c in rescuable]))
+        return PlanResult(_scored(cands, res), res.counts, timings, res.subset, res.funnel, rescuable, focus)
 
     def __call__(self, state: PlanningState) -> ScoredGrasp | None:
         return self.plan(state).best

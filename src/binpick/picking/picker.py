@@ -49,11 +49,10 @@ from binpick.geometry import FloatArray
 from binpick.grasping.candidates import robot_feasibility
 from binpick.grasping.database import GraspDatabase, load_or_build
 from binpick.grasping.discriminator import Discriminator
-from binpick.grasping.penalty import OcclusionPenalty
-from binpick.grasping.policy import LearnedPolicy, NaivePolicy, PlanningState, Policy, ScoredGrasp
+from binpick.grasping.policy import LearnedPolicy, NaivePolicy, PlanningState, PlanResult, Policy, ScoredGrasp
 from binpick.parts import Part
 from binpick.perception.guard import check_frame
-from binpick.perception.pipeline import Perceiver
+from binpick.perception.pipeline import Perceiver, PerceptionResult
 from binpick.picking.records import PickRecord, PlanRound, ViewRecord
 from binpick.robot import RobotModel, shared_robot_model
 from binpick.types import DepthFrame, ObjectHypothesis
@@ -144,23 +143,21 @@ class Picker:
         seen = self.perceiver.observe(frame)
         failed = np.asarray(self.failed_grasps, dtype=np.float64).reshape(-1, 4, 4)
         revealable = self.views.revealable(seen.grid, exclude=self.used_views)
-        result = self.policy.plan(PlanningState(seen.hypotheses, seen.points, seen.grid, failed, revealable))
+
+        def plan_on(p: PerceptionResult) -> PlanResult:
+            return self.policy.plan(PlanningState(p.hypotheses, p.points, p.grid, failed, revealable))
+
+        result = plan_on(seen)
         if not (result.best is not None and result.best.predicted_success) and seen.deferred:
             seen = self.perceiver.pose_deferred(seen)
-            result = self.policy.plan(PlanningState(seen.hypotheses, seen.points, seen.grid, failed,
-                                                    revealable))
+            result = plan_on(seen)
         t1 = time.perf_counter()
         next_view = None
         best = result.best
         if best is None:
             next_view = self.views.next_view(seen.grid, exclude=self.used_views)
         elif not best.predicted_success:
-            focus = None
-            if self.cfg.views.next_view_rule == "focus":
-                pen = OcclusionPenalty(seen.grid, self.cfg.hand, self.cfg.grasping, revealable)
-                hope = result.rescuable
-                focus = pen.revealable_blue(np.array([c.T_world_tcp for c in hope]).reshape(-1, 4, 4),
-                                            np.array([c.opening for c in hope]))
+            focus = result.focus if self.cfg.views.next_view_rule == "focus" else None
             next_view = self.views.next_view(seen.grid, exclude=self.used_views, focus=focus)
         timings = {f"perception.{k}": v for k, v in seen.timings.items()}
         timings.update({f"planning.{k}": v for k, v in result.timings.items()})
