@@ -500,16 +500,7 @@ class PoseEstimator:
         view = c - camera
         vd = np.array([view @ e1, view @ e2])
         vn = np.linalg.norm(vd)
-        cc = q.mean(0) + (vd / vn * r * 0.5 if vn > 1e-9 else 0.0)
-        for _ in range(8):  # Gauss-Newton on |q - cc| - r
-            dq = q - cc
-            dist = np.linalg.norm(dq, axis=1) + 1e-12
-            res = dist - r
-            J = -dq / dist[:, None]
-            step, *_ = np.linalg.lstsq(J, -res, rcond=None)
-            cc = cc + step
-            if np.linalg.norm(step) < 1e-6:
-                break
+        cc = _fit_circle(q, r, q.mean(0) + (vd / vn * r * 0.5 if vn > 1e-9 else 0.0), 8)
         t = c + mid * ax + cc[0] * e1 + cc[1] * e2
         out = [make_pose(R0, t)]
         end = self._cyl_end_guess(P, camera, normals)
@@ -556,20 +547,13 @@ class PoseEstimator:
         q = np.c_[(F - F.mean(0)) @ R0[:, 1], (F - F.mean(0)) @ R0[:, 2]]
         if np.ptp(q, axis=0).max() > 2 * r + 0.006:
             return None  # wider than the end face: a flat piece of something else
-        from scipy.spatial import ConvexHull
+        from scipy.spatial import ConvexHull, QhullError
 
         try:
             rim = q[ConvexHull(q).vertices]  # the face's outline: its rim where it was seen
-        except Exception:  # degenerate (collinear) points: no face
+        except QhullError:  # degenerate (collinear) points: no face
             return None
-        cc = q.mean(0)
-        for _ in range(10):  # the rim is a circle of radius r: Gauss-Newton on the outline
-            dq = rim - cc
-            dist = np.linalg.norm(dq, axis=1) + 1e-12
-            step, *_ = np.linalg.lstsq(-dq / dist[:, None], -(dist - r), rcond=None)
-            cc = cc + step
-            if np.linalg.norm(step) < 1e-6:
-                break
+        cc = _fit_circle(rim, r, q.mean(0), 10)  # the rim is a circle of radius r
         if np.linalg.norm(cc - q.mean(0)) > r:
             return None
         top = float(np.median((F - F.mean(0)) @ n))
@@ -1095,6 +1079,19 @@ class PoseEstimator:
         if best is None or best[1] < self.pcfg.min_fitness:
             return None
         return best
+
+
+def _fit_circle(q: FloatArray, r: float, cc: FloatArray, iterations: int) -> FloatArray:
+    """Centre ``(2,)`` of the circle of radius ``r`` through the 2-D points ``q (n, 2)``: Gauss-Newton
+    on ``|q - cc| - r`` from ``cc``, at most ``iterations`` steps."""
+    for _ in range(iterations):
+        dq = q - cc
+        dist = np.linalg.norm(dq, axis=1) + 1e-12
+        step, *_ = np.linalg.lstsq(-dq / dist[:, None], -(dist - r), rcond=None)
+        cc = cc + step
+        if np.linalg.norm(step) < 1e-6:
+            break
+    return np.asarray(cc)
 
 
 END_FACE_DEG = 15.0  # a cylinder's end face: normals within this of their mean (ours)
