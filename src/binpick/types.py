@@ -138,6 +138,14 @@ class OccupancyGrid:
         """``(N,)`` mask of indices ``(N, 3)`` that lie inside the grid."""
         return np.all((idx >= 0) & (idx < np.array(self.states.shape)), axis=1)
 
+    def cells_holding(self, points: NDArray[np.floating]) -> NDArray[np.bool_]:
+        """``(X, Y, Z)`` mask of the cells holding any of ``points (N, 3)`` (world, m)."""
+        out = np.zeros(self.states.shape, dtype=bool)
+        idx = self.index_of(np.asarray(points, dtype=np.float64).reshape(-1, 3))
+        idx = idx[self.inside(idx)]
+        out[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+        return out
+
     def centers(self) -> FloatArray:
         """World coordinates ``(X, Y, Z, 3)`` of every cell centre."""
         axes = [self.origin[i] + self.cell * (np.arange(n) + 0.5) for i, n in enumerate(self.states.shape)]

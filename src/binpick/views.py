@@ -359,11 +359,17 @@ class ViewPlanner:
                 f"{grid.cell}) is not this planner's (shape {g0.states.shape}, origin "
                 f"{np.round(g0.origin, 4)}, cell {g0.cell}): make it with the same bin and perception config")
 
+    def _seen_rays(self, grid: OccupancyGrid) -> tuple[NDArray[np.uint8], NDArray[np.bool_]]:
+        """``grid``'s states, flat, and per precomputed ray (candidate, target cell) whether no
+        OCCUPIED cell blocks it: one sparse product, the test every visibility query shares."""
+        self._check_grid(grid)
+        states = grid.states.ravel()
+        occ = (states == OCCUPIED).astype(np.float32)
+        return states, (self._A @ occ) == 0
+
     def visible(self, grid: OccupancyGrid) -> NDArray[np.bool_]:
         """``(M, X, Y, Z)`` cells of ``grid`` each candidate would see (see the module doc)."""
-        self._check_grid(grid)
-        occ = (grid.states.ravel() == OCCUPIED).astype(np.float32)
-        seen = (self._A @ occ) == 0
+        _, seen = self._seen_rays(grid)
         out = np.zeros((len(self.candidates), grid.states.size), dtype=bool)
         out[self._ray_cand[seen], self._ray_target[seen]] = True
         return out.reshape(len(self.candidates), *grid.states.shape)
@@ -381,11 +387,12 @@ class ViewPlanner:
 
     def scores(self, grid: OccupancyGrid) -> NDArray[np.int64]:
         """``(M,)`` number of UNKNOWN (occluded) cells of ``grid`` each candidate would see."""
-        self._check_grid(grid)
-        states = grid.states.ravel()
-        occ = (states == OCCUPIED).astype(np.float32)
-        seen = (self._A @ occ) == 0
-        hit = seen & (states[self._ray_target] == UNKNOWN)
+        states, seen = self._seen_rays(grid)
+        return self._counts(seen, states == UNKNOWN)
+
+    def _counts(self, seen: NDArray[np.bool_], want: NDArray[np.bool_]) -> NDArray[np.int64]:
+        """``(M,)``: per candidate, its unblocked rays (``seen``) to cells of the flat mask ``want``."""
+        hit = seen & want[self._ray_target]
         out: NDArray[np.int64] = np.bincount(self._ray_cand[hit], minlength=len(self.candidates)).astype(
             np.int64)
         return out
@@ -407,9 +414,8 @@ class ViewPlanner:
         states = grid.states.ravel()
         out = np.zeros(states.size, dtype=bool)
         if not ex.all():
-            self._check_grid(grid)
-            occ = (states == OCCUPIED).astype(np.float32)
-            seen = ((self._A @ occ) == 0) & ~ex[self._ray_cand]
+            _, seen = self._seen_rays(grid)
+            seen &= ~ex[self._ray_cand]
             out[self._ray_target[seen]] = True
         out &= states == UNKNOWN
         return out.reshape(grid.states.shape)
@@ -425,9 +431,11 @@ class ViewPlanner:
         ex = self._excluded(exclude)
         if ex.all():
             return None
-        s = self.scores(grid)
+        states, seen = self._seen_rays(grid)
+        unknown = states == UNKNOWN
+        s = self._counts(seen, unknown)
         if focus is not None:
-            f = self.focus_scores(grid, focus)
+            f = self._counts(seen, unknown & grid.cells_holding(focus).ravel())
             if not np.any(f[~ex] > 0):
                 return None
             key = np.where(ex, -1, f * (int(s.max()) + 1) + s)
@@ -436,24 +444,6 @@ class ViewPlanner:
         masked = np.where(ex, -1, s)
         i = int(np.argmax(masked))
         return ViewChoice(i, self.candidates.T_reached[i].copy(), int(s[i]), "occluded")
-
-    def focus_scores(self, grid: OccupancyGrid, focus: NDArray[np.floating]) -> NDArray[np.int64]:
-        """``(M,)``: how many of the UNKNOWN cells with centres ``focus (K, 3)`` each candidate would
-        see (predicted as :meth:`visible`)."""
-        self._check_grid(grid)
-        states = grid.states.ravel()
-        want = np.zeros(states.size, dtype=bool)
-        F = np.asarray(focus, dtype=np.float64).reshape(-1, 3)
-        if len(F):
-            idx = grid.index_of(F)
-            idx = idx[grid.inside(idx)]
-            want[np.ravel_multi_index(tuple(idx.T), grid.states.shape)] = True
-        want &= states == UNKNOWN
-        occ = (states == OCCUPIED).astype(np.float32)
-        hit = ((self._A @ occ) == 0) & want[self._ray_target]
-        out: NDArray[np.int64] = np.bincount(self._ray_cand[hit], minlength=len(self.candidates)).astype(
-            np.int64)
-        return out
 
 
 _STATUS_STYLE = {"kept": ("tab:green", "o"), "below_floor": ("0.75", "x"), "below_rim": ("tab:olive", "x"),

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from binpick.parts import Part
-from binpick.perception.pipeline import PerceptionResult, _cells_of
+from binpick.perception.pipeline import PerceptionResult
 from binpick.types import ObjectHypothesis
 
 
@@ -76,9 +76,9 @@ def plot_grid(res: PerceptionResult, path: Path) -> None:
 def captured_cells(res: PerceptionResult) -> tuple[np.ndarray, np.ndarray]:
     """``(X, Y, Z)`` masks of the cells holding object points: newly captured by the last frame, and
     captured earlier (merged from previous frames) - the paper's red and green cells (Fig. 6)."""
-    now = _cells_of(res.grid, res.points[~res.previous])
+    now = res.grid.cells_holding(res.points[~res.previous])
     new = now & ~res.captured_before
-    old = _cells_of(res.grid, res.points) & ~new
+    old = res.grid.cells_holding(res.points) & ~new
     return new, old
 
 

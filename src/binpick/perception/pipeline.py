@@ -113,7 +113,7 @@ class Perceiver:
         t1 = time.perf_counter()
         tim["segment"] = t1 - t0
         # Occupancy grid: rays to every grid_ray_stride-th pixel inside the bin's volume.
-        captured_before = _cells_of(self.grid, self.points)
+        captured_before = self.grid.cells_holding(self.points)
         grid, observed = update_grid(self.grid, seg.grid_points, frame.T_world_cam[:3, 3])
         t2 = time.perf_counter()
         tim["grid"] = t2 - t1
@@ -214,13 +214,3 @@ class Perceiver:
         keep = self.labels != hypothesis.segment
         self.points, self.labels, self.seen_at = self.points[keep], self.labels[keep], self.seen_at[keep]
         self.hypotheses = tuple(h for h in self.hypotheses if h.segment != hypothesis.segment)
-
-
-def _cells_of(grid: OccupancyGrid, points: NDArray[np.floating]) -> NDArray[np.bool_]:
-    """``(X, Y, Z)`` mask of the grid cells holding any of ``points (N, 3)``."""
-    out = np.zeros(grid.states.shape, dtype=bool)
-    if len(points):
-        idx = grid.index_of(points)
-        idx = idx[grid.inside(idx)]
-        out[idx[:, 0], idx[:, 1], idx[:, 2]] = True
-    return out
