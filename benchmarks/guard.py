@@ -13,19 +13,17 @@ Ratio: guard_ms / plan_ms. The last line is one JSON object.
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import statistics
 import time
+
+from _bench import emit, parser
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="the flat bin only")
-    ap.add_argument("--smoke", action="store_true", help="one 3-part bin, two views (seconds)")
+    ap = parser(__doc__, quick="the flat bin only", smoke="one 3-part bin, two views")
     ap.add_argument("--repeats", type=int, default=None, help="checks per frame (default 20, smoke 3)")
     args = ap.parse_args()
     reps = args.repeats or (3 if args.smoke else 20)
@@ -85,7 +83,7 @@ def main() -> None:
     print(f"frame guard: {out['guard_ms']} ms median ({out['guard_p90_ms']} ms p90) over {len(frames)} "
           f"frames x {reps}; refusal with cause search {out['refuse_ms']} ms; planning round "
           f"{out['plan_ms']} ms; guard / plan = {out['ratio_guard_to_plan']}")
-    print(json.dumps(out, sort_keys=True))
+    emit(out, args, sort_keys=True)
 
 
 if __name__ == "__main__":

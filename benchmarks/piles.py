@@ -32,7 +32,6 @@ the JSON summary is the last line of stdout.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import re
@@ -44,6 +43,7 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _bench import emit, parser
 from picking import _pin_one_core  # the same one-core pinning as the picking benchmark
 
 SEED0 = 900  # fresh seeds, outside the 0-99 the tests and docs use
@@ -97,9 +97,7 @@ def _summarise(bins: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="3 seeds per row")
-    ap.add_argument("--smoke", action="store_true", help="rect, 1 seed, 3- and 4-part piles, naive policy")
+    ap = parser(__doc__, quick="3 seeds per row", smoke="rect, 1 seed, 3- and 4-part piles, naive policy")
     ap.add_argument("--seeds", type=int, default=None, help="bins per row (default 10; --quick 3)")
     ap.add_argument("--parts", default=None, help="comma-separated parts (default rect,cyl)")
     ap.add_argument("--rows", default=None, help="comma-separated rows (default tray-9,tray-cap,deep-30)")
@@ -200,9 +198,9 @@ def main() -> None:
                   f"{r['predicted_failure_executed']:7d} {plan_ms:>7} {ratio!s:>5}  {r['failures']}")
         print(f"{key:22s} success_gain_views {res['success_gain_views']:+.1f} points, "
               f"bins cleared {res['bins_cleared_gain_views']:+d}")
-    print(json.dumps({"benchmark": "piles", "mode": mode, "seeds": list(range(SEED0, SEED0 + seeds)),
-                      "views": args.views, "train_trials": trials, "pinned_one_core": pinned,
-                      "results": results, "seconds": round(time.perf_counter() - t_all, 1)}))
+    emit({"benchmark": "piles", "mode": mode, "seeds": list(range(SEED0, SEED0 + seeds)),
+          "views": args.views, "train_trials": trials, "pinned_one_core": pinned,
+          "results": results, "seconds": round(time.perf_counter() - t_all, 1)}, args)
 
 
 if __name__ == "__main__":
