@@ -7,6 +7,7 @@ import json
 import stat
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 from serve_helpers import TOKEN, auth, free_port, token_file
@@ -133,3 +134,59 @@ def test_history_is_appended_and_what_a_kill_left_beyond_it_is_cut(make_client, 
     cell2.history.append({"pick": 4, "outcome": None})
     c2.app.state.service.save(cell2)
     assert [json.loads(line)["pick"] for line in f.read_text().splitlines()] == [1, 2, 3, 4]
+
+
+def test_a_save_switches_cell_json_only_after_every_file_it_names_is_on_the_disk(make_client, tmp_path,
+                                                                                 monkeypatch):
+    """A save flushes its files in parallel while cell.json is written: the rename that switches
+    cell.json still waits for each flush (made slow here, so a rename that did not wait shows),
+    and the folder is flushed after it."""
+    import os
+
+    if not Path("/proc/self/fd").is_dir():
+        pytest.skip("needs /proc to name a file descriptor's file")
+    state = tmp_path / "state"
+    c = make_client(state_dir=state)
+    cid = _cell(c)["id"]
+    svc = c.app.state.service
+    cell = svc.cells[cid]
+    events: list[tuple[str, ...]] = []
+    real_fsync, real_replace = os.fsync, os.replace
+
+    def fsync(fd: int) -> None:
+        name = Path(os.readlink(f"/proc/self/fd/{fd}")).name
+        if not name.startswith(".cell.json") and name != cid:
+            time.sleep(0.05)  # a slow device: the arrays and the history
+        real_fsync(fd)
+        events.append(("fsync", name))
+
+    def replace(src: Any, dst: Any) -> None:
+        if Path(dst).name == "cell.json":  # what the new cell.json names
+            meta = json.loads(Path(src).read_text())
+            events.append(("names", f"picker-{meta['files']['picker']}.npz",
+                           f"frames-{meta['files']['frames']}.npz", str(meta["history_file"]["lines"])))
+        real_replace(src, dst)
+        events.append(("replace", Path(src).name, Path(dst).name))
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    monkeypatch.setattr(os, "replace", replace)
+    for k in range(3):
+        cell.dirty = {"picker", "frames"} if k != 1 else {"picker"}
+        cell.history.append({"pick": k + 1, "outcome": None})
+        svc.save(cell)
+    switches = [i for i, e in enumerate(events) if e[0] == "replace" and e[2] == "cell.json"]
+    assert len(switches) == 3
+    prev = 0
+    for i in switches:
+        _, picker, frames, _ = events[i - 1]
+        before = events[prev:i]  # since the last switch
+        assert ("fsync", picker) in before
+        gen = frames.split("-")[1].split(".")[0]
+        if ("replace", f".frames-{gen}.tmp.npz", frames) in events[:i]:
+            j = events.index(("replace", f".frames-{gen}.tmp.npz", frames))
+            assert ("fsync", f".frames-{gen}.tmp.npz") in events[:j]
+        else:
+            raise AssertionError(f"{frames} was never written")
+        assert ("fsync", "history.jsonl") in before  # a pick appended at each save here
+        assert events[i + 1] == ("fsync", cid)  # the rename itself on the disk
+        prev = i + 1

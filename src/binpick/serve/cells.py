@@ -17,7 +17,8 @@ Files: ``DIR/<id>/cell.json`` names the generations of ``picker-g.npz`` (the Pic
 frame); ``history.jsonl`` holds the finished picks, appended (``cell.json`` says how many of its
 bytes count, so what a kill left beyond them is cut). A change writes the arrays it changed (a
 frame: the frames; a plan or an outcome: the Picker's) as a new generation and the new picks,
-flushed to the disk, then replaces ``cell.json`` atomically
+flushed to the disk (in parallel, while ``cell.json``'s next version is written), then replaces
+``cell.json`` atomically
 (temporary file, fsync, rename, fsync of the folder), then removes the files no longer named: a
 kill or a power cut at any point leaves the cell as it was after its last completed change, and
 a change is on disk before it is answered.
@@ -31,6 +32,8 @@ import os
 import shutil
 import tempfile
 import time
+from collections.abc import Sequence
+from concurrent.futures import Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
@@ -52,6 +55,9 @@ MAX_REPLIES = 16  # (ours) Idempotency-Keys a cell remembers (a controller retri
 HISTORY_SHOWN = 20  # (ours) picks in GET /cells/{id}; the rest through GET /cells/{id}/history
 POSE_MATCH_M = 0.01  # (ours) a frame within 1 cm and
 POSE_MATCH_RAD = 0.05  # 0.05 rad of a view candidate counts as captured from it
+# a save's files are flushed to the disk in parallel, so their waits for the device overlap (ours:
+# a plan's three fsyncs, 20 ms one after the other on the development machine, 8 ms at once)
+_FLUSH = ThreadPoolExecutor(max_workers=4, thread_name_prefix="binpick-fsync")
 
 
 class ConflictError(BinPickError):
@@ -350,8 +356,10 @@ class Cell:
         d = private_dir(private_dir(root) / self.id)
         gen = self.gen + 1
         files = dict(self.files)
+        flushes: list[Future[Any]] = []  # flushed in parallel while cell.json is written (module doc)
         if "picker" in self.dirty or not files:
-            synced(save_state(d / f"picker-{gen}.npz", self.picker, self.cfg, self.part, self.picks))
+            path = save_state(d / f"picker-{gen}.npz", self.picker, self.cfg, self.part, self.picks)
+            flushes.append(_FLUSH.submit(synced, path))
             files["picker"] = gen
         if "frames" in self.dirty or not files.get("frames"):
             # pending frames, or the latest one alone: the latest is always the file's last
@@ -361,34 +369,36 @@ class Cell:
                 arrays[f"depth_{k}"], arrays[f"K_{k}"], arrays[f"T_{k}"] = f.depth, f.K, f.T_world_cam
             tmp = d / f".frames-{gen}.tmp.npz"
             np.savez(tmp, **arrays)
-            os.replace(synced(tmp), d / f"frames-{gen}.npz")
+            flushes.append(_FLUSH.submit(lambda: os.replace(synced(tmp), d / f"frames-{gen}.npz")))
             files["frames"], files["in_frames"] = gen, len(frames)
         files["pending_from"] = files["in_frames"] - len(self.pending)  # pending: the file's last ones
         self.files = files
-        self._append_history(d / "history.jsonl")
-        write_atomic(d / "cell.json", json.dumps(self.meta(gen), sort_keys=True))
+        if (history := self._append_history(d / "history.jsonl")) is not None:
+            flushes.append(history)
+        write_atomic(d / "cell.json", json.dumps(self.meta(gen), sort_keys=True), after=flushes)
         self.gen, self.dirty = gen, set()
         keep = (f"picker-{files['picker']}.npz", f"frames-{files['frames']}.npz")
         for old in d.glob("*.npz"):
             if old.name not in keep:
                 old.unlink(missing_ok=True)
 
-    def _append_history(self, path: Path) -> None:
+    def _append_history(self, path: Path) -> Future[Any] | None:
         """The picks not in ``history.jsonl`` yet appended to it (after cutting what a kill may
-        have left beyond the last completed save), flushed to the disk."""
+        have left beyond the last completed save); returns their flush to the disk, running (None:
+        nothing new)."""
         done = self.history_file
         if len(self.history) == done["lines"]:
-            return
+            return None
         text = "".join(json.dumps(h, sort_keys=True) + "\n" for h in self.history[done["lines"]:]).encode()
         fd = os.open(path, os.O_WRONLY | os.O_CREAT, 0o600)
         try:
             os.ftruncate(fd, done["bytes"])
             os.lseek(fd, done["bytes"], os.SEEK_SET)
             os.write(fd, text)
-            os.fsync(fd)
         finally:
             os.close(fd)
         self.history_file = {"lines": len(self.history), "bytes": done["bytes"] + len(text)}
+        return _FLUSH.submit(synced, path)
 
     def restore(self, d: Path, meta: dict[str, Any]) -> None:
         """Take the state of ``meta`` (``cell.json``) and its generation's arrays in ``d``."""
@@ -486,17 +496,23 @@ def synced(path: Path) -> Path:
     return path
 
 
-def write_atomic(path: Path, text: str) -> None:
+def write_atomic(path: Path, text: str, after: Sequence[Future[Any]] = ()) -> None:
     """Write ``text`` to ``path`` (0600) through a temporary file in the same folder, an fsync and
-    a rename, then fsync the folder: on disk when this returns."""
+    a rename, then fsync the folder: on disk when this returns. ``after``: flushes of the files
+    ``text`` names, running meanwhile; the rename waits for them all (and raises their error), so
+    ``path`` never names a file that is not on the disk."""
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")  # 0600
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)
             f.flush()
             os.fsync(f.fileno())
+        wait(after)
+        for job in after:
+            job.result()
         os.replace(tmp, path)
     except BaseException:
+        wait(after)
         Path(tmp).unlink(missing_ok=True)
         raise
     dfd = os.open(path.parent, os.O_RDONLY)
