@@ -2,27 +2,33 @@
 throughput with 1, 2 and 4 cells, errors, and memory after 1,000 requests against 100.
 
 1. One simulated cell clears a seeded bin through the API alone (frames from the simulated
-   sensor, outcomes from physics, the client's loop of tests/serve/test_api.py). The same frames
-   are then planned by an in-process Picker in this run: ``overhead_p50`` is the API's plan
-   latency (request to answer, as the client sees it) over the in-process ``Picker.plan`` time
-   (the server's first plans, cold, against a fresh Picker); ``overhead_warm_p50``: phase 4's
-   plans with the page closed (a warm server) over a second in-process pass (a warm process).
+   sensor, outcomes from physics, the client's loop of tests/serve/test_api.py): ``p50_s`` and
+   ``p99_s``, the plan latency of a fresh server. Then the overhead, paired: the pick sequence is
+   replayed ``reps`` times by a new cell and, in lock-step, by an in-process Picker fed the same
+   frames, view marks and outcomes (the same rounds); each frame is planned over HTTP and in
+   process one right after the other, in alternating order, so that the load of a shared machine
+   hits both alike. ``overhead_p50`` is the median over the plans of (the API's plan latency,
+   request to answer as the client sees it, durable save included) / (``Picker.plan`` in process
+   on that frame); ``overhead_of_p50s`` the ratio of the two p50s. Split: ``server_plan_ratio``
+   (median of the server's own Picker time, the answer's ``timings.plan_s``, over the in-process
+   one: the planner inside the service against outside) and ``service_p50_ms`` (median latency
+   minus the server's Picker time: the JSON, the save with its fsyncs, HTTP).
 2. N = 1, 2, 4 cells at once each replay that pick sequence (frames posted, plan, the recorded
    outcome reported): ``plans_per_s`` per N and the latency under load.
 3. Light requests (GET a cell, the list, /metrics, an unknown id): the server's resident memory
    after 100 and after 1,000 of them.
 4. The operator page open: the pick sequence replayed by one cell with and without a client that
    polls as ``operator.html`` does (the cell list every 2 s; a cell's details when its files
-   changed; a picture when what it shows changed, with If-None-Match), alternately, twice each:
+   changed; a picture when what it shows changed, with If-None-Match), alternately, ``reps`` times each:
    ``page_open_slowdown`` = plan p50 page open / page closed (target <= 1.1).
 5. Restart: N cells registered (16), the server SIGKILLed and started again on their folder:
    ``restart_s`` from the process start to /health answering (target <= 2 s), against
    ``start_empty_s``, the first start of this run (on an empty folder); ``first_request_s``: a stored
    cell's first request (its Picker built then).
 
-Prints the figures, then one JSON object as the last line. ``--quick``: 3 parts in the bin;
-``--smoke``: 2 parts, one pick, no throughput runs, 1 cell restarted (CI runs it; the server's two starts are
-most of its time).
+Prints the figures, then one JSON object as the last line. ``--quick``: 3 parts in the bin, 5
+paired replays; ``--smoke``: 2 parts, one pick, one paired replay, no throughput runs, 1 cell
+restarted (CI runs it; the server's two starts are most of its time). Full: 9 parts, 3 paired replays.
 """
 
 from __future__ import annotations
@@ -48,7 +54,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import httpx  # noqa: E402
 import psutil  # noqa: E402
 
-from _bench import parser, size  # noqa: E402
+from _bench import emit, parser, size  # noqa: E402
 from binpick.config import Config, replace  # noqa: E402
 from binpick.io.frames import camera_doc  # noqa: E402
 from binpick.types import GraspCommand  # noqa: E402
@@ -120,20 +126,42 @@ def clear_bin(base: str, cfg: Config, errors: Errors, max_picks: int) -> tuple[l
     return steps, lat
 
 
-def in_process(cfg: Config, steps: list) -> list[float]:
-    """The same frames through an in-process Picker: Picker.plan seconds per frame."""
+def paired(base: str, cfg: Config, steps: list, errors: Errors, reps: int) -> dict[str, list[float]]:
+    """Phase 1's overhead (module doc): ``reps`` replays of ``steps``, each frame planned by a new
+    cell over HTTP and by an in-process Picker kept in lock-step, in alternating order. Returns
+    the per-plan ``http`` latencies, the server's own ``server`` Picker seconds and the ``local``
+    (in-process ``Picker.plan``) seconds, aligned."""
     from binpick.parts import get_part
     from binpick.picking import Picker
+    from binpick.serve.cells import view_index
 
-    out = []
-    with Picker.from_config(cfg, get_part("rect")) as picker:
-        for frames, _ in steps:
-            for f in frames:
-                t0 = time.perf_counter()
-                picker.plan(f)
-                out.append(time.perf_counter() - t0)
-                picker.captures += 1
-            picker.begin_pick()
+    out: dict[str, list[float]] = {"http": [], "server": [], "local": []}
+    with httpx.Client(base_url=base, timeout=300, headers={"Authorization": f"Bearer {TOKEN}"}) as c:
+        for _ in range(reps):
+            cid = errors.check(c.post("/cells", json={"policy": "naive"}), 201).json()["id"]
+            with Picker.from_config(cfg, get_part("rect")) as picker:
+                doc: dict = {}
+                for frames, outcome in steps:
+                    for f in frames:
+                        errors.check(c.post(f"/cells/{cid}/frames", files=_upload(f)))
+                        if (idx := view_index(picker.views, f.T_world_cam)) is not None:
+                            picker.mark_used(idx)  # as the cell does with a posted frame
+
+                        for how in ("local", "http") if len(out["local"]) % 2 == 0 else ("http", "local"):
+                            t0 = time.perf_counter()
+                            if how == "http":
+                                doc = errors.check(c.post(f"/cells/{cid}/plan")).json()
+                            else:
+                                picker.plan(f)
+                            out[how].append(time.perf_counter() - t0)
+                        picker.captures += 1
+                        out["server"].append(float(doc.get("timings", {}).get("plan_s", np.nan)))
+                    if outcome is not None and doc.get("action") == "execute":
+                        errors.check(c.post(f"/cells/{cid}/outcome", json=outcome))
+                        picker.report_outcome(np.asarray(doc["grasp"]["T_world_tcp"]), outcome["success"],
+                                              outcome["valid"])
+                    picker.begin_pick()
+            errors.check(c.delete(f"/cells/{cid}"))
     return out
 
 
@@ -265,8 +293,8 @@ def restart(tmp: Path, tf: Path, n: int, errors: Errors) -> dict[str, float]:
 
 
 def main() -> None:
-    ap = parser(__doc__, quick="3 parts in the bin (default 9)",
-                smoke="2 parts, one pick, no throughput runs, 1 cell restarted")
+    ap = parser(__doc__, quick="3 parts in the bin (default 9), 5 paired replays (default 3)",
+                smoke="2 parts, one pick, one paired replay, no throughput runs, 1 cell restarted")
     ap.add_argument("--seed", type=int, default=4)
     ap.add_argument("--cells", default="1,2,4", help="concurrent cells per throughput run")
     ap.add_argument("--restart-cells", type=int, default=16, help="cells registered before the restart")
@@ -285,13 +313,21 @@ def main() -> None:
         proc, empty_s = start_server(Path(tmp) / "state", tf, port, max(counts, default=1) + 2)
         try:
             steps, lat1 = clear_bin(base, cfg, errors, size(args, 12, 4, 1))
-            inproc = in_process(cfg, steps)
-            inproc_warm = in_process(cfg, steps)
             p50 = float(np.percentile(lat1, 50))
-            ip50 = float(np.percentile(inproc, 50))
-            print(f"clear: {len(steps)} picks, {len(lat1)} plans through the API: p50 {p50:.3f} s, "
-                  f"p99 {np.percentile(lat1, 99):.3f} s; in-process Picker.plan p50 {ip50:.3f} s "
-                  f"-> overhead {p50 / ip50:.2f}x")
+            print(f"clear: {len(steps)} picks, {len(lat1)} plans through the API of a fresh server: p50 "
+                  f"{p50:.3f} s, p99 {np.percentile(lat1, 99):.3f} s")
+            reps = size(args, 3, 5, 1)
+            pair = paired(base, cfg, steps, errors, reps)
+            http, server, local = (np.asarray(pair[k]) for k in ("http", "server", "local"))
+            overhead = float(np.median(http / local))
+            of_p50s = float(np.median(http) / np.median(local))
+            server_ratio = float(np.nanmedian(server / local))
+            service_ms = float(np.nanmedian(http - server)) * 1e3
+            print(f"paired ({reps} replays, {len(http)} plans, each frame over HTTP and in process in turn): "
+                  f"p50 {np.median(http):.3f} s through the API, {np.median(local):.3f} s in process -> "
+                  f"overhead_p50 {overhead:.3f} (median of the per-plan ratios; target <= 1.2; ratio of the "
+                  f"p50s {of_p50s:.3f}); the server's own Picker time / in process {server_ratio:.3f}, "
+                  f"the service's own time (JSON, durable save, HTTP) {service_ms:.1f} ms a plan")
 
             through: dict[str, float] = {}
             loaded: dict[str, dict[str, float]] = {}
@@ -323,32 +359,35 @@ def main() -> None:
                          lambda: errors.check(c.get("/cells/c" + "0" * 32), 404)]
                 rss = {}
                 n_light = 100 if args.smoke else 1000
+                light_s = []
                 for k in range(1, n_light + 1):
+                    t0 = time.perf_counter()
                     light[k % len(light)]()
+                    light_s.append(time.perf_counter() - t0)
                     if k in (n_light // 10, n_light):
                         rss[k] = ps.memory_info().rss
                 errors.check(c.delete(f"/cells/{cid}"))
             growth = rss[n_light] / rss[n_light // 10] - 1
             print(f"memory: {rss[n_light // 10] / 2**20:.0f} MiB after {n_light // 10} requests, "
-                  f"{rss[n_light] / 2**20:.0f} MiB after {n_light} ({growth:+.1%})")
+                  f"{rss[n_light] / 2**20:.0f} MiB after {n_light} ({growth:+.1%}); a light request "
+                  f"p50 {np.median(light_s) * 1e3:.1f} ms")
 
             closed: list[float] = []
             opened: list[float] = []
             page_requests, page_busy, open_wall = 0, 0.0, 0.0
-            for _ in range(1 if args.smoke else 2):  # alternately, so that drift hits both
-                closed += replay_one(base, steps, errors)
-                page = Page(base, errors, 0.1 if args.smoke else 2.0)  # smoke: poll often, to run it
-                page.start()
-                tw = time.perf_counter()
-                opened += replay_one(base, steps, errors)
-                open_wall += time.perf_counter() - tw
-                page.stop()
-                page_requests, page_busy = page_requests + page.requests, page_busy + page.busy_s
+            for k in range(reps):  # alternately, closed first and open first in turn, so that drift hits both
+                for is_open in (False, True) if k % 2 == 0 else (True, False):
+                    if not is_open:
+                        closed += replay_one(base, steps, errors)
+                        continue
+                    page = Page(base, errors, 0.1 if args.smoke else 2.0)  # smoke: poll often, to run it
+                    page.start()
+                    tw = time.perf_counter()
+                    opened += replay_one(base, steps, errors)
+                    open_wall += time.perf_counter() - tw
+                    page.stop()
+                    page_requests, page_busy = page_requests + page.requests, page_busy + page.busy_s
             slowdown = float(np.percentile(opened, 50)) / float(np.percentile(closed, 50))
-            warm = float(np.percentile(closed, 50)) / float(np.percentile(inproc_warm, 50))
-            print(f"warm: plan p50 {np.percentile(closed, 50):.3f} s through the API (page closed), "
-                  f"{np.percentile(inproc_warm, 50):.3f} s in process (a second pass) -> overhead "
-                  f"{warm:.2f}x")
             print(f"page: plan p50 {np.percentile(closed, 50):.3f} s closed, {np.percentile(opened, 50):.3f} "
                   f"s open ({page_requests} page requests, {page_busy:.3f} s of {open_wall:.1f} s) -> "
                   f"page_open_slowdown {slowdown:.3f} (target <= 1.1)")
@@ -362,20 +401,21 @@ def main() -> None:
         print(f"errors {errors.n}")
         for w in errors.what[:5]:
             print("  error:", w)
-    print(json.dumps({"p50_s": round(p50, 4), "p99_s": round(float(np.percentile(lat1, 99)), 4),
-                      "inprocess_p50_s": round(ip50, 4), "overhead_p50": round(p50 / ip50, 3),
-                      "overhead_warm_p50": round(warm, 3),
-                      "inprocess_warm_p50_s": round(float(np.percentile(inproc_warm, 50)), 4),
-                      "plans": len(lat1), "picks": len(steps), "plans_per_s": through, "under_load": loaded,
-                      "errors": errors.n, "rss_first_mib": round(rss[n_light // 10] / 2**20, 1),
-                      "rss_last_mib": round(rss[n_light] / 2**20, 1), "light_requests": n_light,
-                      "memory_growth": round(growth, 4), "page_open_slowdown": round(slowdown, 3),
-                      "page_closed_p50_s": round(float(np.percentile(closed, 50)), 4),
-                      "page_requests": page_requests, "page_busy_fraction": round(page_busy / open_wall, 4),
-                      "page_open_p50_s": round(float(np.percentile(opened, 50)), 4), **rs,
-                      "cores": os.cpu_count(), "quick": bool(args.quick), "smoke": bool(args.smoke)},
-                     sort_keys=True))
-
+    emit({"p50_s": round(p50, 4), "p99_s": round(float(np.percentile(lat1, 99)), 4),
+          "overhead_p50": round(overhead, 3), "overhead_of_p50s": round(of_p50s, 3),
+          "paired_http_p50_s": round(float(np.median(http)), 4),
+          "inprocess_p50_s": round(float(np.median(local)), 4), "paired_plans": len(http),
+          "paired_reps": reps,
+          "server_plan_ratio": round(server_ratio, 3), "service_p50_ms": round(service_ms, 1),
+          "light_p50_ms": round(float(np.median(light_s)) * 1e3, 2),
+          "plans": len(lat1), "picks": len(steps), "plans_per_s": through, "under_load": loaded,
+          "errors": errors.n, "rss_first_mib": round(rss[n_light // 10] / 2**20, 1),
+          "rss_last_mib": round(rss[n_light] / 2**20, 1), "light_requests": n_light,
+          "memory_growth": round(growth, 4), "page_open_slowdown": round(slowdown, 3),
+          "page_closed_p50_s": round(float(np.percentile(closed, 50)), 4),
+          "page_requests": page_requests, "page_busy_fraction": round(page_busy / open_wall, 4),
+          "page_open_p50_s": round(float(np.percentile(opened, 50)), 4), **rs,
+          "cores": os.cpu_count()}, args, sort_keys=True)
 
 if __name__ == "__main__":
     main()
