@@ -133,6 +133,27 @@ def test_phases_caps_and_errors_are_json_4xx(make_client, frame):
     assert TOKEN not in c.get("/health").text
 
 
+def test_the_frame_guard_refuses_a_posted_frame_before_it_is_kept(make_client, frame):
+    """A frame whose stated pose is turned 20 deg about the vertical is refused when it is posted
+    (422 naming the cause, as binpick plan says it), not first at the plan: the cell keeps none of
+    it, so the next good frame plans (a kept bad frame made every later plan fail)."""
+    from binpick.geometry import make_pose, rotation_from_euler
+    from binpick.types import DepthFrame
+
+    c = make_client()
+    cid = c.post("/cells", json={"part": "rect", "policy": "naive"}, headers=auth()).json()["id"]
+    turn = make_pose(rotation_from_euler("z", [np.radians(20)]))
+    turned = DepthFrame(frame.depth, frame.K, turn @ frame.T_world_cam)
+    r = c.post(f"/cells/{cid}/frames", files=upload(turned), headers=auth())
+    assert r.status_code == 422 and r.json()["error"] == "FrameGuardError", r.text
+    assert "rotated about the vertical" in r.json()["detail"] and "/" not in r.json()["detail"].split(":")[0]
+    cell = c.get(f"/cells/{cid}", headers=auth()).json()
+    assert cell["pending_frames"] == 0 and c.get(f"/cells/{cid}/depth.png", headers=auth()).status_code == 404
+    assert c.post(f"/cells/{cid}/frames", files=upload(frame), headers=auth()).status_code == 200
+    r = c.post(f"/cells/{cid}/plan", headers=auth())
+    assert r.status_code == 200 and r.json()["frames"] == 1 and r.json()["detected"] > 0, r.text
+
+
 def _npy(a) -> bytes:
     import io
 

@@ -775,17 +775,21 @@ def create_app(settings: ServeSettings, restore: bool = True) -> FastAPI:
 
     @app.post("/cells/{cell_id}/frames", responses=ERRORS, response_model=FrameAck,
               summary="Post one depth frame (16-bit PNG with depth_scale, float32 NPY or TIFF, and "
-              "camera.json)")
+              "camera.json); a frame the frame guard refuses (the bin not where the camera model says) is a "
+              "422 and is not kept")
     async def post_frame(depth: Annotated[UploadFile, File(description="depth image")],
                          camera: Annotated[UploadFile, File(description="camera.json: K, T_world_cam, width, "
                                                             "height, depth_scale")],
                          cell: Cell = CellDep, key: str | None = Key) -> dict[str, Any]:
+        from binpick.perception.guard import check_frame
+
         raw_depth, raw_cam = await depth.read(), await camera.read()
 
         def add() -> dict[str, Any]:
             if (got := cell.replay(key, "frames")) is not None:
                 return got
             frame = frame_from_upload(raw_depth, raw_cam, cell.cfg)
+            check_frame(frame, cell.cfg)  # a frame the plan would refuse is never kept (the frame guard)
             cell.add_frame(frame, settings.max_frames)
             doc = cell.remember(key, "frames", {"cell": cell.id, "pending_frames": len(cell.pending),
                                                 "width": frame.width, "height": frame.height})
