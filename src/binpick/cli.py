@@ -472,10 +472,10 @@ def plan_cmd(
         frames = [load_bop_frame(bop, scene_id, im_id, pose, cfg.bin)]
         names = [f"BOP {bop} scene {scene_id} image {im_id}"]
     from binpick.io.plan import run_plan
-    from binpick.perception.guard import check_frame
+    from binpick.perception.guard import guard_frame
 
     for fr, name in zip(frames, names, strict=True):  # before the set-up: a wrong camera model fails fast
-        check_frame(fr, cfg, name)
+        guard_frame(fr, cfg, name)
 
     doc = run_plan(cfg, p, frames, model, state, out, t_start=process_start())
     g = doc["grasp"]

@@ -67,6 +67,18 @@ class BinConfig(_Section):
         BIN_PRESETS["tray"], description="inner length x width x depth, m (ours; set by preset, "
         "give it only with preset = \"custom\" or without a preset)")
     wall_thickness: float = Field(0.01, gt=0, description="wall and floor thickness, m (ours)")
+    localise: bool = Field(False, description="refine each frame's camera pose by ICP of its floor, wall "
+                           "and rim pixels onto the bin model before the frame guard and planning, and "
+                           "report the correction (binpick.perception.guard.localise_bin; ours: a stated "
+                           "pose 6 mm and 1 deg off, which the guard lets through, is brought back to within "
+                           "1.2 mm and 0.3 deg on simulated captures from 6 of 7 views; 35-55 ms a frame "
+                           "on the loaded 2-core machine)")
+    localise_max_shift: float = Field(0.01, gt=0, description="the largest move of the bin (its floor "
+                                      "centre) localise may apply, m: beyond it the frame is refused (ours: "
+                                      "a larger error is a wrong pose or a moved bin, not a calibration "
+                                      "drift)")
+    localise_max_turn_deg: float = Field(2.0, gt=0, description="the largest rotation localise may apply, "
+                                         "deg: beyond it the frame is refused (ours, as localise_max_shift)")
 
     @model_validator(mode="before")
     @classmethod

@@ -210,3 +210,45 @@ def test_the_check_is_cheap_and_measures_a_look_at_pose():
     assert chk.footprint_in_view == 1.0 and abs(chk.floor_offset) < 1e-6 and chk.pixels > 1000
     T = look_at(np.array([0.02, -0.03, 0.5]), np.zeros(3))
     np.testing.assert_allclose(frame.T_world_cam, T)
+
+
+def _pose_error(A: np.ndarray, B: np.ndarray) -> tuple[float, float]:
+    """(m, deg) between two poses."""
+    R = A[:3, :3].T @ B[:3, :3]
+    return (float(np.linalg.norm(A[:3, 3] - B[:3, 3])),
+            float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))))
+
+
+def test_localise_brings_a_drifted_camera_pose_back_reports_it_and_refuses_beyond_its_bound(scene):
+    """A hand-eye calibration 6 mm and 1 deg off passes the guard and shifts every grasp; with
+    bin.localise the pose is refined from the bin's floor, walls and rim, the correction reported,
+    and the Picker plans on the corrected frame. Beyond the bound the frame is refused; a wrong
+    pose still gets the guard's own cause."""
+    from binpick.geometry import make_pose, rotation_from_euler
+    from binpick.io.plan import round_json
+    from binpick.perception.guard import guard_frame
+
+    frame = load_frame_dir(scene, CFG.bin)
+    drift = make_pose(rotation_from_euler("z", [np.radians(1.0)]))
+    drift[:3, 3] = [0.004, -0.003, 0.003]
+    drifted = DepthFrame(frame.depth, frame.K, drift @ frame.T_world_cam)
+    same, _, none = guard_frame(drifted, CFG)  # off by default: the drift goes through unchanged
+    assert none is None and same is drifted and _pose_error(drifted.T_world_cam, frame.T_world_cam)[0] > 0.005
+    on = replace(CFG, **{"bin.localise": True})
+    fixed, _, fix = guard_frame(drifted, on)
+    t_err, r_err = _pose_error(fixed.T_world_cam, frame.T_world_cam)
+    assert t_err < 0.002 and r_err < 0.3, (t_err, r_err)
+    assert fix is not None and 4 < fix.shift_mm < 9 and 0.7 < fix.turn_deg < 1.3 and fix.points > 500
+    _, _, none_needed = guard_frame(frame, on)  # the true pose is left as it is
+    assert none_needed is not None and none_needed.shift_mm < 1.5 and none_needed.turn_deg < 0.2
+    with pytest.raises(FrameGuardError, match=r"bin\.localise: .* beyond bin\.localise_max_shift \(2 mm\)"):
+        guard_frame(drifted, replace(on, **{"bin.localise_max_shift": 0.002}))
+    with pytest.raises(FrameGuardError, match="too high"):
+        guard_frame(DepthFrame(frame.depth, frame.K, _up(frame.T_world_cam, 0.05)), on)
+    with Picker.from_config(on, get_part("rect")) as picker:
+        rnd = picker.plan(drifted)
+    assert rnd.bin_correction is not None
+    np.testing.assert_allclose(rnd.frame.T_world_cam, fixed.T_world_cam, atol=1e-9)
+    doc = round_json(rnd, on)
+    assert doc["bin_correction"]["shift_mm"] == pytest.approx(fix.shift_mm, abs=1e-3)
+    np.testing.assert_allclose(doc["T_world_cam"], fixed.T_world_cam, atol=1e-9)

@@ -90,6 +90,23 @@ def test_a_start_under_another_config_or_without_the_model_is_refused_naming_the
     assert f.is_file()  # refused, never dropped
 
 
+def test_a_cell_made_before_a_config_key_existed_starts_while_the_key_keeps_its_default(tmp_path):
+    """An upgrade that adds a config key (here bin.localise) keeps the stored cells: the key's
+    default is the behaviour they were made with; a start that sets it otherwise is refused."""
+    state, cid = _stored(tmp_path)
+    f = state / "cells" / cid / "cell.json"
+    meta = json.loads(f.read_text())
+    for key in ("localise", "localise_max_shift", "localise_max_turn_deg"):
+        del meta["config"]["bin"][key]  # as a binpick without it wrote the cell
+    f.write_text(json.dumps(meta))
+    from fastapi.testclient import TestClient
+
+    with TestClient(create_app(ServeSettings(Config(), TOKEN, state))) as c:
+        assert c.get(f"/cells/{cid}", headers=auth()).status_code == 200
+    with pytest.raises(StaleCellError, match=r"bin.localise: stored '<absent>', now True"):
+        create_app(ServeSettings(replace(Config(), **{"bin.localise": True}), TOKEN, state))
+
+
 def test_the_cli_refuses_to_start_on_a_stale_cell_and_warns_about_plain_http(tmp_path, run_cli):
     state, cid = _stored(tmp_path)
     toml = tmp_path / "other.toml"

@@ -35,7 +35,8 @@ def _num(x: float) -> float | None:
 def round_json(rnd: Any, cfg: Config) -> dict[str, Any]:
     """The JSON view of a :class:`~binpick.picking.PlanRound`: the best grasp (TCP and approach
     poses, opening, S, n_b, score, predicted label), the target's estimated pose, the candidate
-    funnel and the next sensor pose when the prediction is failure."""
+    funnel, the next sensor pose when the prediction is failure, the camera pose planned with and,
+    with ``bin.localise``, its correction."""
     seen = rnd.perception
     best = rnd.best
     grasp: dict[str, Any] | None = None
@@ -59,6 +60,7 @@ def round_json(rnd: Any, cfg: Config) -> dict[str, Any]:
         "counts": {k: int(v) for k, v in rnd.plan.counts.items()},
         "next_sensor_pose": None if nv is None else _mat(nv.T_world_cam),
         "T_world_cam": _mat(rnd.frame.T_world_cam),
+        "bin_correction": None if rnd.bin_correction is None else rnd.bin_correction.json(),
     }
 
 

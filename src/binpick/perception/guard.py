@@ -31,8 +31,11 @@ models in turn (the inverse pose, K scaled to the image, the pose shifted along 
 the world z axis) and reporting the one the frame fits, with the measured offset; else the
 floor's measured tilt. :func:`check_frame` costs 3-8 ms at 640x480 (``FrameCheck.seconds``;
 ``timings["guard_s"]`` of a :class:`~binpick.picking.PlanRound`); the cause search runs only on a
-refusal. It never reads ground truth. :func:`check_intrinsics` refuses a ``K`` that does not
-belong to the image size (a principal point far from the centre names the resolution K is for).
+refusal. It never reads ground truth. With ``bin.localise`` :func:`guard_frame` first refines the
+camera pose by ICP of the frame's floor, wall and rim pixels onto the bin model
+(:func:`localise_bin`) and refuses a correction beyond a bound. :func:`check_intrinsics` refuses a
+``K`` that does not belong to the image size (a principal point far from the centre names the
+resolution K is for).
 """
 
 from __future__ import annotations
@@ -378,6 +381,121 @@ def _causes(frame: DepthFrame, cfg: Config, chk: FrameCheck) -> list[str]:
         out.append("the camera pose is rotated or shifted, or K is another camera's, or bin.inner_size "
                    "is not this bin's")
     return out
+
+
+LOCALISE_BANDS = (0.015, 0.006)  # (ours) the ICP's correspondence distances, coarse to fine, m
+LOCALISE_SPACING = 0.004  # (ours) the bin model's sample spacing, m
+LOCALISE_POINTS = 1000  # (ours) the frame's points the ICP uses at most (a seeded subset)
+
+
+@dataclass(frozen=True)
+class BinCorrection:
+    """:func:`localise_bin`'s result. ``T (4, 4)``: the world correction, the camera's refined pose
+    is ``T @ T_world_cam``; ``shift_mm``: how far it moves the bin's floor centre (the world origin),
+    so every grasp, against the stated pose; ``turn_deg``: its rotation; ``rmse_mm``: the ICP's
+    residual; ``points``: the frame's floor, wall and rim points it used; ``seconds``: its cost."""
+
+    T: FloatArray
+    shift_mm: float
+    turn_deg: float
+    rmse_mm: float
+    points: int
+    seconds: float = 0.0
+
+    def json(self) -> dict[str, object]:
+        return {"T_correction": np.asarray(self.T, dtype=float).tolist(), "shift_mm": round(self.shift_mm, 3),
+                "turn_deg": round(self.turn_deg, 4), "rmse_mm": round(self.rmse_mm, 3), "points": self.points}
+
+
+def _bin_model(cfg: Config) -> tuple[FloatArray, FloatArray]:
+    """Points ``(M, 3)`` and unit normals ``(M, 3)`` sampled on the empty bin's visible surfaces:
+    the inner floor, the inner and outer wall faces and the rim's top face (world, m)."""
+    lx, ly, lz = (float(v) for v in cfg.bin.inner_size)
+    w, h = float(cfg.bin.wall_thickness), LOCALISE_SPACING
+
+    def grid(a0: float, a1: float, b0: float, b1: float) -> tuple[FloatArray, FloatArray]:
+        a, b = np.meshgrid(np.arange(a0, a1 + 1e-9, h), np.arange(b0, b1 + 1e-9, h))
+        return a.ravel(), b.ravel()
+
+    pts: list[FloatArray] = []
+    nrm: list[FloatArray] = []
+
+    def add(p: FloatArray, n: list[float]) -> None:
+        pts.append(p)
+        nrm.append(np.tile(n, (len(p), 1)))
+
+    x, y = grid(-lx / 2, lx / 2, -ly / 2, ly / 2)
+    add(np.stack([x, y, np.zeros_like(x)], 1), [0.0, 0.0, 1.0])  # the floor
+    x, y = grid(-lx / 2 - w, lx / 2 + w, -ly / 2 - w, ly / 2 + w)
+    rim = (np.abs(x) > lx / 2) | (np.abs(y) > ly / 2)
+    add(np.stack([x[rim], y[rim], np.full(int(rim.sum()), lz)], 1), [0.0, 0.0, 1.0])
+    for half, outwards in ((0.0, False), (w, True)):  # the inner faces, then the outer ones
+        for axis, (a_half, b_half) in enumerate(((lx / 2, ly / 2), (ly / 2, lx / 2))):
+            t, z = grid(-(b_half + half), b_half + half, -half, lz)
+            for s in (-1.0, 1.0):
+                p = np.zeros((len(t), 3))
+                p[:, axis], p[:, 1 - axis], p[:, 2] = s * (a_half + half), t, z
+                n = [0.0, 0.0, 0.0]
+                n[axis] = s if outwards else -s
+                add(p, n)
+    return np.concatenate(pts), np.concatenate(nrm)
+
+
+def localise_bin(frame: DepthFrame, cfg: Config) -> BinCorrection:
+    """Refine ``frame``'s camera pose from the bin it shows (``bin.localise``): the pixels whose
+    depth lies within the first of :data:`LOCALISE_BANDS` of the bin model's floor, walls or rim
+    seen from the stated pose (every ``guard.stride``-th pixel) are registered onto the model by
+    Open3D's point-to-plane ICP, coarse to fine. Returns the world correction
+    (:class:`BinCorrection`); the frame is not changed. Never reads ground truth."""
+    import open3d as o3d
+
+    t0 = time.perf_counter()
+    T0 = np.asarray(frame.T_world_cam, dtype=np.float64)
+    label, expected, measured, rays = _bin_depth(frame, cfg, cfg.guard.stride)
+    near = (label > 0) & (np.abs(measured - expected) < LOCALISE_BANDS[0])
+    P = T0[:3, 3] + measured[near, None] * rays[near]
+    if len(P) > LOCALISE_POINTS:
+        P = P[np.random.default_rng(0).choice(len(P), LOCALISE_POINTS, replace=False)]
+    if len(P) < 50:
+        return BinCorrection(np.eye(4), 0.0, 0.0, float("nan"), len(P), time.perf_counter() - t0)
+    src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P))
+    mp, mn = _bin_model(cfg)
+    dst = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(mp))
+    dst.normals = o3d.utility.Vector3dVector(mn)
+    reg = o3d.pipelines.registration
+    T = np.eye(4)
+    rmse = float("nan")
+    for band in LOCALISE_BANDS:
+        got = reg.registration_icp(src, dst, band, T, reg.TransformationEstimationPointToPlane(),
+                                   reg.ICPConvergenceCriteria(max_iteration=20))
+        T, rmse = np.asarray(got.transformation, dtype=np.float64), float(got.inlier_rmse)
+    turn = float(np.degrees(np.arccos(np.clip((np.trace(T[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))))
+    return BinCorrection(T, 1000 * float(np.linalg.norm(T[:3, 3])), turn, 1000 * rmse, len(P),
+                         time.perf_counter() - t0)
+
+
+def guard_frame(frame: DepthFrame, cfg: Config, source: str = "frame"
+                ) -> tuple[DepthFrame, FrameCheck, BinCorrection | None]:
+    """What runs before any planning (the Picker, ``perceive --recorded``, ``serve``'s frames): with
+    ``bin.localise`` the camera pose refined by :func:`localise_bin` (a correction beyond
+    ``bin.localise_max_shift`` or ``bin.localise_max_turn_deg`` is refused with
+    :class:`FrameGuardError`, with the guard's own cause when the stated pose fails it), then
+    :func:`check_frame` on the frame to plan on. Returns that frame, its check and the correction
+    (None without ``bin.localise``)."""
+    if not cfg.bin.localise:
+        return frame, check_frame(frame, cfg, source), None
+    fix = localise_bin(frame, cfg)
+    b = cfg.bin
+    if fix.shift_mm > 1000 * b.localise_max_shift or fix.turn_deg > b.localise_max_turn_deg:
+        check_frame(frame, cfg, source)  # a wrong pose rather than a drift: the guard names its cause
+        raise FrameGuardError(f"{source}: bin.localise: the frame fits the bin model only with the bin "
+                              f"moved {fix.shift_mm:.1f} mm and turned {fix.turn_deg:.2f} deg from where the "
+                              f"stated camera pose puts it, beyond bin.localise_max_shift "
+                              f"({1000 * b.localise_max_shift:g} mm) or bin.localise_max_turn_deg "
+                              f"({b.localise_max_turn_deg:g} deg): calibrate the camera pose again "
+                              "(hand-eye) or check where the bin stands")
+    fixed = DepthFrame(frame.depth, frame.K, fix.T @ np.asarray(frame.T_world_cam, dtype=np.float64))
+    return fixed, check_frame(fixed, cfg, source), fix
 
 
 def check_frame(frame: DepthFrame, cfg: Config, source: str = "frame") -> FrameCheck:

@@ -46,11 +46,11 @@ def perceive_recorded(cfg: Config, part: Part, folder: str | Path, out: Path | N
 
     from binpick.perception.evaluate import detection_counts, match_poses
     from binpick.perception.figures import hypothesis_json, plot_grid, plot_segments
-    from binpick.perception.guard import check_frame
+    from binpick.perception.guard import guard_frame
     from binpick.perception.pipeline import Perceiver
 
     frame = load_recorded(folder, cfg.bin)
-    check_frame(frame, cfg, str(folder))
+    frame, _, _ = guard_frame(frame, cfg, str(folder))  # with bin.localise: the corrected frame
     with Perceiver(cfg, part) as perceiver:
         t0 = time.perf_counter()
         res = perceiver.observe(frame)

@@ -51,7 +51,7 @@ from binpick.grasping.database import GraspDatabase, load_or_build
 from binpick.grasping.discriminator import Discriminator
 from binpick.grasping.policy import LearnedPolicy, NaivePolicy, PlanningState, PlanResult, Policy, ScoredGrasp
 from binpick.parts import Part
-from binpick.perception.guard import check_frame
+from binpick.perception.guard import guard_frame
 from binpick.perception.pipeline import Perceiver, PerceptionResult
 from binpick.picking.records import PickRecord, PlanRound, ViewRecord
 from binpick.robot import RobotModel, shared_robot_model
@@ -135,11 +135,13 @@ class Picker:
         them could turn into predicted successes (``PlanResult.rescuable``; None: no view can; rule
         ``views.next_view_rule``); with no grasp at all, the pose seeing the most occluded cells.
 
-        The frame guard (:func:`~binpick.perception.guard.check_frame`, ``guard.enabled``) first
+        The frame guard (:func:`~binpick.perception.guard.guard_frame`, ``guard.enabled``) first
         refuses a frame that does not show the bin where its camera model says, with
-        :class:`~binpick.perception.guard.FrameGuardError`, before anything is merged."""
+        :class:`~binpick.perception.guard.FrameGuardError`, before anything is merged; with
+        ``bin.localise`` the frame's camera pose is first refined from the bin it shows (the
+        round's ``bin_correction``) and the corrected frame is planned on."""
         t0 = time.perf_counter()
-        guard = check_frame(frame, self.cfg)
+        frame, guard, fix = guard_frame(frame, self.cfg)  # with bin.localise: the corrected frame
         seen = self.perceiver.observe(frame)
         failed = np.asarray(self.failed_grasps, dtype=np.float64).reshape(-1, 4, 4)
         revealable = self.views.revealable(seen.grid, exclude=self.used_views)
@@ -161,10 +163,10 @@ class Picker:
             next_view = self.views.next_view(seen.grid, exclude=self.used_views, focus=focus)
         timings = {f"perception.{k}": v for k, v in seen.timings.items()}
         timings.update({f"planning.{k}": v for k, v in result.timings.items()})
-        timings["guard_s"] = guard.seconds
+        timings["guard_s"] = guard.seconds + (fix.seconds if fix is not None else 0.0)
         timings["plan_s"] = t1 - t0
         timings["view_s"] = time.perf_counter() - t1
-        return PlanRound(frame, seen, result, next_view, timings)
+        return PlanRound(frame, seen, result, next_view, timings, fix)
 
     # ---------------------------------------------------------------------------- one pick
     def pick_once(self, sensor: Sensor, robot: Robot,

@@ -14,6 +14,7 @@ import numpy as np
 
 from binpick.geometry import FloatArray
 from binpick.grasping.policy import PlanResult, ScoredGrasp
+from binpick.perception.guard import BinCorrection
 from binpick.perception.pipeline import PerceptionResult
 from binpick.types import DepthFrame, PickOutcome
 from binpick.views import ViewChoice
@@ -29,7 +30,8 @@ class PlanRound:
     hypotheses, grid). plan: the policy's result (best grasp, counts, funnel). next_view: where the
     view planner would look next (only computed when the best grasp is a predicted failure or
     there is none). timings: seconds per stage (perception and planning), ``plan_s`` the whole
-    round from frame to chosen grasp.
+    round from frame to chosen grasp. bin_correction: with ``bin.localise``, the correction of the
+    frame's camera pose (``frame`` is then the corrected frame).
     """
 
     frame: DepthFrame
@@ -37,6 +39,7 @@ class PlanRound:
     plan: PlanResult
     next_view: ViewChoice | None
     timings: dict[str, float] = field(default_factory=dict)
+    bin_correction: BinCorrection | None = None  # bin.localise's refinement of the frame's camera pose
 
     @property
     def best(self) -> ScoredGrasp | None:

@@ -241,9 +241,13 @@ def _flat(d: Any, prefix: str = "") -> dict[str, Any]:
 
 
 def config_differences(stored: dict[str, Any], now: dict[str, Any], most: int = 3) -> list[str]:
-    """``key: stored X, now Y`` for the first ``most`` dotted keys that differ."""
+    """``key: stored X, now Y`` for the first ``most`` dotted keys that differ. A key the stored
+    config lacks (the cell was made by a binpick without it) counts only when its value now is not
+    the schema's default: the default keeps the behaviour the cell was made with."""
     a, b = _flat(stored), _flat(now)
-    keys = sorted(k for k in set(a) | set(b) if a.get(k, "<absent>") != b.get(k, "<absent>"))
+    new_defaults = _flat(Config().model_dump(mode="json"))
+    keys = sorted(k for k in set(a) | set(b) if a.get(k, "<absent>") != b.get(k, "<absent>")
+                  and not (k not in a and k in new_defaults and b.get(k) == new_defaults[k]))
     return [f"{k}: stored {a.get(k, '<absent>')!r}, now {b.get(k, '<absent>')!r}" for k in keys[:most]]
 
 
@@ -781,7 +785,7 @@ def create_app(settings: ServeSettings, restore: bool = True) -> FastAPI:
                          camera: Annotated[UploadFile, File(description="camera.json: K, T_world_cam, width, "
                                                             "height, depth_scale")],
                          cell: Cell = CellDep, key: str | None = Key) -> dict[str, Any]:
-        from binpick.perception.guard import check_frame
+        from binpick.perception.guard import guard_frame
 
         raw_depth, raw_cam = await depth.read(), await camera.read()
 
@@ -789,7 +793,7 @@ def create_app(settings: ServeSettings, restore: bool = True) -> FastAPI:
             if (got := cell.replay(key, "frames")) is not None:
                 return got
             frame = frame_from_upload(raw_depth, raw_cam, cell.cfg)
-            check_frame(frame, cell.cfg)  # a frame the plan would refuse is never kept (the frame guard)
+            guard_frame(frame, cell.cfg)  # a frame the plan would refuse is never kept (the frame guard)
             cell.add_frame(frame, settings.max_frames)
             doc = cell.remember(key, "frames", {"cell": cell.id, "pending_frames": len(cell.pending),
                                                 "width": frame.width, "height": frame.height})
