@@ -556,6 +556,36 @@ class DiscriminatorConfig(_Section):
     success_threshold: float = Field(0.5, ge=0, le=1, description="predicted success if S >= this")
 
 
+class LearningConfig(_Section):
+    """Online learning from every executed pick (:mod:`binpick.learning`; ``binpick shift``,
+    ``binpick serve --learn``, ``binpick plan/outcome --learn``). The paper trains once, offline,
+    on 150 naive trials; everything here is (ours)."""
+
+    initial_trials: int = Field(10, ge=0, description="naive picks (highest stability index) before the "
+                                "first forest is fitted; the naive policy goes on until a fit has both "
+                                "outcomes (ours: the issue's cold start; the paper's 150 trials cost a shift "
+                                "of deliberate failures)")
+    refit_every: int = Field(10, ge=1, description="executed picks between two refits of the forest, in a "
+                             "background thread; the new model is swapped in whole (ours: a 200-tree forest "
+                             "on 200 rows refits in well under a second, ten picks take half a minute)")
+    exploration: Literal["thompson", "greedy"] = Field(
+        "thompson", description="until the forest is trusted: 'thompson' scores each planning round with "
+        "the mean vote of thompson_trees trees drawn at random (a sample of the forest's posterior: it "
+        "spreads where the trees disagree, so uncertain grasps get tried); 'greedy' always the whole "
+        "forest's S (ours)")
+    thompson_trees: int = Field(20, ge=1, description="trees per Thompson draw (all when the forest has "
+                                "fewer); fewer trees explore more (ours: 10 % of the paper's 200)")
+    trust_min_samples: int = Field(40, ge=1, description="rows the forest needs before it can be trusted "
+                                   "(ours: the offline demo's 40 naive trials)")
+    trust_oob_error: float = Field(0.1, ge=0, le=1, description="the forest is trusted (exploration off) "
+                                   "when its out-of-bag error at success_threshold is at most this (ours: "
+                                   "the paper's forest reached about 0.1 cross-validated error)")
+    max_outcome_share: float = Field(
+        1.0, ge=0.5, le=1, description="selection bias: an online forest sees mostly predicted successes; "
+        "when one outcome holds more than this share of the rows, its rows are weighted down to this share "
+        "(1: no weights; the naive rows are always kept) (ours)")
+
+
 class ViewsConfig(_Section):
     """Sensor pose candidates (Section 4)."""
 
@@ -631,6 +661,7 @@ class Config(_Section):
     grasping: GraspingConfig = GraspingConfig()
     discriminator: DiscriminatorConfig = DiscriminatorConfig()
     views: ViewsConfig = ViewsConfig()
+    learning: LearningConfig = LearningConfig()
     guard: GuardConfig = GuardConfig()
     io: IOConfig = IOConfig()
 

@@ -58,9 +58,12 @@ CREATE TABLE IF NOT EXISTS {table} (
 
 
 def config_hash(cfg: Config) -> str:
-    """Hash of the config without its run seed (trials of one experiment share it)."""
+    """Hash of the config without its run seed (trials of one experiment share it) and without
+    its ``learning`` section (when and how the forest is refitted does not change what a trial
+    is: an online store accepts the rows of another schedule)."""
     data = cfg.model_dump(mode="json")
     data.pop("seed", None)
+    data.pop("learning", None)
     return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -91,6 +94,28 @@ class TrialRecord:
 
 def _opt_float(v: float | None) -> float | None:
     return None if v is None or (isinstance(v, float) and math.isnan(v)) else float(v)
+
+
+def _row(rec: TrialRecord) -> tuple[Any, ...]:
+    """The ``trials`` columns of ``rec``, in order."""
+    feature = None if rec.feature is None else json.dumps([float(x) for x in rec.feature])
+    return (
+        int(rec.seed),
+        rec.part,
+        int(bool(rec.success)),
+        int(bool(rec.valid)),
+        feature,
+        None if rec.n_b is None else int(rec.n_b),
+        _opt_float(rec.stability),
+        _opt_float(rec.predicted_s),
+        json.dumps([int(i) for i in rec.touched]),
+        int(bool(rec.other_lifted)),
+        json.dumps({k: float(v) for k, v in rec.timings.items()}, sort_keys=True),
+        rec.config_hash,
+        rec.reason,
+        json.dumps(rec.extras, sort_keys=True, default=float),
+        datetime.now(UTC).isoformat(timespec="seconds"),
+    )
 
 
 class TrialStore:
@@ -155,31 +180,30 @@ class TrialStore:
     # -- trials -------------------------------------------------------------------------------
     def add(self, rec: TrialRecord) -> None:
         """Insert and commit one trial (a seed already stored raises DataError)."""
-        feature = None if rec.feature is None else json.dumps([float(x) for x in rec.feature])
-        row = (
-            int(rec.seed),
-            rec.part,
-            int(bool(rec.success)),
-            int(bool(rec.valid)),
-            feature,
-            None if rec.n_b is None else int(rec.n_b),
-            _opt_float(rec.stability),
-            _opt_float(rec.predicted_s),
-            json.dumps([int(i) for i in rec.touched]),
-            int(bool(rec.other_lifted)),
-            json.dumps({k: float(v) for k, v in rec.timings.items()}, sort_keys=True),
-            rec.config_hash,
-            rec.reason,
-            json.dumps(rec.extras, sort_keys=True, default=float),
-            datetime.now(UTC).isoformat(timespec="seconds"),
-        )
         try:
             with self.conn:
-                self.conn.execute(
-                    f"INSERT INTO {self.table} VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", row
-                )
+                self.conn.execute(f"INSERT INTO {self.table} VALUES ({', '.join('?' * 15)})", _row(rec))
         except sqlite3.IntegrityError:
             raise DataError(f"trial with seed {rec.seed} is already in {self.path}") from None
+
+    def append(self, rec: TrialRecord) -> int:
+        """Insert and commit ``rec`` under the next free seed (one past the largest stored, in the
+        same statement: two writers of one file never take the same), ignoring ``rec.seed``; the
+        seed it was stored under. The online learner's rows are numbered so."""
+        with self.conn:
+            cur = self.conn.execute(
+                f"INSERT INTO {self.table} SELECT COALESCE(MAX(seed), 0) + 1, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, "
+                f"?, ?, ?, ? FROM {self.table}", _row(rec)[1:])
+        return int(cur.lastrowid or 0)
+
+    def remove(self, seeds: Iterable[int]) -> int:
+        """Delete the trials of ``seeds`` (a resumed run drops the rows of a bin it replays); how
+        many were stored."""
+        ids = [(int(s),) for s in seeds]
+        with self.conn:
+            before = len(self)
+            self.conn.executemany(f"DELETE FROM {self.table} WHERE seed = ?", ids)
+            return before - len(self)
 
     def seeds(self) -> set[int]:
         return {int(r[0]) for r in self.conn.execute(f"SELECT seed FROM {self.table}")}

@@ -14,7 +14,7 @@ current feature parameters (a model is only valid for the feature it was trained
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -144,10 +144,16 @@ def cross_val_accuracy(
 
 @dataclass(frozen=True)
 class Discriminator:
-    """A trained classifier and its metadata (kind, part, samples, feature parameters, versions)."""
+    """A trained classifier and its metadata (kind, part, samples, feature parameters, versions).
+
+    trees: for a random forest, the indices of the trees whose mean vote is ``S`` (None: all of
+    them); :meth:`sample` draws such a subset, a Thompson-style sample of the forest (the online
+    learner's exploration, :mod:`binpick.learning`). Not saved: a file always holds the whole forest.
+    """
 
     estimator: Any
     metadata: dict[str, Any]
+    trees: tuple[int, ...] | None = None
 
     @property
     def feature_params(self) -> FeatureParams:
@@ -190,22 +196,43 @@ class Discriminator:
         return cls(est, meta)
 
     def success_probability(self, X: ArrayLike) -> FloatArray:
-        """``S (N,)``: predicted success rate of each feature row ``X (N, b_y*b_z)``."""
+        """``S (N,)``: predicted success rate of each feature row ``X (N, b_y*b_z)`` (for a forest
+        the mean of :meth:`tree_probabilities` over :attr:`trees`)."""
         X = np.asarray(X, dtype=np.float64)
         if X.ndim != 2 or X.shape[0] == 0:
             return np.zeros(X.shape[0] if X.ndim == 2 else 0)
         est = self.estimator
-        col = int(np.flatnonzero(est.classes_ == 1)[0])
         if self.metadata.get("kind") == "rf":
             # the mean over the trees of each tree's success probability: the same number as
             # est.predict_proba, without its per-call parallel-dispatch overhead (~20 ms)
-            X32 = np.ascontiguousarray(X, dtype=np.float32)
-            total = np.zeros(len(X))
-            for tree in est.estimators_:
-                v = tree.tree_.predict(X32)[:, : len(est.classes_)]
-                total += v[:, col] / np.maximum(v.sum(axis=1), 1e-300)
-            return total / len(est.estimators_)
+            return self.tree_probabilities(X, self.trees).mean(axis=0)
+        col = int(np.flatnonzero(est.classes_ == 1)[0])
         return est.predict_proba(X)[:, col].astype(np.float64)
+
+    def tree_probabilities(self, X: ArrayLike, trees: tuple[int, ...] | None = None) -> FloatArray:
+        """``(T, N)``: each tree's success probability for the rows ``X (N, b_y*b_z)`` (a random
+        forest only; ``trees``: the indices of the T trees, None for all)."""
+        est = self.estimator
+        if self.metadata.get("kind") != "rf":
+            raise DataError(f"tree votes need a random forest (this is a {self.metadata.get('kind')} model)")
+        col = int(np.flatnonzero(est.classes_ == 1)[0])
+        Xa = np.asarray(X, dtype=np.float64)
+        X32 = np.ascontiguousarray(Xa.reshape(len(Xa), -1), dtype=np.float32)
+        chosen = est.estimators_ if trees is None else [est.estimators_[i] for i in trees]
+        out = np.zeros((len(chosen), len(X32)))
+        for k, tree in enumerate(chosen):
+            v = tree.tree_.predict(X32)[:, : len(est.classes_)]
+            out[k] = v[:, col] / np.maximum(v.sum(axis=1), 1e-300)
+        return out
+
+    def sample(self, rng: np.random.Generator, n_trees: int) -> Discriminator:
+        """A Thompson-style draw of this forest: the same model scoring with the mean vote of
+        ``n_trees`` of its trees drawn without replacement (all of them when it has fewer). Each
+        tree grew on its own bootstrap sample, so a few trees' vote is a sample of what the data
+        allow, and it spreads most where the trees disagree."""
+        total = len(self.estimator.estimators_)
+        k = min(int(n_trees), total)
+        return replace(self, trees=tuple(int(i) for i in np.sort(rng.choice(total, size=k, replace=False))))
 
     def save(self, path: str | Path) -> Path:
         """Write the model as a skops file (``.skops``)."""

@@ -38,7 +38,7 @@ import functools
 import json
 import time
 from collections.abc import Callable
-from typing import Literal
+from typing import Literal, Protocol
 
 import numpy as np
 
@@ -57,6 +57,14 @@ from binpick.picking.records import PickRecord, PlanRound, ViewRecord
 from binpick.robot import RobotModel, shared_robot_model
 from binpick.types import DepthFrame, ObjectHypothesis
 from binpick.views import ViewChoice, ViewPlanner
+
+
+class OutcomeListener(Protocol):
+    """Told every executed grasp's outcome by :meth:`Picker.report_outcome` (the online learner,
+    :class:`binpick.learning.OnlineLearner`)."""
+
+    def observe(self, grasp: ScoredGrasp | FloatArray, success: bool, valid: bool = True) -> int | None: ...
+
 
 OnFailure = Literal["execute", "skip", "attention"]
 Action = Literal["execute", "capture", "stop", "skip", "attention"]
@@ -81,6 +89,7 @@ class Picker:
         self.on_failure: OnFailure = cfg.views.on_failure if on_failure is None else on_failure
         # captures a pick may make while it has no grasp at all; one view means one capture
         self.search_views = 1 if self.max_views == 1 else max(self.max_views, cfg.views.max_search_views)
+        self.learner: OutcomeListener | None = None  # told each outcome (OnlineLearner.attach sets it)
         if self.on_failure not in ("execute", "skip", "attention"):
             raise BinPickError("on_failure must be 'execute', 'skip' or 'attention' "
                                f"(got {self.on_failure!r})")
@@ -250,7 +259,8 @@ class Picker:
         this bin (see ``grasping.retry_distance``); a part picked leaves the merged memory (its
         hypothesis: the grasp's, or for a bare pose the one nearest its TCP); every execution makes
         perception trust only what it sees again. An attempt that does not count (``valid``
-        False: nothing was executed, or the run broke) is not held against it."""
+        False: nothing was executed, or the run broke) is not held against it. With a
+        :attr:`learner` (online learning) the outcome is its next training row."""
         T = grasp.candidate.T_world_tcp if isinstance(grasp, ScoredGrasp) else np.asarray(grasp)
         hyps = self.perceiver.hypotheses
         j = grasp.candidate.hypothesis if isinstance(grasp, ScoredGrasp) else _nearest(hyps, T, self.part)
@@ -259,6 +269,8 @@ class Picker:
         self.perceiver.mark_executed()
         if valid and not success:
             self.failed_grasps.append(np.asarray(T, dtype=np.float64).reshape(4, 4).copy())
+        if self.learner is not None:  # online learning: the executed grasp is a training row
+            self.learner.observe(grasp, success, valid)
 
     # ------------------------------------------------- the view rule, for callers driving a cell
     def begin_pick(self) -> None:
