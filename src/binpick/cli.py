@@ -675,6 +675,93 @@ def collect_cmd(part: PartOpt = "rect",
                        f"{res['successes']} successes ({res['success_rate']:.0%}) in {res['seconds']:.1f} s")
 
 
+@app.command("shift")
+def shift_cmd(
+    part: PartOpt = "rect",
+    bins: Annotated[int, typer.Option("--bins", "-b", help="Seeded bins to clear in a row (seeds SEED "
+                                      "..).")] = 5,
+    initial_trials: Annotated[int | None, typer.Option("--initial-trials", help="Naive picks before the "
+                                                       "first forest (default: config "
+                                                       "learning.initial_trials).")] = None,
+    layout: LayoutOpt = None,
+    offline: Annotated[str, typer.Option("--offline", help="Naive trials of each offline forest measured "
+                                         "on the same bins, comma-separated; 'none' for none.")] = "40,150",
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="Run folder (default: "
+                                             "RUNS/shift-<time>/); rerun to resume.")] = None,
+    runs: Annotated[Path, typer.Option("--runs", help="Parent of the default run folder.")] = Path("runs"),
+    workers: Annotated[int, typer.Option("--workers", "-w", help="Processes for the offline forests' "
+                                         "naive trials.")] = 1,
+    config: ConfigOpt = None,
+    seed: SeedOpt = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Clear N seeded bins with one Picker that learns from every pick (naive cold start, then the
+    forest refitted as it goes), against offline forests on the same bins; writes curve.png."""
+    import time as _time
+
+    from binpick.experiments.shift import run_shift
+    from binpick.io.paths import check_out_dir
+    from binpick.parts import get_part
+
+    if initial_trials is not None and initial_trials < 0:
+        raise BinPickError(f"--initial-trials must be >= 0 (got {initial_trials})")
+    if workers < 1:
+        raise BinPickError(f"--workers must be >= 1 (got {workers})")
+    try:
+        sizes = () if offline.strip().lower() == "none" else \
+            tuple(int(x) for x in offline.split(",") if x.strip())
+    except ValueError:
+        raise BinPickError(f"--offline takes naive-trial counts like 40,150 or 'none' (got {offline!r})") \
+            from None
+    overrides = {**_layout(layout),
+                 **({} if initial_trials is None else {"learning.initial_trials": initial_trials})}
+    cfg = get_config(config, seed, **overrides)
+    get_part(part)  # fail early on an unknown part or a broken mesh
+    if out is None:
+        out = runs / f"shift-{_time.strftime('%Y%m%d-%H%M%S', _time.gmtime())}"
+    check_out_dir(out)
+    try:
+        with shift_table(bins) as on_line:
+            s = run_shift(cfg, part, bins, out, offline=sizes, workers=workers, on_line=on_line,
+                          on_stage=lambda text: typer.echo(f"shift: {text}", err=True))
+    except KeyboardInterrupt:
+        _fail(f"interrupted: every finished pick is in {out}/picks.jsonl and the learner's rows in "
+              f"{out}/store; rerun the same command to resume", 130)
+    off = "; ".join(f"{k} {o['success_rate']:.1%} (+{o['training']['failures']} training failures)"
+                    for k, o in s["offline"].items() if o["success_rate"] is not None)
+    rate = "-" if s["success_rate"] is None else f"{s['success_rate']:.1%}"
+    last = "-" if s["success_last_50"] is None else f"{s['success_last_50']:.1%}"
+    human = (f"online: {s['successes']}/{s['attempts']} attempts ({rate}), last 50 {last}, "
+             f"{s['refits']} refits, {s['failures']} failures in all" + (f"; {off}" if off else "") +
+             f"\nwrote {s['out']}/: curve.png, summary.json, picks.jsonl, store/")
+    emit(s, as_json, human)
+
+
+@contextlib.contextmanager
+def shift_table(bins: int) -> Iterator[Callable[[dict[str, Any], dict[str, Any]], None]]:
+    """A live table on stderr, one row per policy of the shift; yields ``on_line(line, tallies)``."""
+    from rich.console import Console
+    from rich.live import Live
+    from rich.table import Table
+
+    def table(tallies: dict[str, Any]) -> Table:
+        t = Table(title=f"shift: {bins} bins", title_justify="left")
+        for col in ("policy", "bins", "picks", "attempts", "success", "last 20", "model", "mode", "last"):
+            t.add_column(col, justify="left" if col in ("policy", "mode", "last") else "right")
+        for name, x in tallies.items():
+            rate = "-" if x.rate is None else f"{x.rate:.1%}"
+            win = "-" if x.last_window is None else f"{x.last_window:.0%}"
+            t.add_row(name, f"{x.bins}/{bins}", str(x.picks), str(x.attempts), rate, win,
+                      "-" if x.version is None else f"v{x.version}", x.mode or "-", x.last or "-")
+        return t
+
+    with Live(Table(), console=Console(stderr=True), auto_refresh=False) as live:
+        def on_line(line: dict[str, Any], tallies: dict[str, Any]) -> None:
+            live.update(table(tallies), refresh=True)
+
+        yield on_line
+
+
 @app.command("reproduce")
 def reproduce_cmd(
     quick: Annotated[bool, typer.Option("--quick", help="Reduced sizes (40 training trials, 20 "

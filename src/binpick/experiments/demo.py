@@ -242,14 +242,18 @@ PickHook = Callable[[DemoPick, list[Any], list[DemoPick]], None]
 
 def clear_bin(cfg: Config, part: str | Part, forest: Any, *, seed: int | None = None,
               views: int | None = None, max_picks: int | None = None, on_pick: PickHook | None = None,
-              on_round: Callable[[Any, Any, Any], None] | None = None, keep_rounds: bool = True) -> BinRun:
+              on_round: Callable[[Any, Any, Any], None] | None = None, keep_rounds: bool = True,
+              picker: Any = None) -> BinRun:
     """Clear the seeded bin of ``seed`` (default ``cfg.seed``) with a Picker (``forest``: a
     discriminator, or None for the naive policy; ``views``: captures per pick at most) until it is
     empty, ``max_picks`` attempts were made (default :func:`default_picks` of the bin's parts), or
     nothing more can be executed.
 
     on_pick(row, records, rows) runs after each pick; on_round(world, picker, round) after each
-    planning round. keep_rounds=False drops the frames and clouds from the records (long runs)."""
+    planning round. keep_rounds=False drops the frames and clouds from the records (long runs).
+    picker: a Picker to clear the bin with instead (reset for the new bin, left open; ``forest``
+    and ``views`` are then its own): one that goes on from bin to bin, e.g. learning as it goes."""
+    import contextlib
     from dataclasses import replace as dc_replace
 
     from binpick.picking import Picker
@@ -259,8 +263,11 @@ def clear_bin(cfg: Config, part: str | Part, forest: Any, *, seed: int | None = 
     rows: list[DemoPick] = []
     records: list[Any] = []
     stop = "pick limit reached"
+    if picker is not None:
+        picker.reset()
     with SimWorld.build(cfg, part, seed) as world, \
-            Picker.from_config(cfg, part, forest, max_views=views) as picker:
+            (Picker.from_config(cfg, part, forest, max_views=views) if picker is None
+             else contextlib.nullcontext(picker)) as picker:
         parts = len(world.truth.present())
         max_picks = default_picks(parts) if max_picks is None else max_picks
         hook = None if on_round is None else (lambda rnd: on_round(world, picker, rnd))

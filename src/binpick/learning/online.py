@@ -12,13 +12,16 @@ One :class:`OnlineLearner` is at once the Picker's policy (:meth:`OnlineLearner.
    version that chose it, whatever exploration drew), and in ``extras`` the ``model_version``
    that chose it (0: the naive policy), the ``mode`` ("naive", "explore", "learned") and the
    ``S_used`` the walk ranked it by.
-3. **Refits** run every ``learning.refit_every`` stored picks in a background thread at the lowest
-   CPU priority: a planning round never waits for one. The thread reads the rows through its own
-   connection, fits a fresh forest (a random forest's ``warm_start`` only adds trees, the old ones
-   never see the new rows, so every refit is a full fit) and swaps the new
-   :class:`ModelVersion` in with one assignment: a round reads the current version once and plans
-   with it throughout. Each version is saved (``DIR/models/online-v<k>.skops``). A fit that
-   cannot be made (the rows hold one outcome only) keeps the model in use.
+3. **Refits** run every ``learning.refit_every`` stored picks in a background worker process at
+   the lowest CPU priority (one per learner, started with its first refit): a planning round never
+   waits for one, and does not share the interpreter lock with it either (a refit in a thread of
+   the planning process delayed a round by 23 ms at the median with 20 trees, measured by
+   ``benchmarks/online.py``). The worker reads the rows from the store, fits a fresh forest (a
+   random forest's ``warm_start`` only adds trees, the old ones never see the new rows, so every
+   refit is a full fit), saves it (``DIR/models/online-v<k>.skops``) and hands it back; the
+   learner swaps the new :class:`ModelVersion` in with one assignment: a round reads the current
+   version once and plans with it throughout. A fit that cannot be made (the rows hold one outcome
+   only), or a worker that fails, keeps the model in use.
 4. **Exploration** until the forest is *trusted*: at least ``learning.trust_min_samples`` rows and
    an out-of-bag error at the success threshold of at most ``learning.trust_oob_error``. Untrusted,
    with ``learning.exploration = "thompson"`` every planning round scores with the mean vote of
@@ -43,6 +46,7 @@ import os
 import threading
 import time
 import warnings
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -64,6 +68,11 @@ from binpick.parts import Part
 Mode = Literal["naive", "explore", "learned"]
 EXPERIMENT = "online"  # the store's table of the learner's rows (collect's own stay in "trials")
 MATCH_M = 1e-6  # (ours) a reported TCP pose within this of a chosen grasp's is that grasp
+# a forest of few rows: some rows get no out-of-bag vote (left out of the OOB error) and 70 % of a
+# handful is a small bootstrap; both expected while the learner starts (filters, not a
+# catch_warnings in the refit thread: that would swap the filters under the planning thread)
+warnings.filterwarnings("ignore", message="Some inputs do not have OOB scores", category=UserWarning)
+warnings.filterwarnings("ignore", message="Using the fractional value max_samples", category=UserWarning)
 
 
 @dataclass(frozen=True)
@@ -126,9 +135,7 @@ def fit_version(X: ArrayLike, y: ArrayLike, cfg: Config, fp: FeatureParams, part
     t0 = time.perf_counter()
     est = make_estimator(cfg.discriminator, seed=(cfg.seed * 7919 + version) % 2**31, kind="rf")
     est.set_params(oob_score=True)
-    with warnings.catch_warnings():  # a few rows: some have no out-of-bag vote (left out below)
-        warnings.simplefilter("ignore")
-        est.fit(X, y, sample_weight=outcome_weights(y, cfg.learning.max_outcome_share))
+    est.fit(X, y, sample_weight=outcome_weights(y, cfg.learning.max_outcome_share))
     col = int(np.flatnonzero(est.classes_ == 1)[0])
     p = np.asarray(est.oob_decision_function_)[:, col]
     ok = np.isfinite(p)
@@ -150,10 +157,53 @@ def fit_version(X: ArrayLike, y: ArrayLike, cfg: Config, fp: FeatureParams, part
                         time.perf_counter() - t0, rows)
 
 
-def _lower_priority() -> None:
-    """This thread to the lowest CPU priority (Linux: a thread's nice value is its own)."""
+def _worker_init() -> None:
+    """The refit process: the lowest CPU priority, one thread for BLAS/OpenMP, Ctrl-C left to the
+    parent (which stops it)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = "1"
     with contextlib.suppress(AttributeError, OSError):
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
+        os.nice(19)
+
+
+def training_rows(store_dir: Path, part: str, fp: FeatureParams) -> tuple[FloatArray, np.ndarray, int]:
+    """``X (n, b_y*b_z)``, ``y (n,)`` of every valid row with a feature in the store of
+    ``store_dir`` (the online rows, and ``binpick collect``'s of the same part and feature in the
+    same file), and the count of online rows stored."""
+    with TrialStore(store_dir, experiment=EXPERIMENT) as st:
+        X, y = st.training_data()
+        rows = len(st)
+    Xs, ys = [X.reshape(len(y), -1) if len(y) else np.zeros((0, fp.size))], [y]
+    with TrialStore(store_dir) as st:
+        if st.get_meta("part") == part and st.feature_params == fp.as_dict():
+            Xc, yc = st.training_data()
+            if len(yc):
+                Xs.append(Xc)
+                ys.append(yc)
+    return np.concatenate(Xs), np.concatenate(ys), rows
+
+
+def refit_job(store_dir: str, cfg_json: str, part: str, version: int) -> ModelVersion | str:
+    """One refit (run in the worker process, or in the caller): read the rows of the store, fit
+    version ``version`` (:func:`fit_version`), save it to ``models/``; the version, or why none was
+    made (the rows hold one outcome)."""
+    import json
+
+    from binpick.config import config_from_dict
+
+    cfg = config_from_dict(json.loads(cfg_json))
+    fp = FeatureParams.from_config(cfg.grasping, cfg.hand)
+    X, y, rows = training_rows(Path(store_dir), part, fp)
+    new = fit_version(X, y, cfg, fp, part, version, rows)
+    if new is None or new.model is None:
+        return f"{len(y)} rows, all {'successes' if len(y) and y[0] else 'failures'}"
+    models = Path(store_dir) / "models"
+    models.mkdir(parents=True, exist_ok=True)
+    new.model.save(models / f"{EXPERIMENT}-v{version}.skops")
+    return new
 
 
 @dataclass
@@ -171,7 +221,8 @@ class OnlineLearner:
     store_dir: the part's store folder (``trials.sqlite`` and ``models/``; a ``binpick collect``
     run folder of the same part adds its naive trials). db / feasible: the grasp database and the
     robot's feasibility check the policies walk with (:meth:`attach` takes the Picker's).
-    background: refit in a thread (False: in the caller, for tests and ``binpick outcome``).
+    background: refit in the worker process (False: in the caller, for tests and ``binpick
+    outcome``). Call :meth:`close` (or use it as a context manager) to stop the worker.
     Reopening a store resumes: the stored rows are fitted at once (synchronously) and the version
     count goes on from the models saved there.
     """
@@ -193,16 +244,19 @@ class OnlineLearner:
         self.rng = np.random.default_rng([cfg.seed, 21])
         self.log = RefitLog()
         self.context: dict[str, Any] = {}  # added to each row's extras (e.g. the bin and pick)
+        self.last: dict[str, Any] | None = None  # the last row stored: seed, model_version, mode, S_mean
         self._current = ModelVersion(0)
         self._chosen: list[Chosen] = []
-        self._lock = threading.Lock()
-        self._thread: threading.Thread | None = None
+        self._lock = threading.RLock()
+        self._pool: Any = None  # the refit worker process (started with the first background refit)
+        self._future: Future[ModelVersion | str] | None = None
         self._again = False
+        self._cfg_json = cfg.model_dump_json()
         saved = [p.stem.rsplit("-v", 1)[1] for p in self.models.glob(f"{EXPERIMENT}-v*.skops")]
         self._next = 1 + max((int(k) for k in saved if k.isdigit()), default=0)
         self._asked = rows  # stored rows when the last refit was asked for
-        if rows >= cfg.learning.initial_trials and rows:
-            self._refit()  # resume: fit what is stored, in this thread
+        if rows >= cfg.learning.initial_trials and rows:  # resume: fit what is stored, here
+            self._apply(refit_job(str(self.dir), self._cfg_json, part.name, self._next))
 
     @classmethod
     def attach(cls, picker: Any, store_dir: str | Path, *, background: bool = True) -> OnlineLearner:
@@ -291,6 +345,8 @@ class OnlineLearner:
         with self._store() as st:
             seed = st.append(rec)
             rows = len(st)
+        self.last = {"seed": seed, "model_version": rec.extras["model_version"], "mode": mode,
+                     "S_mean": s_mean}
         if self._due(rows):
             self._asked = rows
             self.refit()
@@ -306,79 +362,84 @@ class OnlineLearner:
 
     # ------------------------------------------------------------------------------ refits
     def refit(self) -> None:
-        """Refit now: in the background thread (one at a time; asked while one runs, it runs once
+        """Refit now: in the background process (one at a time; asked while one runs, it runs once
         more after it) or, with ``background=False``, here."""
         if not self.background:
-            self._refit()
+            self._apply(refit_job(str(self.dir), self._cfg_json, self.part.name, self._next))
             return
         with self._lock:
-            if self._thread is not None and self._thread.is_alive():
+            if self._future is not None and not self._future.done():
                 self._again = True
                 return
-            self._thread = threading.Thread(target=self._refit_loop, name="binpick-refit", daemon=True)
-            self._thread.start()
+            self._submit()
 
-    def _refit_loop(self) -> None:
-        _lower_priority()
-        while True:
-            self._refit()
-            with self._lock:
-                if not self._again:
-                    return
+    def _submit(self) -> None:
+        """Hand the next refit to the worker process (called holding the lock)."""
+        if self._pool is None:
+            from concurrent.futures import ProcessPoolExecutor
+            from multiprocessing import get_context
+
+            # spawn: no MuJoCo/GL state or thread of this process is inherited
+            self._pool = ProcessPoolExecutor(1, mp_context=get_context("spawn"), initializer=_worker_init)
+        self._future = self._pool.submit(refit_job, str(self.dir), self._cfg_json, self.part.name, self._next)
+        self._future.add_done_callback(self._done)
+
+    def _done(self, fut: Future[ModelVersion | str]) -> None:
+        try:
+            res: ModelVersion | str = fut.result()
+        except Exception as exc:  # the worker died, or the fit raised: the old model stays
+            res = f"{type(exc).__name__}: {exc}"
+        self._apply(res)
+        with self._lock:
+            if self._again and self._pool is not None:
                 self._again = False
+                self._submit()
+
+    def _apply(self, res: ModelVersion | str) -> None:
+        """Swap a fitted version in (one assignment), or count a refit that kept the old model."""
+        with self._lock:
+            if isinstance(res, str):
+                self.log.failed += 1
+                self.log.last_error = f"{res}: kept version {self._current.version}"
+                return
+            self._next = res.version + 1
+            self._current = res  # the swap: rounds from now on plan with it
+            self.log.versions.append(res.as_dict())
 
     def training_rows(self) -> tuple[FloatArray, np.ndarray, int]:
-        """``X (n, b_y*b_z)``, ``y (n,)`` of every valid stored row with a feature (the online rows,
-        and ``binpick collect``'s of the same part and feature in the same store), and the count of
-        online rows stored."""
-        with self._store() as st:
-            X, y = st.training_data()
-            rows = len(st)
-        Xs, ys = [X.reshape(len(y), -1) if len(y) else np.zeros((0, self.fp.size))], [y]
-        with self._store(None) as st:
-            if st.get_meta("part") == self.part.name and st.feature_params == self.fp.as_dict():
-                Xc, yc = st.training_data()
-                if len(yc):
-                    Xs.append(Xc)
-                    ys.append(yc)
-        return np.concatenate(Xs), np.concatenate(ys), rows
+        """See :func:`training_rows` (this learner's store, part and feature)."""
+        return training_rows(self.dir, self.part.name, self.fp)
 
-    def _refit(self) -> None:
-        try:
-            X, y, rows = self.training_rows()
-            with self._lock:
-                version = self._next
-            new = fit_version(X, y, self.cfg, self.fp, self.part.name, version, rows)
-            if new is None:
-                self.log.failed += 1
-                what = "successes" if len(y) and y[0] else "failures"
-                self.log.last_error = f"{len(y)} rows, all {what}: kept version {self._current.version}"
-                return
-            assert new.model is not None
-            self.models.mkdir(parents=True, exist_ok=True)
-            new.model.save(self.models / f"{EXPERIMENT}-v{version}.skops")
-            with self._lock:
-                self._next = version + 1
-                self._current = new  # the swap: rounds from now on plan with it
-                self.log.versions.append(new.as_dict())
-        except Exception as exc:  # a refit must never take the cell down: the old model stays
-            self.log.failed += 1
-            self.log.last_error = f"{type(exc).__name__}: {exc}"
-
-    def wait(self, timeout: float | None = None) -> None:
-        """Return once no refit runs (tests; the end of a shift)."""
+    def wait(self) -> None:
+        """Return once no refit runs or is queued (tests; the end of a shift)."""
         while True:
-            t = self._thread
-            if t is None or not t.is_alive():
+            with self._lock:
+                fut = self._future
+            if fut is None or (fut.done() and not self._again):
                 return
-            t.join(timeout)
-            if timeout is not None:
-                return
+            try:
+                fut.result()
+            except Exception:  # counted by _done
+                pass
+            time.sleep(0.01)  # let _done run (and submit the queued one)
 
     @property
     def refitting(self) -> bool:
-        t = self._thread
-        return t is not None and t.is_alive()
+        fut = self._future
+        return fut is not None and not fut.done()
+
+    def close(self) -> None:
+        """Wait for a running refit and stop the worker process."""
+        self.wait()
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+
+    def __enter__(self) -> OnlineLearner:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     def summary(self) -> dict[str, Any]:
         """The learner as a report shows it."""
