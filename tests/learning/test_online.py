@@ -157,11 +157,17 @@ def test_thompson_draws_score_with_a_subset_of_the_trees():
     assert len(model.sample(rng, 500).trees) == 20  # capped at the forest's size
 
 
-def test_resume_fits_the_stored_rows_and_continues_the_versions(tmp_path, rect, db):
+def test_resume_takes_the_latest_saved_version_and_continues_the_numbers(tmp_path, rect, db):
     learner = _learner(tmp_path, rect, db)
-    _observe(learner, [1, 0, 1, 0], np.random.default_rng(6))
+    rng = np.random.default_rng(6)
+    _observe(learner, [1, 0, 1, 0], rng)
     again = _learner(tmp_path, rect, db)
-    assert again.current.model is not None and again.current.version == 2 and again.current.samples == 4
+    v = again.current
+    assert v.version == 1 and v.samples == 4 and v.rows == 4 and v.oob_error == learner.current.oob_error
+    S = np.array([_feature(True, rng)])
+    assert v.model.success_probability(S) == pytest.approx(learner.current.model.success_probability(S))
+    _observe(again, [1, 0, 1], rng)  # 3 rows since the saved version's fit
+    assert again.current.version == 2 and again.current.samples == 7
 
 
 def test_outcome_weights_cap_the_share_and_calibration_scores():

@@ -152,7 +152,7 @@ def fit_version(X: ArrayLike, y: ArrayLike, cfg: Config, fp: FeatureParams, part
     meta = {"format": 1, "kind": "rf", "part": part, "samples": len(y), "successes": int(y.sum()),
             "feature_params": fp.as_dict(), "binpick_version": getattr(binpick, "__version__", "0"),
             "sklearn_version": sklearn.__version__, "online_version": version, "oob_error": err,
-            "oob_brier": brier, "trusted": trusted}
+            "oob_brier": brier, "trusted": trusted, "rows": rows}
     return ModelVersion(version, Discriminator(est, meta), len(y), int(y.sum()), err, brier, trusted,
                         time.perf_counter() - t0, rows)
 
@@ -167,6 +167,20 @@ def _worker_init() -> None:
         os.environ[var] = "1"
     with contextlib.suppress(AttributeError, OSError):
         os.nice(19)
+
+
+_POOL: list[Any] = []  # the refit worker of this process, shared by its learners (started when used)
+
+
+def _pool() -> Any:
+    """The process' refit worker: one spawned process (no MuJoCo/GL state or thread of this one is
+    inherited), at the lowest priority; refits of several learners queue on it."""
+    if not _POOL:
+        from concurrent.futures import ProcessPoolExecutor
+        from multiprocessing import get_context
+
+        _POOL.append(ProcessPoolExecutor(1, mp_context=get_context("spawn"), initializer=_worker_init))
+    return _POOL[0]
 
 
 def training_rows(store_dir: Path, part: str, fp: FeatureParams) -> tuple[FloatArray, np.ndarray, int]:
@@ -184,6 +198,15 @@ def training_rows(store_dir: Path, part: str, fp: FeatureParams) -> tuple[FloatA
                 Xs.append(Xc)
                 ys.append(yc)
     return np.concatenate(Xs), np.concatenate(ys), rows
+
+
+def load_version(path: Path, fp: FeatureParams, part: str) -> ModelVersion:
+    """A saved version (``models/online-v<k>.skops``) with what its metadata says it was fitted on."""
+    model = Discriminator.load(path, fp, part)
+    m = model.metadata
+    return ModelVersion(int(m.get("online_version", 0)), model, int(m["samples"]), int(m["successes"]),
+                        m.get("oob_error"), m.get("oob_brier"), bool(m.get("trusted", False)), 0.0,
+                        int(m.get("rows", m["samples"])))
 
 
 def refit_job(store_dir: str, cfg_json: str, part: str, version: int) -> ModelVersion | str:
@@ -248,14 +271,18 @@ class OnlineLearner:
         self._current = ModelVersion(0)
         self._chosen: list[Chosen] = []
         self._lock = threading.RLock()
-        self._pool: Any = None  # the refit worker process (started with the first background refit)
         self._future: Future[ModelVersion | str] | None = None
         self._again = False
         self._cfg_json = cfg.model_dump_json()
-        saved = [p.stem.rsplit("-v", 1)[1] for p in self.models.glob(f"{EXPERIMENT}-v*.skops")]
-        self._next = 1 + max((int(k) for k in saved if k.isdigit()), default=0)
+        names = (p.stem.rsplit("-v", 1)[1] for p in self.models.glob(f"{EXPERIMENT}-v*.skops"))
+        saved = [int(k) for k in names if k.isdigit()]
+        self._next = 1 + max(saved, default=0)
         self._asked = rows  # stored rows when the last refit was asked for
-        if rows >= cfg.learning.initial_trials and rows:  # resume: fit what is stored, here
+        if saved:  # resume: the latest version saved, as it was
+            self._current = load_version(self.models / f"{EXPERIMENT}-v{max(saved)}.skops", self.fp,
+                                         part.name)
+            self._asked = self._current.rows
+        elif rows >= cfg.learning.initial_trials and rows:  # rows but no version yet: fit them, here
             self._apply(refit_job(str(self.dir), self._cfg_json, part.name, self._next))
 
     @classmethod
@@ -308,6 +335,12 @@ class OnlineLearner:
 
     def __call__(self, state: PlanningState) -> ScoredGrasp | None:
         return self.plan(state).best
+
+    @property
+    def chosen(self) -> Chosen | None:
+        """The grasp the latest planning round chose, with its version and mode (None: none yet,
+        or its outcome was reported)."""
+        return self._chosen[-1] if self._chosen else None
 
     # ---------------------------------------------------------------------------- outcomes
     def observe(self, grasp: ScoredGrasp | FloatArray, success: bool, valid: bool = True, *,
@@ -375,13 +408,7 @@ class OnlineLearner:
 
     def _submit(self) -> None:
         """Hand the next refit to the worker process (called holding the lock)."""
-        if self._pool is None:
-            from concurrent.futures import ProcessPoolExecutor
-            from multiprocessing import get_context
-
-            # spawn: no MuJoCo/GL state or thread of this process is inherited
-            self._pool = ProcessPoolExecutor(1, mp_context=get_context("spawn"), initializer=_worker_init)
-        self._future = self._pool.submit(refit_job, str(self.dir), self._cfg_json, self.part.name, self._next)
+        self._future = _pool().submit(refit_job, str(self.dir), self._cfg_json, self.part.name, self._next)
         self._future.add_done_callback(self._done)
 
     def _done(self, fut: Future[ModelVersion | str]) -> None:
@@ -391,7 +418,7 @@ class OnlineLearner:
             res = f"{type(exc).__name__}: {exc}"
         self._apply(res)
         with self._lock:
-            if self._again and self._pool is not None:
+            if self._again:
                 self._again = False
                 self._submit()
 
@@ -429,11 +456,8 @@ class OnlineLearner:
         return fut is not None and not fut.done()
 
     def close(self) -> None:
-        """Wait for a running refit and stop the worker process."""
+        """Wait for a running or queued refit of this learner (the worker process stays, shared)."""
         self.wait()
-        if self._pool is not None:
-            self._pool.shutdown()
-            self._pool = None
 
     def __enter__(self) -> OnlineLearner:
         return self
