@@ -415,6 +415,9 @@ def plan_cmd(
                                                "saved after planning: call once per pick.")] = None,
     out: Annotated[Path | None, typer.Option("--out", "-o", help="Folder for plan.json and the grasp "
                                              "figures.")] = None,
+    learn: Annotated[Path | None, typer.Option("--learn", help="Online-learning store folder: plan with its "
+                                               "latest forest (naive until it has one); report the outcome "
+                                               "with 'binpick outcome --learn'.")] = None,
     config: ConfigOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
@@ -477,7 +480,11 @@ def plan_cmd(
     for fr, name in zip(frames, names, strict=True):  # before the set-up: a wrong camera model fails fast
         check_frame(fr, cfg, name)
 
-    doc = run_plan(cfg, p, frames, model, state, out, t_start=process_start())
+    if learn is not None and model is not None:
+        raise BinPickError("--learn plans with its store's own forest: give --model or --learn, not both")
+    if learn is not None and learn.exists() and not learn.is_dir():
+        raise BinPickError(f"--learn {learn} exists and is not a folder")
+    doc = run_plan(cfg, p, frames, model, state, out, t_start=process_start(), learn=learn)
     g = doc["grasp"]
     if g is None:
         human = f"no feasible grasp ({doc['detected']} parts seen in {doc['frames']} frame(s))"
@@ -492,6 +499,9 @@ def plan_cmd(
         human += "\nnext sensor pose (T_world_cam): " + json.dumps(doc["next_sensor_pose"])
     if "out" in doc:
         human += f"\nwrote {doc['out']}/plan.json and figures"
+    if "learning" in doc:
+        lr = doc["learning"]
+        human += f"\nonline learning: model v{lr['model_version']} ({lr['mode']}, {lr['samples']} rows)"
     emit(doc, as_json, human)
 
 
@@ -499,16 +509,42 @@ def plan_cmd(
 def outcome_cmd(
     result: Annotated[str, typer.Argument(help="What the executed grasp did: success or failure.")],
     state: Annotated[Path, typer.Option("--state", help="The state file 'binpick plan --state' wrote.")],
+    learn: Annotated[Path | None, typer.Option("--learn", help="Online-learning store folder: append the "
+                                               "grasp and its outcome, refit when learning.refit_every is "
+                                               "due.")] = None,
+    part: PartOpt = "rect",
+    config: ConfigOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Report the outcome of the grasp 'binpick plan --state' proposed last: a failed grasp is not
-    proposed again in this bin."""
-    from binpick.io.state import record_outcome
+    proposed again in this bin; with --learn it is the store's next training row."""
+    from binpick.io.state import check_state, record_outcome
 
     if result not in ("success", "failure"):
         raise BinPickError(f"the outcome must be success or failure (got {result!r})")
+    learner = None
+    if learn is not None:  # checked before the state changes: a wrong part or config stops here
+        from binpick.learning import OnlineLearner
+        from binpick.parts import get_part
+
+        cfg, p = get_config(config), get_part(part)
+        check_state(state, cfg, p)
+        learner = OnlineLearner(cfg, p, learn, None, None, background=False)
     doc = record_outcome(state, result == "success")
-    emit(doc, as_json, f"recorded {result} in {state}; {doc['failed_grasps']} failed grasp(s) remembered")
+    human = f"recorded {result} in {state}; {doc['failed_grasps']} failed grasp(s) remembered"
+    if learner is not None:
+        info = doc["pending"]
+        if not info.get("feature"):
+            raise BinPickError(f"the grasp in {state} has no feature to learn from (planned by an older "
+                               "binpick): plan again with 'binpick plan --state'")
+        row = learner.observe(np.asarray(doc["grasp"]), result == "success", feature=info["feature"],
+                              version=info.get("model_version"),
+                              extras={"mode": info.get("mode", "unknown")})
+        v = learner.current
+        doc["learning"] = {"store": str(learn), "row": row, "model_version": v.version,
+                           "mode": learner.mode(v), "trusted": v.trusted, "refits_failed": learner.log.failed}
+        human += f"; row {row} of {learn}, model v{v.version} ({learner.mode(v)})"
+    emit(doc, as_json, human)
 
 
 # --- the service (serve) ---------------------------------------------------------------------

@@ -575,6 +575,9 @@ class LearningConfig(_Section):
         "forest's S (ours)")
     thompson_trees: int = Field(20, ge=1, description="trees per Thompson draw (all when the forest has "
                                 "fewer); fewer trees explore more (ours: 10 % of the paper's 200)")
+    refit_nice: int = Field(5, ge=0, le=19, description="niceness the refit worker process adds to the "
+                            "planner's: it yields the CPU to planning rounds (ours: 19 starved it on a "
+                            "loaded 2-core machine, the first refit arrived 21 picks after it was due)")
     trust_min_samples: int = Field(40, ge=1, description="rows the forest needs before it can be trusted "
                                    "(ours: the offline demo's 40 naive trials)")
     trust_oob_error: float = Field(0.1, ge=0, le=1, description="the forest is trusted (exploration off) "

@@ -34,8 +34,9 @@ def _num(x: float) -> float | None:
 
 def round_json(rnd: Any, cfg: Config) -> dict[str, Any]:
     """The JSON view of a :class:`~binpick.picking.PlanRound`: the best grasp (TCP and approach
-    poses, opening, S, n_b, score, predicted label), the target's estimated pose, the candidate
-    funnel and the next sensor pose when the prediction is failure."""
+    poses, opening, S, n_b, score, predicted label, its ``b_y*b_z`` swept-volume feature: the row
+    online learning stores with its outcome), the target's estimated pose, the candidate funnel
+    and the next sensor pose when the prediction is failure."""
     seen = rnd.perception
     best = rnd.best
     grasp: dict[str, Any] | None = None
@@ -47,6 +48,7 @@ def round_json(rnd: Any, cfg: Config) -> dict[str, Any]:
                  "opening": float(cmd.opening), "approach_distance": float(cmd.approach_distance),
                  "S": _num(best.S), "n_b": int(best.n_b), "score": _num(best.score),
                  "stability": float(best.stability), "predicted_success": bool(best.predicted_success),
+                 "feature": [float(x) for x in np.asarray(best.feature).ravel()],
                  "target": {"hypothesis": int(c.hypothesis), "T_world_obj": _mat(target.T_world_obj),
                             "fitness": float(target.fitness), "segment": int(target.segment)}}
     nv = rnd.next_view
@@ -135,9 +137,14 @@ def plan_document(rounds: Sequence[Any], cfg: Config, part: Part, policy: str, p
 
 def run_plan(cfg: Config, part: Part, frames: Sequence[DepthFrame], model: Path | None = None,
              state: Path | None = None, out: Path | None = None,
-             t_start: float | None = None) -> dict[str, Any]:
+             t_start: float | None = None, learn: Path | None = None) -> dict[str, Any]:
     """Plan on ``frames`` in order (module doc); returns the JSON document of the last round with
-    ``timings`` (``setup_s``: picker, grasp database, model and state; ``plan_s``: the rounds)."""
+    ``timings`` (``setup_s``: picker, grasp database, model and state; ``plan_s``: the rounds).
+
+    learn: an online-learning store (:class:`~binpick.learning.OnlineLearner`): the plan uses its
+    latest forest (naive while it has none, Thompson exploration until it is trusted); the state
+    keeps the chosen grasp's feature, version and mode for ``binpick outcome --learn``, and the
+    document says them under ``learning``."""
     from binpick.grasping.discriminator import Discriminator
     from binpick.grasping.swept import FeatureParams
     from binpick.io.frames import check_part
@@ -150,24 +157,43 @@ def run_plan(cfg: Config, part: Part, frames: Sequence[DepthFrame], model: Path 
     check_part(part, cfg.bin)
     if state is not None and state.exists():
         check_state(state, cfg, part)  # before the (possibly long) set-up
+    if learn is not None and model is not None:
+        raise DataError("--learn plans with its store's own forest: give --model or --learn, not both")
     forest = None
     if model is not None:
         if not model.is_file():
             raise DataError(f"model file not found: {model}")
         forest = Discriminator.load(model, FeatureParams.from_config(cfg.grasping, cfg.hand), part.name)
     picks = 0
+    learning: dict[str, Any] | None = None
     with Picker.from_config(cfg, part, forest) as picker:
+        if learn is not None:
+            from binpick.learning import OnlineLearner
+
+            learner = OnlineLearner.attach(picker, learn, background=False)
         if state is not None and state.exists():
             picks = int(load_state(state, picker, cfg, part).get("picks", 0))
         t1 = time.perf_counter()
         rounds = plan_rounds(picker, frames)
         t2 = time.perf_counter()
+        best = rounds[-1].best
+        info: dict[str, Any] = {}
+        if best is not None:
+            info = {"feature": [float(x) for x in np.asarray(best.feature).ravel()], "S": _num(best.S)}
+        if learn is not None:
+            ch = learner.chosen
+            v = learner.current if ch is None else ch.version
+            learning = {"store": str(learn), "model_version": v.version,
+                        "mode": learner.mode(v) if ch is None else ch.mode, "trusted": v.trusted,
+                        "samples": v.samples}
+            info.update({k: learning[k] for k in ("model_version", "mode")})
         if state is not None:
-            best = rounds[-1].best
             save_state(state, picker, cfg, part, picks + 1,
-                       None if best is None else best.candidate.T_world_tcp)
-    doc = plan_document(rounds, cfg, part, "learned" if forest is not None else "naive", picks + 1,
-                        None if state is None else str(state))
+                       None if best is None else best.candidate.T_world_tcp, info)
+    policy = "online" if learn is not None else "learned" if forest is not None else "naive"
+    doc = plan_document(rounds, cfg, part, policy, picks + 1, None if state is None else str(state))
+    if learning is not None:
+        doc["learning"] = learning
     timings = {"setup_s": round(t1 - t0, 4), "plan_s": round(t2 - t1, 4)}
     if t_start is not None:
         timings["startup_s"] = round(t0 - t_start, 4)

@@ -47,10 +47,12 @@ def _meta(cfg: Config, part: Part) -> dict[str, Any]:
 
 
 def save_state(path: str | Path, picker: Any, cfg: Config, part: Part, picks: int = 0,
-               pending: NDArray[np.floating] | None = None) -> Path:
+               pending: NDArray[np.floating] | None = None,
+               pending_info: dict[str, Any] | None = None) -> Path:
     """Write ``picker``'s kept state to ``path`` (atomically). ``picks``: plan calls so far;
     ``pending``: the ``(4, 4)`` TCP pose of the grasp just proposed, waiting for its outcome
-    (:func:`record_outcome`), or None."""
+    (:func:`record_outcome`), or None; ``pending_info``: what online learning needs of it with the
+    outcome (its feature, the model version and mode that chose it), JSON."""
     p = Path(path)
     per = picker.perceiver
     hyps = tuple(per.hypotheses)
@@ -70,6 +72,8 @@ def save_state(path: str | Path, picker: Any, cfg: Config, part: Part, picks: in
         "failed_grasps": np.asarray(picker.failed_grasps, dtype=np.float64).reshape(-1, 4, 4),
         "pending_grasp": np.zeros((0, 4, 4)) if pending is None
         else np.asarray(pending, dtype=np.float64).reshape(1, 4, 4),
+        "pending_info": np.array(json.dumps(pending_info if pending is not None and pending_info else {},
+                                            sort_keys=True)),
     }
     return _write(p, arrays)
 
@@ -88,7 +92,8 @@ def record_outcome(path: str | Path, success: bool) -> dict[str, Any]:
     """Apply the executed grasp's outcome to the state file at ``path`` (``binpick outcome``): the
     grasp ``binpick plan`` proposed last is remembered as failed (not proposed again in this bin,
     ``grasping.retry_distance``) when ``success`` is False; either way it no longer waits. Returns
-    ``{"success", "grasp" (4x4), "failed_grasps" (count)}``; DataError when no grasp waits."""
+    ``{"success", "grasp" (4x4), "failed_grasps" (count), "pending" (the plan's ``pending_info``)}``;
+    DataError when no grasp waits."""
     p = Path(path)
     if not p.is_file():
         raise DataError(f"state file not found: {p} (binpick plan --state writes it)")
@@ -105,11 +110,16 @@ def record_outcome(path: str | Path, success: bool) -> dict[str, Any]:
     failed = arrays.get("failed_grasps", np.zeros((0, 4, 4))).reshape(-1, 4, 4)
     if not success:
         failed = np.concatenate([failed, pending[:1]])
+    try:
+        info = json.loads(str(arrays["pending_info"])) if "pending_info" in arrays else {}
+    except ValueError:
+        raise DataError(f"state {p} is damaged: its pending_info is not JSON") from None
     arrays["failed_grasps"] = failed
     arrays["pending_grasp"] = np.zeros((0, 4, 4))
+    arrays["pending_info"] = np.array("{}")
     _write(p, arrays)
     return {"success": bool(success), "grasp": pending[0].tolist(), "failed_grasps": len(failed),
-            "state": str(p)}
+            "state": str(p), "pending": info}
 
 
 def read_meta(path: str | Path) -> dict[str, Any]:

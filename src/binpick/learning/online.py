@@ -12,16 +12,16 @@ One :class:`OnlineLearner` is at once the Picker's policy (:meth:`OnlineLearner.
    version that chose it, whatever exploration drew), and in ``extras`` the ``model_version``
    that chose it (0: the naive policy), the ``mode`` ("naive", "explore", "learned") and the
    ``S_used`` the walk ranked it by.
-3. **Refits** run every ``learning.refit_every`` stored picks in a background worker process at
-   the lowest CPU priority (one per learner, started with its first refit): a planning round never
-   waits for one, and does not share the interpreter lock with it either (a refit in a thread of
-   the planning process delayed a round by 23 ms at the median with 20 trees, measured by
-   ``benchmarks/online.py``). The worker reads the rows from the store, fits a fresh forest (a
-   random forest's ``warm_start`` only adds trees, the old ones never see the new rows, so every
-   refit is a full fit), saves it (``DIR/models/online-v<k>.skops``) and hands it back; the
-   learner swaps the new :class:`ModelVersion` in with one assignment: a round reads the current
-   version once and plans with it throughout. A fit that cannot be made (the rows hold one outcome
-   only), or a worker that fails, keeps the model in use.
+3. **Refits** run every ``learning.refit_every`` stored picks in a background worker process,
+   ``learning.refit_nice`` nicer than the planner (one per process, shared by its learners, started
+   with the first): a planning round never waits for one, and does not share the interpreter lock
+   with it either (a refit in a thread of the planning process delayed a round by 23 ms at the
+   median with 20 trees, ``benchmarks/online.py --smoke``). The worker reads the rows from the
+   store, fits a fresh forest (a random forest's ``warm_start`` only adds trees, the old ones never
+   see the new rows, so every refit is a full fit), saves it (``DIR/models/online-v<k>.skops``)
+   and hands it back; the learner swaps the new :class:`ModelVersion` in with one assignment: a
+   round reads the current version once and plans with it throughout. A fit that cannot be made
+   (the rows hold one outcome only), or a worker that fails, keeps the model in use.
 4. **Exploration** until the forest is *trusted*: at least ``learning.trust_min_samples`` rows and
    an out-of-bag error at the success threshold of at most ``learning.trust_oob_error``. Untrusted,
    with ``learning.exploration = "thompson"`` every planning round scores with the mean vote of
@@ -157,29 +157,40 @@ def fit_version(X: ArrayLike, y: ArrayLike, cfg: Config, fp: FeatureParams, part
                         time.perf_counter() - t0, rows)
 
 
-def _worker_init() -> None:
-    """The refit process: the lowest CPU priority, one thread for BLAS/OpenMP, Ctrl-C left to the
-    parent (which stops it)."""
+def _worker_init(nice: int) -> None:
+    """The refit process: ``nice`` more than the planner's niceness, one thread for BLAS/OpenMP,
+    Ctrl-C left to the parent (which stops it); the libraries a refit needs imported at once."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = "1"
     with contextlib.suppress(AttributeError, OSError):
-        os.nice(19)
+        os.nice(int(nice))
+    import sklearn.ensemble  # noqa: F401
+    import skops.io  # noqa: F401
 
 
-_POOL: list[Any] = []  # the refit worker of this process, shared by its learners (started when used)
+def _ready() -> bool:
+    return True
 
 
-def _pool() -> Any:
+_POOL: list[Any] = []  # the refit worker of this process, shared by its learners
+
+
+def _pool(nice: int) -> Any:
     """The process' refit worker: one spawned process (no MuJoCo/GL state or thread of this one is
-    inherited), at the lowest priority; refits of several learners queue on it."""
+    inherited) at ``nice`` above this one (the first learner's ``learning.refit_nice``), started
+    with the first background learner so its imports are done by its first refit; refits of
+    several learners queue on it."""
     if not _POOL:
         from concurrent.futures import ProcessPoolExecutor
         from multiprocessing import get_context
 
-        _POOL.append(ProcessPoolExecutor(1, mp_context=get_context("spawn"), initializer=_worker_init))
+        pool = ProcessPoolExecutor(1, mp_context=get_context("spawn"), initializer=_worker_init,
+                                   initargs=(nice,))
+        pool.submit(_ready)  # start it now, not at the first refit
+        _POOL.append(pool)
     return _POOL[0]
 
 
@@ -243,15 +254,16 @@ class OnlineLearner:
 
     store_dir: the part's store folder (``trials.sqlite`` and ``models/``; a ``binpick collect``
     run folder of the same part adds its naive trials). db / feasible: the grasp database and the
-    robot's feasibility check the policies walk with (:meth:`attach` takes the Picker's).
+    robot's feasibility check the policies walk with (:meth:`attach` takes the Picker's; None for
+    a learner that only records outcomes, ``binpick outcome --learn``).
     background: refit in the worker process (False: in the caller, for tests and ``binpick
     outcome``). Call :meth:`close` (or use it as a context manager) to stop the worker.
     Reopening a store resumes: the stored rows are fitted at once (synchronously) and the version
     count goes on from the models saved there.
     """
 
-    def __init__(self, cfg: Config, part: Part, store_dir: str | Path, db: GraspDatabase,
-                 feasible: Feasibility, *, use_penalty: bool = True, background: bool = True) -> None:
+    def __init__(self, cfg: Config, part: Part, store_dir: str | Path, db: GraspDatabase | None,
+                 feasible: Feasibility | None, *, use_penalty: bool = True, background: bool = True) -> None:
         if cfg.discriminator.classifier != "rf":
             raise ConfigError(f"online learning needs discriminator.classifier = \"rf\" (its tree votes and "
                               f"out-of-bag error; got {cfg.discriminator.classifier!r})")
@@ -263,7 +275,6 @@ class OnlineLearner:
         with self._store() as st:
             st.bind(part.name, config_hash(cfg), self.fp.as_dict())
             rows = len(st)
-        self.naive = NaivePolicy(db, part, cfg, feasible)
         self.rng = np.random.default_rng([cfg.seed, 21])
         self.log = RefitLog()
         self.context: dict[str, Any] = {}  # added to each row's extras (e.g. the bin and pick)
@@ -284,6 +295,8 @@ class OnlineLearner:
             self._asked = self._current.rows
         elif rows >= cfg.learning.initial_trials and rows:  # rows but no version yet: fit them, here
             self._apply(refit_job(str(self.dir), self._cfg_json, part.name, self._next))
+        if background:
+            _pool(cfg.learning.refit_nice)
 
     @classmethod
     def attach(cls, picker: Any, store_dir: str | Path, *, background: bool = True) -> OnlineLearner:
@@ -320,10 +333,12 @@ class OnlineLearner:
 
     def plan(self, state: PlanningState) -> PlanResult:
         """One planning round (the Policy protocol) with the current version (read once)."""
+        if self.db is None or self.feasible is None:
+            raise DataError("this learner was opened to record outcomes only (no grasp database or robot)")
         v = self._current
         mode = self.mode(v)
         if v.model is None:
-            res = self.naive.plan(state)
+            res = NaivePolicy(self.db, self.part, self.cfg, self.feasible).plan(state)
         else:
             model = v.model.sample(self.rng, self.cfg.learning.thompson_trees) if mode == "explore" \
                 else v.model
@@ -364,6 +379,8 @@ class OnlineLearner:
         if f.size != self.fp.size:
             raise DataError(f"a feature of {f.size} values, the config's has {self.fp.size}")
         v = ch.version if ch is not None else None
+        if v is None and version is not None and int(version) == self._current.version:
+            v = self._current  # a plan kept on disk, made with the version still in use
         mode: str = ch.mode if ch is not None else "unknown"
         s_mean = None
         if v is not None and v.model is not None:
@@ -408,7 +425,8 @@ class OnlineLearner:
 
     def _submit(self) -> None:
         """Hand the next refit to the worker process (called holding the lock)."""
-        self._future = _pool().submit(refit_job, str(self.dir), self._cfg_json, self.part.name, self._next)
+        pool = _pool(self.cfg.learning.refit_nice)
+        self._future = pool.submit(refit_job, str(self.dir), self._cfg_json, self.part.name, self._next)
         self._future.add_done_callback(self._done)
 
     def _done(self, fut: Future[ModelVersion | str]) -> None:
