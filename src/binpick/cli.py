@@ -557,6 +557,8 @@ def serve_cmd(
     port: Annotated[int, typer.Option("--port", help="TCP port.")] = 8000,
     model: Annotated[Path | None, typer.Option("--model", help="Discriminator (.skops) for 'learned' cells; "
                                                "none: cells plan with the naive policy.")] = None,
+    learn: Annotated[Path | None, typer.Option("--learn", help="Online-learning stores: 'online' cells (the "
+                                               "default with it) learn from every reported outcome.")] = None,
     token_file: Annotated[Path | None, typer.Option("--token-file", help="File holding the service token, "
                                                     "readable by its owner only (default: STATE_DIR/token).")
                           ] = None,
@@ -590,6 +592,8 @@ def serve_cmd(
                            f"(got {max_cells}, {max_frames}, {max_body_mib})")
     if model is not None and not model.is_file():
         raise BinPickError(f"model file not found: {model}")
+    if learn is not None and learn.exists() and not learn.is_dir():
+        raise BinPickError(f"--learn {learn} exists and is not a folder")
     if state_dir.exists() and not state_dir.is_dir():
         raise BinPickError(f"--state-dir {state_dir} exists and is not a folder")
     if not idle_hours >= 0:
@@ -610,7 +614,7 @@ def serve_cmd(
     os.umask(0o077)  # every file the service writes is its owner's only (state 0600, folders 0700)
     private_dir(state_dir)
     settings = ServeSettings(cfg, token, state_dir, model, workers, int(max_body_mib * 2**20), max_cells,
-                             max_frames, idle_hours)
+                             max_frames, idle_hours, learn)
     scheme = "https" if ssl_certfile is not None else "http"
     if scheme == "http" and (warning := plain_http_warning(host)):
         typer.echo(f"binpick serve: warning: {warning}", err=True)

@@ -233,3 +233,40 @@ def test_timings_are_summed_over_the_rounds(scene):
     for k in ("plan_s", "guard_s", "view_s"):
         assert doc["timings"][k] == pytest.approx(sum(r.timings[k] for r in rounds), abs=2e-4)
         assert [r["timings"][k] for r in doc["rounds"]] == [round(r.timings[k], 4) for r in rounds]
+
+
+def test_plan_and_outcome_with_learn_store_the_row_and_refit(scene, tmp_path, run_cli):
+    """binpick plan --learn keeps the chosen grasp's feature and version in the state; binpick
+    outcome --learn appends it to the store (its first row with initial_trials 1 is a refit: a
+    failure and then a success make version 1, which the next plan uses)."""
+    from binpick.experiments.store import TrialStore
+    from binpick.learning import EXPERIMENT
+
+    toml = tmp_path / "c.toml"
+    toml.write_text("[learning]\ninitial_trials = 1\n[discriminator]\nn_estimators = 10\n")
+    s, learn = tmp_path / "s.npz", tmp_path / "learn"
+
+    def plan() -> dict:
+        r = run_cli("plan", "--frame", str(scene / "a"), "--state", str(s), "--learn", str(learn), "-c",
+                    str(toml), "--json")
+        assert r.returncode == 0, r.stderr
+        return json.loads(r.stdout.strip().splitlines()[-1])
+
+    def outcome(result: str) -> dict:
+        r = run_cli("outcome", result, "--state", str(s), "--learn", str(learn), "-c", str(toml), "--json")
+        assert r.returncode == 0, r.stderr
+        return json.loads(r.stdout.strip().splitlines()[-1])
+
+    first = plan()
+    assert first["policy"] == "online" and first["learning"]["mode"] == "naive"
+    assert outcome("failure")["learning"]["model_version"] == 0  # one outcome: no forest yet
+    plan()
+    assert outcome("success")["learning"]["model_version"] == 1
+    third = plan()
+    assert third["learning"]["model_version"] == 1 and third["learning"]["mode"] == "explore"
+    with TrialStore(learn, experiment=EXPERIMENT) as st:
+        recs = st.records()
+    assert [r.success for r in recs] == [False, True] and [r.extras["mode"] for r in recs] == ["naive"] * 2
+    assert recs[0].feature == tuple(first["grasp"]["feature"])
+    r = run_cli("plan", "--frame", str(scene / "a"), "--learn", str(learn), "--model", str(toml))
+    assert r.returncode == 2 and "not both" in r.stderr

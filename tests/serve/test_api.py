@@ -228,3 +228,39 @@ def test_a_point_cloud_upload_plans_like_its_depth_image(make_client, frame):
         docs.append(c.post(f"/cells/{cid}/plan", headers=auth()).json())
     assert docs[0]["detected"] == docs[1]["detected"] >= 1 and docs[0]["action"] == docs[1]["action"]
     np.testing.assert_allclose(docs[0]["grasp"]["T_world_tcp"], docs[1]["grasp"]["T_world_tcp"], atol=2e-3)
+
+
+def test_an_online_cell_stores_each_outcome_even_across_a_restart(make_client, frame, tmp_path):
+    from binpick.experiments.store import TrialStore, config_hash
+    from binpick.learning import EXPERIMENT
+
+    cfg = replace(Config(), **{"learning.initial_trials": 1, "discriminator.n_estimators": 10})
+    learn = tmp_path / "learn"
+    c = make_client(cfg=cfg, learn=learn)
+    r = c.post("/cells", json={"part": "rect"}, headers=auth())
+    assert r.status_code == 201, r.text
+    cid = r.json()["id"]
+    assert c.get(f"/cells/{cid}", headers=auth()).json()["policy"] == "online"
+    store = learn / f"rect-{config_hash(cfg)}"
+
+    def plan() -> dict:
+        assert c.post(f"/cells/{cid}/frames", files=upload(frame), headers=auth()).status_code == 200
+        doc = c.post(f"/cells/{cid}/plan", headers=auth()).json()
+        assert doc["action"] == "execute" and len(doc["grasp"]["feature"]) == 25
+        return doc
+
+    doc = plan()
+    assert doc["learning"]["model_version"] == 0 and doc["learning"]["mode"] == "naive"
+    assert c.post(f"/cells/{cid}/outcome", json={"success": False}, headers=auth()).status_code == 200
+    plan()  # waits for its outcome while the service restarts: the new one did not plan it
+    c = make_client(cfg=cfg, learn=learn)
+    assert c.post(f"/cells/{cid}/outcome", json={"success": True, "reason": "held"},
+                  headers=auth()).status_code == 200
+    with TrialStore(store, experiment=EXPERIMENT) as st:
+        recs = st.records()
+    assert [r.success for r in recs] == [False, True] and all(len(r.feature) == 25 for r in recs)
+    assert [r.extras["model_version"] for r in recs] == [0, 0] and recs[1].reason == "held"
+    assert recs[0].extras["mode"] == "naive"
+    r = make_client(cfg=cfg, state_dir=tmp_path / "other").post(
+        "/cells", json={"part": "rect", "policy": "online"}, headers=auth())
+    assert r.status_code == 422 and "--learn" in r.json()["detail"]

@@ -63,7 +63,9 @@ class ServeSettings:
     model: the discriminator for ``"learned"`` cells (None: cells plan with the naive policy);
     workers: planning threads (default: the cores); max_body: bytes per request; max_cells;
     max_frames: frames a cell holds before a plan; idle_hours: a cell without a request for this
-    long is removed (0: never)."""
+    long is removed (0: never); learn: the online-learning stores (``"online"`` cells, the default
+    with it: each learns from every reported outcome into ``learn/<part>-<config hash>``, shared by
+    the cells of that part and config, :class:`~binpick.learning.OnlineLearner`)."""
 
     cfg: Config
     token: str
@@ -74,6 +76,7 @@ class ServeSettings:
     max_cells: int = 16
     max_frames: int = 8
     idle_hours: float = 24.0
+    learn: Path | None = None
 
 
 # ------------------------------------------------------------------------------- requests
@@ -85,9 +88,10 @@ class CellCreate(BaseModel):
                              description="the controller's name for the cell: registering it again returns "
                              "the same cell (with a new token), so a controller may register at every boot")
     part: Literal["rect", "cyl"] = Field("rect", description="built-in part")
-    policy: Literal["learned", "naive"] | None = Field(
-        None, description="learned: the service's --model; naive: highest stability index (default: learned "
-        "when the service has a model)")
+    policy: Literal["learned", "naive", "online"] | None = Field(
+        None, description="learned: the service's --model; naive: highest stability index; online: learns "
+        "from every reported outcome (the service's --learn store) (default: online with --learn, else "
+        "learned when the service has a model)")
     config: dict[str, bool | int | float | str | list[float]] = Field(
         default_factory=dict, max_length=32,
         description="dotted config overrides on the service's config, e.g. {\"views.max_views\": 2}")
@@ -302,7 +306,8 @@ class Service:
         return replace(self.s.cfg, **overrides) if overrides else self.s.cfg
 
     def resolve_policy(self, policy: str | None) -> str:
-        return policy or ("learned" if self.s.model is not None else "naive")
+        return policy or ("online" if self.s.learn is not None else "learned" if self.s.model is not None
+                          else "naive")
 
     def build_cell(self, cell_id: str, token_digest: str, part_name: str, policy: str | None,
                    overrides: dict[str, Any], name: str | None = None) -> Cell:
@@ -319,8 +324,16 @@ class Service:
         if policy == "learned" and self.s.model is None:
             raise ConfigError("policy 'learned' needs a discriminator: start binpick serve with "
                               "--model M.skops")
+        if policy == "online" and self.s.learn is None:
+            raise ConfigError("policy 'online' needs a learning store: start binpick serve with --learn DIR")
         forest = self._forest(cfg, part) if policy == "learned" else None
         picker = Picker.from_config(cfg, part, forest, robot_model=RobotModel.from_config(cfg))
+        if policy == "online":
+            from binpick.experiments.store import config_hash
+            from binpick.learning import OnlineLearner
+
+            assert self.s.learn is not None
+            OnlineLearner.attach(picker, self.s.learn / f"{part.name}-{config_hash(cfg)}")
         return Cell(cell_id, token_digest, part, policy, dict(overrides), cfg, picker, name=name,
                     model=self.model if policy == "learned" else None)
 
@@ -333,6 +346,8 @@ class Service:
         diff = config_differences(meta["config"], now) if "config" in meta else []
         if diff:
             return "it was made with another config (" + "; ".join(diff) + ")"
+        if meta.get("policy") == "online" and self.s.learn is None:
+            return "it learns online (policy online), and this start has no --learn"
         if meta.get("policy") == "learned":
             was = meta.get("model") or {}
             if self.model is None:

@@ -249,6 +249,12 @@ class Cell:
         doc["timings"]["plan_s"] = round(plan_s, 4)
         doc.update({"cell": self.id, "action": action, "views_used": self.pick_views,
                     "views_left": views_left, "next_view": _view_json(nxt)})
+        learner = self.picker.learner
+        if learner is not None:  # online: the version and mode that chose this grasp
+            ch = learner.chosen
+            v = learner.current if ch is None else ch.version
+            doc["learning"] = {"model_version": v.version, "mode": learner.mode(v) if ch is None else ch.mode,
+                               "trusted": v.trusted, "samples": v.samples}
         self.last_doc = doc
         self.next_view = nxt
         if action == "execute":
@@ -262,9 +268,17 @@ class Cell:
             raise ConflictError("no grasp is waiting for an outcome: POST .../plan until its action is "
                                 "'execute'")
         g = (self.last_doc or {}).get("grasp")
+        learner = self.picker.learner
+        if learner is not None:
+            learner.last = None
         if g is not None:  # the executed grasp as kept on disk: not to be tried again when it failed
             self.picker.report_outcome(np.asarray(g["T_world_tcp"], dtype=np.float64), bool(success),
                                        bool(valid))
+            if learner is not None and learner.last is None and g.get("feature") is not None:
+                # planned before a restart: the learner did not see that round, the plan on disk says
+                learner.observe(np.asarray(g["T_world_tcp"], dtype=np.float64), bool(success), bool(valid),
+                                feature=g["feature"], reason=reason,
+                                version=((self.last_doc or {}).get("learning") or {}).get("model_version"))
         self._end_pick({"success": bool(success), "valid": bool(valid), "reason": reason,
                         "finger_contact": finger_contact}, "")
 
