@@ -5,8 +5,9 @@ enough seeded bins for about ``--picks`` picks with one Picker that learns from 
 (``learning.initial_trials`` naive picks, then the forest refitted every ``learning.refit_every``
 picks in the background, Thompson exploration until its out-of-bag error trusts it), and the same
 bins with the offline forests of 40 and 150 naive trials (the demo's procedure, cached). Then the
-refit delay: the planning round of one captured bin timed with the shift's forest, without a refit
-and with one running in the background (same state, same run, interleaved).
+refit delay: the policy walk of one captured bin timed with the shift's forest, without a refit
+and with one running in the background, paused during the walk (the default) and not (same
+state, same run, interleaved).
 
 Printed per (part, row): the issue's summary keys (``picks``, ``attempts``, ``success_rate``,
 ``success_first_50``, ``success_last_50``, ``refits``, ``model_versions``, ``brier_last_50``),
@@ -46,10 +47,12 @@ def _rows(args: Any) -> list[tuple[str, dict[str, Any]]]:
 
 def refit_delay(cfg: Any, part_name: str, sources: list[tuple[Path, str | None]],
                 rounds: int) -> dict[str, Any]:
-    """Median planning round (s) of one captured bin with a forest refitted on the rows of
-    ``sources`` (store folder, experiment: the shift's online rows and the offline forest's naive
-    trials, copied into a temporary store): with no refit, and with a refit of those rows running
-    in the background (interleaved, same state, same run)."""
+    """Median policy walk (s) on one captured bin with a forest refitted on the rows of ``sources``
+    (store folder, experiment: the shift's online rows and the offline forest's naive trials,
+    copied into a temporary store): with no refit, with a refit of those rows running in the
+    background paused during the walk (``learning.pause_refit``, the default) and not paused
+    (interleaved, same state, same run)."""
+    from binpick.config import replace
     from binpick.experiments.store import TrialStore
     from binpick.grasping.candidates import robot_feasibility
     from binpick.grasping.database import load_or_build
@@ -68,37 +71,45 @@ def refit_delay(cfg: Any, part_name: str, sources: list[tuple[Path, str | None]]
                 with TrialStore(folder, experiment=experiment) as src:
                     for rec in src.records(valid_only=True):
                         dst.append(rec)
-    learner = OnlineLearner(cfg, part, store, load_or_build(part, cfg.hand, cfg.grasping),
-                            robot_feasibility(shared_robot_model(cfg), cfg.hand.approach_distance))
+    db = load_or_build(part, cfg.hand, cfg.grasping)
+    feasible = robot_feasibility(shared_robot_model(cfg), cfg.hand.approach_distance)
+    learners = {pause: OnlineLearner(replace(cfg, **{"learning.pause_refit": pause}), part, store, db,
+                                     feasible) for pause in (True, False)}
+    learner = learners[True]
     if learner.current.model is None:
-        return {"skipped": "the shift left no forest"}
+        return {"skipped": "the rows hold one outcome: no forest"}
     with SimWorld.build(cfg, part, cfg.seed) as world, Picker.from_config(cfg, part, None) as picker:
         world.robot.park()
         choice = picker.views.first_view()
         T = world.robot.move_sensor(choice.T_world_cam)
         seen = picker.plan(world.sensor.capture(T)).perception
     state = PlanningState(seen.hypotheses, seen.points, seen.grid)
-    idle: list[float] = []
-    busy: list[float] = []
+    times: dict[str, list[float]] = {"idle": [], "paused": [], "unpaused": []}
     overlapped = 0
     learner.plan(state)  # warm: the caches, and the worker process started
     learner.refit()
     learner.wait()
+
+    def timed(lr: Any, key: str) -> None:
+        t0 = time.perf_counter()
+        lr.plan(state)
+        times[key].append(time.perf_counter() - t0)
+
     for _ in range(rounds):
-        t0 = time.perf_counter()
-        learner.plan(state)
-        idle.append(time.perf_counter() - t0)
-        learner.refit()
-        t0 = time.perf_counter()
-        learner.plan(state)
-        busy.append(time.perf_counter() - t0)
-        overlapped += learner.refitting  # still running when the round ended: it overlapped it all
-        learner.wait()
-    learner.close()
-    m_idle, m_busy = statistics.median(idle), statistics.median(busy)
+        timed(learner, "idle")
+        for pause, lr in learners.items():
+            lr.refit()
+            timed(lr, "paused" if pause else "unpaused")
+            overlapped += lr.refitting  # still running when the round ended: it overlapped it all
+            lr.wait()
+    for lr in learners.values():
+        lr.close()
+    m_idle, m_busy, m_free = (statistics.median(times[k]) for k in ("idle", "paused", "unpaused"))
     return {"rounds": rounds, "plan_s_median_no_refit": round(m_idle, 4),
             "plan_s_median_refit_running": round(m_busy, 4), "delay_s_median": round(m_busy - m_idle, 4),
             "ratio_refit_over_none": round(m_busy / m_idle, 3) if m_idle else None,
+            "plan_s_median_refit_unpaused": round(m_free, 4),
+            "delay_s_median_unpaused": round(m_free - m_idle, 4),
             "rounds_overlapped_whole": overlapped, "refit_s": learner.log.versions[-1]["fit_s"],
             "samples": learner.current.samples, "target_delay_s": DELAY_TARGET_S,
             "load_average_1min": round(os.getloadavg()[0], 2), "cores": os.cpu_count(),

@@ -578,6 +578,10 @@ class LearningConfig(_Section):
     refit_nice: int = Field(5, ge=0, le=19, description="niceness the refit worker process adds to the "
                             "planner's: it yields the CPU to planning rounds (ours: 19 starved it on a "
                             "loaded 2-core machine, the first refit arrived 21 picks after it was due)")
+    pause_refit: bool = Field(
+        True, description="stop the refit worker (SIGSTOP) while a policy walk runs and let it go on after "
+        "(SIGCONT): the refit uses the time the robot moves (ours: at nice +5 alone a refit still slowed a "
+        "walk by 15 % on the loaded 2-core machine, benchmarks/online.py)")
     trust_min_samples: int = Field(40, ge=1, description="rows the forest needs before it can be trusted "
                                    "(ours: the offline demo's 40 naive trials)")
     trust_oob_error: float = Field(0.1, ge=0, le=1, description="the forest is trusted (exploration off) "

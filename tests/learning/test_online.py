@@ -185,3 +185,25 @@ def test_outcome_weights_cap_the_share_and_calibration_scores():
 def test_online_learning_needs_the_forest(tmp_path, rect, db):
     with pytest.raises(ConfigError, match="classifier"):
         _learner(tmp_path, rect, db, replace(CFG, **{"discriminator.classifier": "svm"}))
+
+
+def test_a_policy_walk_holds_the_refit_worker_stopped(tmp_path, rect, db):
+    import os
+    import sys
+
+    from binpick.learning.online import _pool, paused_refits
+
+    if not sys.platform.startswith("linux"):
+        pytest.skip("reads /proc")
+    learner = _learner(tmp_path, rect, db, background=True)
+    pids = list(_pool(CFG.learning.refit_nice)._processes)
+    _observe(learner, [1, 0, 1, 0], np.random.default_rng(7))  # a refit is on its way
+
+    def state(pid: int) -> str:
+        return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
+
+    with paused_refits(), paused_refits():  # nested: the last one out lets it go on
+        assert pids and all(state(p) == "T" for p in pids)
+    assert all(state(p) != "T" for p in pids)
+    learner.close()
+    assert learner.current.version == 1 and os.getpid() not in pids

@@ -46,6 +46,7 @@ import os
 import threading
 import time
 import warnings
+from collections.abc import Iterator
 from concurrent.futures import Future
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -176,6 +177,40 @@ def _ready() -> bool:
 
 
 _POOL: list[Any] = []  # the refit worker of this process, shared by its learners
+
+
+class _Pause:
+    """Policy walks in progress that hold the refit worker stopped (any thread of the process)."""
+
+    depth = 0
+    lock = threading.Lock()
+
+
+@contextlib.contextmanager
+def paused_refits() -> Iterator[None]:
+    """The refit worker stopped (SIGSTOP) for the duration, continued (SIGCONT) when the last of
+    the overlapping callers leaves (``learning.pause_refit``; POSIX only, else a no-op)."""
+    import signal
+
+    stop, cont = getattr(signal, "SIGSTOP", None), getattr(signal, "SIGCONT", None)
+    pids = list(getattr(_POOL[0], "_processes", None) or {}) if _POOL and stop is not None else []
+
+    def send(sig: Any) -> None:
+        for pid in pids:
+            with contextlib.suppress(OSError):
+                os.kill(pid, sig)
+
+    with _Pause.lock:
+        _Pause.depth += 1
+        if _Pause.depth == 1:
+            send(stop)
+    try:
+        yield
+    finally:
+        with _Pause.lock:
+            _Pause.depth -= 1
+            if _Pause.depth == 0:
+                send(cont)
 
 
 def _pool(nice: int) -> Any:
@@ -337,13 +372,15 @@ class OnlineLearner:
             raise DataError("this learner was opened to record outcomes only (no grasp database or robot)")
         v = self._current
         mode = self.mode(v)
-        if v.model is None:
-            res = NaivePolicy(self.db, self.part, self.cfg, self.feasible).plan(state)
-        else:
-            model = v.model.sample(self.rng, self.cfg.learning.thompson_trees) if mode == "explore" \
-                else v.model
-            policy = LearnedPolicy(self.db, self.part, self.cfg, self.feasible, model, self.use_penalty)
-            res = policy.plan(state)
+        pause = self.cfg.learning.pause_refit and self.refitting
+        with paused_refits() if pause else contextlib.nullcontext():
+            if v.model is None:
+                res = NaivePolicy(self.db, self.part, self.cfg, self.feasible).plan(state)
+            else:
+                model = v.model.sample(self.rng, self.cfg.learning.thompson_trees) if mode == "explore" \
+                    else v.model
+                policy = LearnedPolicy(self.db, self.part, self.cfg, self.feasible, model, self.use_penalty)
+                res = policy.plan(state)
         if res.best is not None:
             self._chosen = [*self._chosen[-7:], Chosen(res.best, v, mode)]
         return res
