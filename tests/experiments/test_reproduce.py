@@ -156,7 +156,7 @@ def test_tiny_reproduce_writes_summary_report_and_figures(tmp_path):
     sizes = Sizes(train_trials=10, test_trials=2, curve_sizes=(5, 10), curve_draws=2, picks=2,
                   max_pick_trials=4, ablation_bins=1, ablations=("oracle", "cross_other"),
                   timing_objects=(1,), timing_workers=(1,), timing_scenes=1, timing_repeats=1,
-                  first_view_bins=1)
+                  first_view_bins=1, online_bins=1)
     cfg = replace(_cfg(), **{"discriminator.n_estimators": 5, "scene.count": 9})  # both outcomes
     opts = RunOptions(out=tmp_path, workers=1)
     s = reproduce(cfg, opts, sizes)
@@ -179,7 +179,10 @@ def test_tiny_reproduce_writes_summary_report_and_figures(tmp_path):
     assert blind and all(v["one_view"]["success_rate"] == 0 for v in blind)
     assert any(v["iterative"]["rescued"] == 1 for v in blind)
     assert s["pose_timing"]["objects"] == [1] and s["pose_timing"]["workers"] == [1]
+    for name, r in s["parts"].items():  # the online curve: one learning shift per part
+        assert r["online_curve"]["attempts"] >= 1 and (tmp_path / "online" / name / "curve.png").is_file()
     report = (tmp_path / "report.md").read_text()
+    assert "Online curve" in report and "online/rect/curve.png" in report
     assert "paper 40" in report and "0.80" in report  # the paper's numbers beside ours
     assert "success rate [95 % interval]" in report and "First-view study" in report
     assert {p.name for p in (tmp_path / "figures").glob("*.png")} == {

@@ -28,13 +28,14 @@ def test_the_summary_has_the_issue_keys_and_targets():
     lines += [_pick("offline-150", 0, k, k % 20 != 0) for k in range(1, 91)] + [_done("offline-150", 0, 90)]
     training = {"offline-40": {"trials": 40, "successes": 20, "failures": 20, "cv_accuracy": 0.8},
                 "offline-150": {"trials": 150, "successes": 80, "failures": 70, "cv_accuracy": 0.9}}
-    learner = {"refits": 4, "refits_failed": 1, "model_version": 3, "mode": "learned", "versions": []}
+    learner = {"refits": 2, "refits_failed": 1, "model_version": 3, "mode": "learned", "versions": []}
     s = shift_summary(Config(), "rect", 2, lines, training, learner, [(0.1, True), (0.2, False)], 1.0)
     for key in ("picks", "attempts", "success_rate", "success_first_50", "success_last_50", "refits",
                 "model_versions", "brier_last_50"):
         assert key in s
     assert s["picks"] == s["attempts"] == 90 and s["failures"] == 1 and s["success_first_50"] == 0.98
     assert s["success_last_50"] == 1.0 and s["model_versions"] == 2 and s["naive_picks"] == 30
+    assert s["refits"] == 3  # the version numbers count the refits of every session
     assert s["brier_last_50"] == round(0.05**2, 4)
     assert s["windows"] == windows([1, 0] + [1] * 88) and len(s["windows"]) == -(-90 // WINDOW)
     assert s["offline"]["offline-40"]["failures_with_training"] == 9 + 20

@@ -156,7 +156,22 @@ def render(summary: dict[str, Any]) -> str:
                 continue
             lines.append(f"| {name}, {kind} | " + " | ".join(f"{c['accuracy']:.3f}" for c in cv)
                          + f" | {r['saturation_by_classifier'][kind]} | |")
-    lines += ["", "![accuracy](figures/accuracy_curve.png)", "", "## Picking experiment (full method)", "",
+    lines += ["", "![accuracy](figures/accuracy_curve.png)", ""]
+    online = {n: r["online_curve"] for n, r in parts.items() if r.get("online_curve")}
+    if online:
+        lines += ["### Online curve (beyond the paper)", "",
+                  "Instead of a training set, a cell that learns from its own picks (`binpick shift`): "
+                  "a few naive picks, then the forest refitted from every executed pick. Success rate "
+                  "in windows of 20 attempts, in order.", "",
+                  "| part | initial naive picks | attempts | windows | last 50 | refits | Brier (last 50) |",
+                  "|---|---|---|---|---|---|---|"]
+        for name, o in online.items():
+            b = "-" if o["brier_last_50"] is None else f"{o['brier_last_50']:.3f}"
+            last = "-" if o["success_last_50"] is None else f"{o['success_last_50']:.0%}"
+            lines.append(f"| {name} | {o['initial_trials']} | {o['attempts']} | "
+                         + ", ".join(f"{w:.0%}" for w in o["windows"]) + f" | {last} | {o['refits']} | {b} |")
+        lines += [""] + [f"![online {name}](online/{name}/curve.png)" for name in online] + [""]
+    lines += ["## Picking experiment (full method)", "",
               "Forest with the occlusion penalty and up to 3 views, one pick per fresh bin, until the "
               "planned number of picks was predicted success; predicted failures were executed too.", ""]
     for name, r in parts.items():

@@ -82,6 +82,7 @@ class Sizes:
     timing_scenes: int = 3
     timing_repeats: int = 3
     first_view_bins: int = 10
+    online_bins: int = 10
 
     @classmethod
     def full(cls) -> Sizes:
@@ -91,7 +92,7 @@ class Sizes:
     def quick(cls) -> Sizes:
         return cls(train_trials=40, test_trials=20, curve_sizes=(10, 20, 30, 40), curve_draws=5, picks=20,
                    max_pick_trials=60, ablation_bins=12, timing_objects=(1, 5, 9), timing_scenes=1,
-                   timing_repeats=1, first_view_bins=3)
+                   timing_repeats=1, first_view_bins=3, online_bins=2)
 
     @classmethod
     def of(cls, regime: str, quick: bool) -> Sizes:
@@ -218,6 +219,25 @@ class _Run:
                 row[key] = first_view_scores(recs)
             out.append(row)
         return out
+
+    def online_curve(self, part: str, bins: int) -> dict[str, Any]:
+        """A shift of ``bins`` seeded bins (:func:`~binpick.experiments.shift.run_shift`, no offline
+        forests: the picking experiment is the offline one) into ``OUT/online/<part>``, resumed
+        like the rest; its learning curve, beside the accuracy-vs-samples one."""
+        from binpick.experiments.shift import run_shift
+
+        stage = f"{part}: online curve"
+        self.progress(stage, 0, bins)
+
+        def on_line(line: dict[str, Any], tallies: dict[str, Any]) -> None:
+            if line.get("done"):
+                self.progress(stage, int(line["bin"]) + 1, bins)
+
+        s = run_shift(self.cfg, part, bins, Path(self.opts.out) / "online" / self.names[part], offline=(),
+                      on_line=on_line)
+        keys = ("attempts", "success_rate", "success_first_50", "success_last_50", "windows", "refits",
+                "brier_last_50", "initial_trials")
+        return {k: s[k] for k in keys}
 
     def naive(self, part: str, offset: int, n: int, stage: str) -> list[TrialRecord]:
         seeds = [self.base + offset + k for k in range(n)]
@@ -491,6 +511,9 @@ def _reproduce(run: _Run, t0: float) -> dict[str, Any]:
         # step 7: the first-view study (beyond the paper): every reachable first view, 1 or up to 3 views
         if sizes.first_view_bins:
             res["first_views"] = run.first_views(p, models["rf"], bins[: sizes.first_view_bins], tag)
+        # step 8 (beyond the paper): the online curve, a shift that learns from its own picks
+        if sizes.online_bins:
+            res["online_curve"] = run.online_curve(p, sizes.online_bins)
         parts_out[names[p]] = res
 
     # step 4: the pose-detection table

@@ -257,7 +257,8 @@ def shift_summary(cfg: Config, part: str, bins: int, lines: list[dict[str, Any]]
     scored = [ln for ln in online if ln.get("S_mean") is not None]
     last = scored[-EDGE:]
     cal = calibration([ln["S_mean"] for ln in last], [int(ln["success"]) for ln in last])
-    s.update({"refits": learner["refits"], "refits_failed": learner["refits_failed"],
+    # versions are numbered by the refits that made one, over every session of the store
+    s.update({"refits": learner["model_version"], "refits_failed": learner["refits_failed"],
               "model_versions": len({ln.get("model_version") for ln in online}),
               "final_model_version": learner["model_version"], "final_mode": learner["mode"],
               "brier_last_50": cal["brier"], "reliability_last_50": cal["curve"],
