@@ -199,11 +199,21 @@ def test_a_policy_walk_holds_the_refit_worker_stopped(tmp_path, rect, db):
     pids = list(_pool(CFG.learning.refit_nice)._processes)
     _observe(learner, [1, 0, 1, 0], np.random.default_rng(7))  # a refit is on its way
 
-    def state(pid: int) -> str:
-        return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
+    def stopped(pid: int) -> bool:  # a signal lands asynchronously: ask /proc until it shows (2 s at most)
+        import time
+
+        for _ in range(200):
+            s = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
+            if s in "Tt" or _ == 199:
+                return s in "Tt"
+            time.sleep(0.01)
+        return False
 
     with paused_refits(), paused_refits():  # nested: the last one out lets it go on
-        assert pids and all(state(p) == "T" for p in pids)
-    assert all(state(p) != "T" for p in pids)
+        assert pids and all(stopped(p) for p in pids)
+    import time
+
+    time.sleep(0.2)
+    assert not any(open(f"/proc/{p}/stat").read().rsplit(")", 1)[1].split()[0] in "Tt" for p in pids)
     learner.close()
     assert learner.current.version == 1 and os.getpid() not in pids

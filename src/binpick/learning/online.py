@@ -13,11 +13,12 @@ One :class:`OnlineLearner` is at once the Picker's policy (:meth:`OnlineLearner.
    that chose it (0: the naive policy), the ``mode`` ("naive", "explore", "learned") and the
    ``S_used`` the walk ranked it by.
 3. **Refits** run every ``learning.refit_every`` stored picks in a background worker process,
-   ``learning.refit_nice`` nicer than the planner (one per process, shared by its learners, started
-   with the first): a planning round never waits for one, and does not share the interpreter lock
-   with it either (a refit in a thread of the planning process delayed a round by 23 ms at the
-   median with 20 trees, ``benchmarks/online.py --smoke``). The worker reads the rows from the
-   store, fits a fresh forest (a random forest's ``warm_start`` only adds trees, the old ones never
+   ``learning.refit_nice`` nicer than the planner (one per process and niceness, shared by its
+   learners, started with the first): a planning round never waits for one, and does not share
+   the interpreter lock with it either (a refit in a thread of the planning process delayed a
+   round by 23 ms at the median with 20 trees, ``benchmarks/online.py --smoke``); while a policy
+   walk runs the worker is stopped (``learning.pause_refit``, :func:`paused_refits`). The worker
+   reads the rows from the store, fits a fresh forest (a random forest's ``warm_start`` only adds trees, the old ones never
    see the new rows, so every refit is a full fit), saves it (``DIR/models/online-v<k>.skops``)
    and hands it back; the learner swaps the new :class:`ModelVersion` in with one assignment: a
    round reads the current version once and plans with it throughout. A fit that cannot be made
@@ -176,7 +177,7 @@ def _ready() -> bool:
     return True
 
 
-_POOL: list[Any] = []  # the refit worker of this process, shared by its learners
+_POOL: dict[int, Any] = {}  # the refit workers of this process by niceness, shared by its learners
 
 
 class _Pause:
@@ -193,7 +194,8 @@ def paused_refits() -> Iterator[None]:
     import signal
 
     stop, cont = getattr(signal, "SIGSTOP", None), getattr(signal, "SIGCONT", None)
-    pids = list(getattr(_POOL[0], "_processes", None) or {}) if _POOL and stop is not None else []
+    pids = [pid for pool in list(_POOL.values()) for pid in (getattr(pool, "_processes", None) or {})] \
+        if stop is not None else []
 
     def send(sig: Any) -> None:
         for pid in pids:
@@ -214,19 +216,19 @@ def paused_refits() -> Iterator[None]:
 
 
 def _pool(nice: int) -> Any:
-    """The process' refit worker: one spawned process (no MuJoCo/GL state or thread of this one is
-    inherited) at ``nice`` above this one (the first learner's ``learning.refit_nice``), started
-    with the first background learner so its imports are done by its first refit; refits of
+    """The process' refit worker at ``nice`` above this one (``learning.refit_nice``): one spawned
+    process (no MuJoCo/GL state or thread of this one is inherited) per niceness, started with the
+    first background learner that asks for it so its imports are done by its first refit; refits of
     several learners queue on it."""
-    if not _POOL:
+    if nice not in _POOL:
         from concurrent.futures import ProcessPoolExecutor
         from multiprocessing import get_context
 
         pool = ProcessPoolExecutor(1, mp_context=get_context("spawn"), initializer=_worker_init,
                                    initargs=(nice,))
         pool.submit(_ready)  # start it now, not at the first refit
-        _POOL.append(pool)
-    return _POOL[0]
+        _POOL[nice] = pool
+    return _POOL[nice]
 
 
 def training_rows(store_dir: Path, part: str, fp: FeatureParams) -> tuple[FloatArray, np.ndarray, int]:
