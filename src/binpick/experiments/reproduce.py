@@ -55,6 +55,7 @@ from binpick.experiments.store import TrialRecord, TrialStore, config_hash
 #: seed blocks of one part, offsets from ``seed * SEED_STRIDE`` (ours)
 SEED_STRIDE = 1_000_000
 TRAIN_OFFSET, TEST_OFFSET, PICK_OFFSET = 0, 100_000, 200_000
+ONLINE_OFFSET = 300_000  # the online curve's bins: none of the other experiments' scenes
 
 #: step 1 collects up to this many times ``train_trials`` while the training set cannot teach (ours)
 TRAIN_EXTEND = 3
@@ -221,9 +222,10 @@ class _Run:
         return out
 
     def online_curve(self, part: str, bins: int) -> dict[str, Any]:
-        """A shift of ``bins`` seeded bins (:func:`~binpick.experiments.shift.run_shift`, no offline
-        forests: the picking experiment is the offline one) into ``OUT/online/<part>``, resumed
-        like the rest; its learning curve, beside the accuracy-vs-samples one."""
+        """A shift of ``bins`` seeded bins (:func:`~binpick.experiments.shift.run_shift`, seeds from
+        :data:`ONLINE_OFFSET`; no offline forests: the picking experiment is the offline one) into
+        ``OUT/online/<part>``, resumed like the rest; its learning curve, beside the accuracy-vs-
+        samples one."""
         from binpick.experiments.shift import run_shift
 
         stage = f"{part}: online curve"
@@ -233,7 +235,10 @@ class _Run:
             if line.get("done"):
                 self.progress(stage, int(line["bin"]) + 1, bins)
 
-        s = run_shift(self.cfg, part, bins, Path(self.opts.out) / "online" / self.names[part], offline=(),
+        from binpick.config import replace
+
+        cfg = replace(self.cfg, seed=self.base + ONLINE_OFFSET)
+        s = run_shift(cfg, part, bins, Path(self.opts.out) / "online" / self.names[part], offline=(),
                       on_line=on_line)
         keys = ("attempts", "success_rate", "success_first_50", "success_last_50", "windows", "refits",
                 "brier_last_50", "initial_trials")

@@ -18,11 +18,12 @@ One :class:`OnlineLearner` is at once the Picker's policy (:meth:`OnlineLearner.
    the interpreter lock with it either (a refit in a thread of the planning process delayed a
    round by 23 ms at the median with 20 trees, ``benchmarks/online.py --smoke``); while a policy
    walk runs the worker is stopped (``learning.pause_refit``, :func:`paused_refits`). The worker
-   reads the rows from the store, fits a fresh forest (a random forest's ``warm_start`` only adds trees, the old ones never
-   see the new rows, so every refit is a full fit), saves it (``DIR/models/online-v<k>.skops``)
-   and hands it back; the learner swaps the new :class:`ModelVersion` in with one assignment: a
-   round reads the current version once and plans with it throughout. A fit that cannot be made
-   (the rows hold one outcome only), or a worker that fails, keeps the model in use.
+   reads the rows from the store, fits a fresh forest (a random forest's ``warm_start`` only
+   adds trees, the old ones never see the new rows, so every refit is a full fit), saves it
+   (``DIR/models/online-v<k>.skops``) and hands it back; the learner swaps the new
+   :class:`ModelVersion` in with one assignment: a round reads the current version once and
+   plans with it throughout. A fit that cannot be made (the rows hold one outcome only), or a
+   worker that fails, keeps the model in use.
 4. **Exploration** until the forest is *trusted*: at least ``learning.trust_min_samples`` rows and
    an out-of-bag error at the success threshold of at most ``learning.trust_oob_error``. Untrusted,
    with ``learning.exploration = "thompson"`` every planning round scores with the mean vote of
@@ -294,7 +295,9 @@ class OnlineLearner:
     robot's feasibility check the policies walk with (:meth:`attach` takes the Picker's; None for
     a learner that only records outcomes, ``binpick outcome --learn``).
     background: refit in the worker process (False: in the caller, for tests and ``binpick
-    outcome``). Call :meth:`close` (or use it as a context manager) to stop the worker.
+    outcome``). Call :meth:`close` (or use it as a context manager) at the end. The worker is a
+    spawned process: a script with a background learner needs the usual ``if __name__ ==
+    "__main__":`` guard.
     Reopening a store resumes: the stored rows are fitted at once (synchronously) and the version
     count goes on from the models saved there.
     """
