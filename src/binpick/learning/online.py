@@ -298,8 +298,9 @@ class OnlineLearner:
     outcome``). Call :meth:`close` (or use it as a context manager) at the end. The worker is a
     spawned process: a script with a background learner needs the usual ``if __name__ ==
     "__main__":`` guard.
-    Reopening a store resumes: the stored rows are fitted at once (synchronously) and the version
-    count goes on from the models saved there.
+    Reopening a store resumes: the latest version saved there is loaded as it was (its rows, OOB
+    error and trust from its metadata) and the version numbers go on from it; rows but no saved
+    version yet are fitted at once, here.
     """
 
     def __init__(self, cfg: Config, part: Part, store_dir: str | Path, db: GraspDatabase | None,
