@@ -566,8 +566,8 @@ class LearningConfig(_Section):
                                 "outcomes (ours: the issue's cold start; the paper's 150 trials cost a shift "
                                 "of deliberate failures)")
     refit_every: int = Field(10, ge=1, description="executed picks between two refits of the forest, in a "
-                             "background thread; the new model is swapped in whole (ours: a 200-tree forest "
-                             "on 200 rows refits in well under a second, ten picks take half a minute)")
+                             "background process; the new model is swapped in whole (ours: a 200-tree refit "
+                             "on 12-82 rows took 2.7-8 s on the loaded 2-core machine, ten tray picks 15-30 s)")
     exploration: Literal["thompson", "greedy"] = Field(
         "thompson", description="until the forest is trusted: 'thompson' scores each planning round with "
         "the mean vote of thompson_trees trees drawn at random (a sample of the forest's posterior: it "
@@ -586,7 +586,7 @@ class LearningConfig(_Section):
                                    "(ours: the offline demo's 40 naive trials)")
     trust_oob_error: float = Field(0.1, ge=0, le=1, description="the forest is trusted (exploration off) "
                                    "when its out-of-bag error at success_threshold is at most this (ours: "
-                                   "the paper's forest reached about 0.1 cross-validated error)")
+                                   "the offline-40 forest's 5-fold error in the tray, 0.10)")
     max_outcome_share: float = Field(
         1.0, ge=0.5, le=1, description="selection bias: an online forest sees mostly predicted successes; "
         "when one outcome holds more than this share of the rows, its rows are weighted down to this share "
