@@ -565,9 +565,10 @@ class LearningConfig(_Section):
                                 "first forest is fitted; the naive policy goes on until a fit has both "
                                 "outcomes (ours: the issue's cold start; the paper's 150 trials cost a shift "
                                 "of deliberate failures)")
-    refit_every: int = Field(10, ge=1, description="executed picks between two refits of the forest, in a "
-                             "background process; the new model is swapped in whole (ours: a 200-tree refit "
-                             "on 12-82 rows took 2.7-8 s on the loaded 2-core machine, ten tray picks 15-30 s)")
+    refit_every: int = Field(
+        10, ge=1, description="executed picks between two refits of the forest, in a background process; "
+        "the new model is swapped in whole (ours: a 200-tree refit on 12-82 rows took 2.7-8 s on the loaded "
+        "2-core machine, ten tray picks 15-30 s)")
     exploration: Literal["thompson", "greedy"] = Field(
         "thompson", description="until the forest is trusted: 'thompson' scores each planning round with "
         "the mean vote of thompson_trees trees drawn at random (a sample of the forest's posterior: it "
