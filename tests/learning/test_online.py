@@ -217,3 +217,14 @@ def test_a_policy_walk_holds_the_refit_worker_stopped(tmp_path, rect, db):
     assert not any(open(f"/proc/{p}/stat").read().rsplit(")", 1)[1].split()[0] in "Tt" for p in pids)
     learner.close()
     assert learner.current.version == 1 and os.getpid() not in pids
+
+
+def test_learners_sharing_a_store_never_save_over_each_other(tmp_path, rect, db):
+    a, b = _learner(tmp_path, rect, db), _learner(tmp_path, rect, db)  # both would number the next 1
+    rng = np.random.default_rng(8)
+    _observe(a, [1, 0, 1, 0], rng)
+    _observe(b, [1, 0, 1], rng)  # b has no forest yet: its first fit, at 5 rows, takes the next number
+    assert a.current.version == 1 and b.current.version == 2
+    models = tmp_path / "store" / "models"
+    assert {p.name for p in models.glob("*.skops")} == {f"{EXPERIMENT}-v1.skops", f"{EXPERIMENT}-v2.skops"}
+    assert Discriminator.load(models / f"{EXPERIMENT}-v2.skops").metadata["online_version"] == 2

@@ -50,7 +50,7 @@ import time
 import warnings
 from collections.abc import Iterator
 from concurrent.futures import Future
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -273,9 +273,31 @@ def refit_job(store_dir: str, cfg_json: str, part: str, version: int) -> ModelVe
     if new is None or new.model is None:
         return f"{len(y)} rows, all {'successes' if len(y) and y[0] else 'failures'}"
     models = Path(store_dir) / "models"
-    models.mkdir(parents=True, exist_ok=True)
-    new.model.save(models / f"{EXPERIMENT}-v{version}.skops")
+    k = claim_version(models, version)
+    model = new.model
+    if k != version:  # another learner of the same store saved this number first
+        model.metadata["online_version"] = k
+        new = replace(new, version=k)
+    model.save(models / f"{EXPERIMENT}-v{k}.skops")
     return new
+
+
+def claim_version(models: Path, version: int) -> int:
+    """The number the next saved version takes in ``models/``: ``version``, or one past the largest
+    saved or claimed there when that is larger; claimed by creating ``.claim-v<k>`` exclusively, so
+    learners sharing a store (the cells of ``binpick serve --learn``) never save over each other."""
+    import re
+
+    models.mkdir(parents=True, exist_ok=True)
+    pattern = re.compile(rf"(?:{EXPERIMENT}-v(\d+)\.skops|\.claim-v(\d+))")
+    taken = [int(m.group(1) or m.group(2)) for p in models.iterdir() if (m := pattern.fullmatch(p.name))]
+    k = max(version, 1 + max(taken, default=0))
+    while True:
+        try:
+            os.close(os.open(models / f".claim-v{k}", os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o600))
+            return k
+        except FileExistsError:
+            k += 1
 
 
 @dataclass
