@@ -415,6 +415,9 @@ def plan_cmd(
                                                "saved after planning: call once per pick.")] = None,
     out: Annotated[Path | None, typer.Option("--out", "-o", help="Folder for plan.json and the grasp "
                                              "figures.")] = None,
+    learn: Annotated[Path | None, typer.Option("--learn", help="Online-learning store folder: plan with its "
+                                               "latest forest (naive until it has one); report the outcome "
+                                               "with 'binpick outcome --learn'.")] = None,
     config: ConfigOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
@@ -477,7 +480,11 @@ def plan_cmd(
     for fr, name in zip(frames, names, strict=True):  # before the set-up: a wrong camera model fails fast
         guard_frame(fr, cfg, name)
 
-    doc = run_plan(cfg, p, frames, model, state, out, t_start=process_start())
+    if learn is not None and model is not None:
+        raise BinPickError("--learn plans with its store's own forest: give --model or --learn, not both")
+    if learn is not None and learn.exists() and not learn.is_dir():
+        raise BinPickError(f"--learn {learn} exists and is not a folder")
+    doc = run_plan(cfg, p, frames, model, state, out, t_start=process_start(), learn=learn)
     g = doc["grasp"]
     if g is None:
         human = f"no feasible grasp ({doc['detected']} parts seen in {doc['frames']} frame(s))"
@@ -492,6 +499,9 @@ def plan_cmd(
         human += "\nnext sensor pose (T_world_cam): " + json.dumps(doc["next_sensor_pose"])
     if "out" in doc:
         human += f"\nwrote {doc['out']}/plan.json and figures"
+    if "learning" in doc:
+        lr = doc["learning"]
+        human += f"\nonline learning: model v{lr['model_version']} ({lr['mode']}, {lr['samples']} rows)"
     emit(doc, as_json, human)
 
 
@@ -499,16 +509,42 @@ def plan_cmd(
 def outcome_cmd(
     result: Annotated[str, typer.Argument(help="What the executed grasp did: success or failure.")],
     state: Annotated[Path, typer.Option("--state", help="The state file 'binpick plan --state' wrote.")],
+    learn: Annotated[Path | None, typer.Option("--learn", help="Online-learning store folder: append the "
+                                               "grasp and its outcome, refit when learning.refit_every is "
+                                               "due.")] = None,
+    part: PartOpt = "rect",
+    config: ConfigOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Report the outcome of the grasp 'binpick plan --state' proposed last: a failed grasp is not
-    proposed again in this bin."""
-    from binpick.io.state import record_outcome
+    proposed again in this bin; with --learn it is the store's next training row."""
+    from binpick.io.state import check_state, record_outcome
 
     if result not in ("success", "failure"):
         raise BinPickError(f"the outcome must be success or failure (got {result!r})")
+    learner = None
+    if learn is not None:  # checked before the state changes: a wrong part or config stops here
+        from binpick.learning import OnlineLearner
+        from binpick.parts import get_part
+
+        cfg, p = get_config(config), get_part(part)
+        check_state(state, cfg, p)
+        learner = OnlineLearner(cfg, p, learn, None, None, background=False)
     doc = record_outcome(state, result == "success")
-    emit(doc, as_json, f"recorded {result} in {state}; {doc['failed_grasps']} failed grasp(s) remembered")
+    human = f"recorded {result} in {state}; {doc['failed_grasps']} failed grasp(s) remembered"
+    if learner is not None:
+        info = doc["pending"]
+        if not info.get("feature"):
+            raise BinPickError(f"the grasp in {state} has no feature to learn from (planned by an older "
+                               "binpick): plan again with 'binpick plan --state'")
+        row = learner.observe(np.asarray(doc["grasp"]), result == "success", feature=info["feature"],
+                              version=info.get("model_version"),
+                              extras={"mode": info.get("mode", "unknown")})
+        v = learner.current
+        doc["learning"] = {"store": str(learn), "row": row, "model_version": v.version,
+                           "mode": learner.mode(v), "trusted": v.trusted, "refits_failed": learner.log.failed}
+        human += f"; row {row} of {learn}, model v{v.version} ({learner.mode(v)})"
+    emit(doc, as_json, human)
 
 
 # --- the service (serve) ---------------------------------------------------------------------
@@ -521,6 +557,8 @@ def serve_cmd(
     port: Annotated[int, typer.Option("--port", help="TCP port.")] = 8000,
     model: Annotated[Path | None, typer.Option("--model", help="Discriminator (.skops) for 'learned' cells; "
                                                "none: cells plan with the naive policy.")] = None,
+    learn: Annotated[Path | None, typer.Option("--learn", help="Online-learning stores: 'online' cells (the "
+                                               "default with it) learn from every reported outcome.")] = None,
     token_file: Annotated[Path | None, typer.Option("--token-file", help="File holding the service token, "
                                                     "readable by its owner only (default: STATE_DIR/token).")
                           ] = None,
@@ -554,6 +592,8 @@ def serve_cmd(
                            f"(got {max_cells}, {max_frames}, {max_body_mib})")
     if model is not None and not model.is_file():
         raise BinPickError(f"model file not found: {model}")
+    if learn is not None and learn.exists() and not learn.is_dir():
+        raise BinPickError(f"--learn {learn} exists and is not a folder")
     if state_dir.exists() and not state_dir.is_dir():
         raise BinPickError(f"--state-dir {state_dir} exists and is not a folder")
     if not idle_hours >= 0:
@@ -574,7 +614,7 @@ def serve_cmd(
     os.umask(0o077)  # every file the service writes is its owner's only (state 0600, folders 0700)
     private_dir(state_dir)
     settings = ServeSettings(cfg, token, state_dir, model, workers, int(max_body_mib * 2**20), max_cells,
-                             max_frames, idle_hours)
+                             max_frames, idle_hours, learn)
     scheme = "https" if ssl_certfile is not None else "http"
     if scheme == "http" and (warning := plain_http_warning(host)):
         typer.echo(f"binpick serve: warning: {warning}", err=True)
@@ -673,6 +713,93 @@ def collect_cmd(part: PartOpt = "rect",
     res = summary.as_dict()
     emit(res, as_json, f"{res['run']}: {res['trials']} trials ({res['new']} new), {res['valid']} valid, "
                        f"{res['successes']} successes ({res['success_rate']:.0%}) in {res['seconds']:.1f} s")
+
+
+@app.command("shift")
+def shift_cmd(
+    part: PartOpt = "rect",
+    bins: Annotated[int, typer.Option("--bins", "-b", help="Seeded bins to clear in a row (seeds SEED "
+                                      "..).")] = 5,
+    initial_trials: Annotated[int | None, typer.Option("--initial-trials", help="Naive picks before the "
+                                                       "first forest (default: config "
+                                                       "learning.initial_trials).")] = None,
+    layout: LayoutOpt = None,
+    offline: Annotated[str, typer.Option("--offline", help="Naive trials of each offline forest measured "
+                                         "on the same bins, comma-separated; 'none' for none.")] = "40,150",
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="Run folder (default: "
+                                             "RUNS/shift-<time>/); rerun to resume.")] = None,
+    runs: Annotated[Path, typer.Option("--runs", help="Parent of the default run folder.")] = Path("runs"),
+    workers: Annotated[int, typer.Option("--workers", "-w", help="Processes for the offline forests' "
+                                         "naive trials.")] = 1,
+    config: ConfigOpt = None,
+    seed: SeedOpt = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Clear N seeded bins with one Picker that learns from every pick (naive cold start, then the
+    forest refitted as it goes), against offline forests on the same bins; writes curve.png."""
+    import time as _time
+
+    from binpick.experiments.shift import run_shift
+    from binpick.io.paths import check_out_dir
+    from binpick.parts import get_part
+
+    if initial_trials is not None and initial_trials < 0:
+        raise BinPickError(f"--initial-trials must be >= 0 (got {initial_trials})")
+    if workers < 1:
+        raise BinPickError(f"--workers must be >= 1 (got {workers})")
+    try:
+        sizes = () if offline.strip().lower() == "none" else \
+            tuple(int(x) for x in offline.split(",") if x.strip())
+    except ValueError:
+        raise BinPickError(f"--offline takes naive-trial counts like 40,150 or 'none' (got {offline!r})") \
+            from None
+    overrides = {**_layout(layout),
+                 **({} if initial_trials is None else {"learning.initial_trials": initial_trials})}
+    cfg = get_config(config, seed, **overrides)
+    get_part(part)  # fail early on an unknown part or a broken mesh
+    if out is None:
+        out = runs / f"shift-{_time.strftime('%Y%m%d-%H%M%S', _time.gmtime())}"
+    check_out_dir(out)
+    try:
+        with shift_table(bins) as on_line:
+            s = run_shift(cfg, part, bins, out, offline=sizes, workers=workers, on_line=on_line,
+                          on_stage=lambda text: typer.echo(f"shift: {text}", err=True))
+    except KeyboardInterrupt:
+        _fail(f"interrupted: every finished pick is in {out}/picks.jsonl and the learner's rows in "
+              f"{out}/store; rerun the same command to resume", 130)
+    off = "; ".join(f"{k} {o['success_rate']:.1%} (+{o['training']['failures']} training failures)"
+                    for k, o in s["offline"].items() if o["success_rate"] is not None)
+    rate = "-" if s["success_rate"] is None else f"{s['success_rate']:.1%}"
+    last = "-" if s["success_last_50"] is None else f"{s['success_last_50']:.1%}"
+    human = (f"online: {s['successes']}/{s['attempts']} attempts ({rate}), last 50 {last}, "
+             f"{s['refits']} refits, {s['failures']} failures in all" + (f"; {off}" if off else "") +
+             f"\nwrote {s['out']}/: curve.png, summary.json, picks.jsonl, store/")
+    emit(s, as_json, human)
+
+
+@contextlib.contextmanager
+def shift_table(bins: int) -> Iterator[Callable[[dict[str, Any], dict[str, Any]], None]]:
+    """A live table on stderr, one row per policy of the shift; yields ``on_line(line, tallies)``."""
+    from rich.console import Console
+    from rich.live import Live
+    from rich.table import Table
+
+    def table(tallies: dict[str, Any]) -> Table:
+        t = Table(title=f"shift: {bins} bins", title_justify="left")
+        for col in ("policy", "bins", "picks", "attempts", "success", "last 20", "model", "mode", "last"):
+            t.add_column(col, justify="left" if col in ("policy", "mode", "last") else "right")
+        for name, x in tallies.items():
+            rate = "-" if x.rate is None else f"{x.rate:.1%}"
+            win = "-" if x.last_window is None else f"{x.last_window:.0%}"
+            t.add_row(name, f"{x.bins}/{bins}", str(x.picks), str(x.attempts), rate, win,
+                      "-" if x.version is None else f"v{x.version}", x.mode or "-", x.last or "-")
+        return t
+
+    with Live(Table(), console=Console(stderr=True), auto_refresh=False) as live:
+        def on_line(line: dict[str, Any], tallies: dict[str, Any]) -> None:
+            live.update(table(tallies), refresh=True)
+
+        yield on_line
 
 
 @app.command("reproduce")

@@ -568,6 +568,44 @@ class DiscriminatorConfig(_Section):
     success_threshold: float = Field(0.5, ge=0, le=1, description="predicted success if S >= this")
 
 
+class LearningConfig(_Section):
+    """Online learning from every executed pick (:mod:`binpick.learning`; ``binpick shift``,
+    ``binpick serve --learn``, ``binpick plan/outcome --learn``). The paper trains once, offline,
+    on 150 naive trials; everything here is (ours)."""
+
+    initial_trials: int = Field(10, ge=0, description="naive picks (highest stability index) before the "
+                                "first forest is fitted; the naive policy goes on until a fit has both "
+                                "outcomes (ours: the issue's cold start; the paper's 150 trials cost a shift "
+                                "of deliberate failures)")
+    refit_every: int = Field(
+        10, ge=1, description="executed picks between two refits of the forest, in a background process; "
+        "the new model is swapped in whole (ours: a 200-tree refit on 12-82 rows took 2.7-8 s on the loaded "
+        "2-core machine, ten tray picks 15-30 s)")
+    exploration: Literal["thompson", "greedy"] = Field(
+        "thompson", description="until the forest is trusted: 'thompson' scores each planning round with "
+        "the mean vote of thompson_trees trees drawn at random (a sample of the forest's posterior: it "
+        "spreads where the trees disagree, so uncertain grasps get tried); 'greedy' always the whole "
+        "forest's S (ours)")
+    thompson_trees: int = Field(20, ge=1, description="trees per Thompson draw (all when the forest has "
+                                "fewer); fewer trees explore more (ours: 10 % of the paper's 200)")
+    refit_nice: int = Field(5, ge=0, le=19, description="niceness the refit worker process adds to the "
+                            "planner's: it yields the CPU to planning rounds (ours: 19 starved it on a "
+                            "loaded 2-core machine, the first refit arrived 21 picks after it was due)")
+    pause_refit: bool = Field(
+        True, description="stop the refit worker (SIGSTOP) while a policy walk runs and let it go on after "
+        "(SIGCONT): the refit uses the time the robot moves (ours: at nice +5 alone a refit still slowed a "
+        "walk by 15 % on the loaded 2-core machine, benchmarks/online.py)")
+    trust_min_samples: int = Field(40, ge=1, description="rows the forest needs before it can be trusted "
+                                   "(ours: the offline demo's 40 naive trials)")
+    trust_oob_error: float = Field(0.1, ge=0, le=1, description="the forest is trusted (exploration off) "
+                                   "when its out-of-bag error at success_threshold is at most this (ours: "
+                                   "the offline-40 forest's 5-fold error in the tray, 0.10)")
+    max_outcome_share: float = Field(
+        1.0, ge=0.5, le=1, description="selection bias: an online forest sees mostly predicted successes; "
+        "when one outcome holds more than this share of the rows, its rows are weighted down to this share "
+        "(1: no weights; the naive rows are always kept) (ours)")
+
+
 class ViewsConfig(_Section):
     """Sensor pose candidates (Section 4)."""
 
@@ -643,6 +681,7 @@ class Config(_Section):
     grasping: GraspingConfig = GraspingConfig()
     discriminator: DiscriminatorConfig = DiscriminatorConfig()
     views: ViewsConfig = ViewsConfig()
+    learning: LearningConfig = LearningConfig()
     guard: GuardConfig = GuardConfig()
     io: IOConfig = IOConfig()
 
