@@ -796,6 +796,20 @@ def replace(cfg: Config, **overrides: Any) -> Config:
     return config_from_dict(data, "override")
 
 
+def config_hash(cfg: Config) -> str:
+    """Hash of the config without its run seed (trials of one experiment share it; saved planner
+    states and the demo's cache are keyed by it) and without its ``learning`` section (when and how
+    the forest is refitted does not change what a trial is: an online store accepts the rows of
+    another schedule): 16 hex digits of the SHA-256 of its JSON."""
+    import hashlib
+    import json
+
+    data = cfg.model_dump(mode="json")
+    data.pop("seed", None)
+    data.pop("learning", None)
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
+
+
 def to_toml(cfg: Config) -> str:
     """The config as TOML text (what ``binpick config show`` prints and runs save)."""
     import tomli_w

@@ -6,13 +6,12 @@ import sqlite3
 import numpy as np
 import pytest
 
-from binpick.config import Config, replace
+from binpick.config import Config, config_hash, replace
 from binpick.errors import DataError
 from binpick.experiments.store import (
     STORE_NAME,
     TrialRecord,
     TrialStore,
-    config_hash,
     load_training_data,
     record_from,
 )

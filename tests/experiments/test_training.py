@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from binpick.config import Config, replace
-from binpick.experiments.store import TrialRecord, TrialStore, config_hash
+from binpick.config import Config, config_hash, replace
+from binpick.experiments.store import TrialRecord, TrialStore
 from binpick.experiments.training import (
     DegenerateTrainingSetError,
     teachability,

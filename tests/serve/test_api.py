@@ -252,7 +252,8 @@ def test_a_point_cloud_upload_plans_like_its_depth_image(make_client, frame):
 
 
 def test_an_online_cell_stores_each_outcome_even_across_a_restart(make_client, frame, tmp_path):
-    from binpick.experiments.store import TrialStore, config_hash
+    from binpick.config import config_hash
+    from binpick.experiments.store import TrialStore
     from binpick.learning import EXPERIMENT
 
     cfg = replace(Config(), **{"learning.initial_trials": 1, "discriminator.n_estimators": 10})

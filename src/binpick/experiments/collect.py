@@ -26,9 +26,9 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
-from binpick.config import Config, to_toml
+from binpick.config import Config, config_hash, to_toml
 from binpick.errors import DataError
-from binpick.experiments.store import TrialRecord, TrialStore, config_hash, record_from
+from binpick.experiments.store import TrialRecord, TrialStore, record_from
 from binpick.parts import Part, get_part
 
 FIGURE_TRIALS = 3  # the first trials of a run (by seed) also write their figures

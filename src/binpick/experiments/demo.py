@@ -94,7 +94,7 @@ def demo_model_dir(cfg: Config, part_spec: str, trials: int) -> Path:
     trial count, the grasp database the naive trials drew from (its key carries the database
     format) and the trial code (:func:`code_key`): a forest trained on other trials is never read
     back."""
-    from binpick.experiments.store import config_hash
+    from binpick.config import config_hash
     from binpick.grasping.database import database_key
 
     part = get_part(part_spec)

@@ -25,9 +25,9 @@ from typing import Any, Literal
 
 import numpy as np
 
-from binpick.config import Config
+from binpick.config import Config, config_hash
 from binpick.errors import DataError
-from binpick.experiments.store import TrialRecord, config_hash, record_from
+from binpick.experiments.store import TrialRecord, record_from
 from binpick.parts import Part, get_part
 
 TrainOn = Literal["self", "other", "pooled"]

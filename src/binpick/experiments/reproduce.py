@@ -45,12 +45,12 @@ from typing import Any
 
 import numpy as np
 
-from binpick.config import Config, to_toml
+from binpick.config import Config, config_hash, to_toml
 from binpick.errors import BinPickError, DataError
 from binpick.experiments.metrics import Confusion, curve_jobs, curve_point, majority_accuracy, saturation_n
 from binpick.experiments.picking import ABLATIONS, FORCED_VIEWS, FULL, PlannerSpec, TrialJob, run_job
 from binpick.experiments.runner import JobRunner, check_backend, default_workers
-from binpick.experiments.store import TrialRecord, TrialStore, config_hash
+from binpick.experiments.store import TrialRecord, TrialStore
 
 #: seed blocks of one part, offsets from ``seed * SEED_STRIDE`` (ours)
 SEED_STRIDE = 1_000_000

@@ -16,7 +16,6 @@ naive policy), touched (JSON list of other parts the fingers touched), other_lif
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import re
@@ -29,7 +28,6 @@ from typing import Any
 
 import numpy as np
 
-from binpick.config import Config
 from binpick.errors import DataError
 
 STORE_NAME = "trials.sqlite"
@@ -55,16 +53,6 @@ CREATE TABLE IF NOT EXISTS {table} (
     created TEXT NOT NULL
 );
 """
-
-
-def config_hash(cfg: Config) -> str:
-    """Hash of the config without its run seed (trials of one experiment share it) and without
-    its ``learning`` section (when and how the forest is refitted does not change what a trial
-    is: an online store accepts the rows of another schedule)."""
-    data = cfg.model_dump(mode="json")
-    data.pop("seed", None)
-    data.pop("learning", None)
-    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from binpick.config import Config
+from binpick.config import Config, config_hash
 from binpick.errors import DataError
 from binpick.parts import Part
 from binpick.types import ObjectHypothesis, OccupancyGrid
@@ -33,9 +33,7 @@ STATE_FORMAT = "binpick-state/1"
 
 
 def config_key(cfg: Config) -> str:
-    """Hash of the config without its seed (same as the trial store's)."""
-    from binpick.experiments.store import config_hash
-
+    """Hash of the config without its seed (:func:`binpick.config.config_hash`, as the trial store's)."""
     return config_hash(cfg)
 
 

@@ -57,9 +57,9 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
-from binpick.config import Config
+from binpick.config import Config, config_hash
 from binpick.errors import ConfigError, DataError
-from binpick.experiments.store import TrialRecord, TrialStore, config_hash
+from binpick.experiments.store import TrialRecord, TrialStore
 from binpick.geometry import FloatArray
 from binpick.grasping.candidates import Feasibility
 from binpick.grasping.database import GraspDatabase

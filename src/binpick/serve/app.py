@@ -333,7 +333,7 @@ class Service:
         forest = self._forest(cfg, part) if policy == "learned" else None
         picker = Picker.from_config(cfg, part, forest, robot_model=RobotModel.from_config(cfg))
         if policy == "online":
-            from binpick.experiments.store import config_hash
+            from binpick.config import config_hash
             from binpick.learning import OnlineLearner
 
             assert self.s.learn is not None
