@@ -57,6 +57,7 @@ def main() -> None:
 
     from binpick.config import Config
     from binpick.parts import get_part
+    from binpick.sim.execute import execute
     from binpick.sim.piles import build_scene
 
     cfg = Config()
@@ -76,7 +77,7 @@ def main() -> None:
             mujoco.mj_copyData(data, cell.model, cell.data)
             T = cell.truth_poses()[int(np.random.default_rng(seed).integers(9))]
             t0 = time.perf_counter()
-            o = cell.execute(_grasp(T, 0.04))
+            o = execute(cell, _grasp(T, 0.04))
             pick_t.append(time.perf_counter() - t0)
             sim_t.append(o.sim_time)
             succ.append(o.success)

@@ -360,10 +360,9 @@ def perceive_cmd(
 ) -> None:
     """Perceive a seeded simulated scene (or a recorded frame): segments, poses, grid; scored
     against ground truth where there is one."""
-    from binpick.experiments.perceive import perceive_scene
+    from binpick.experiments.perceive import perceive_recorded, perceive_scene
     from binpick.io.paths import out_dir
     from binpick.parts import get_part
-    from binpick.perception.recorded import perceive_recorded
 
     if out is not None:
         out = out_dir(out)

@@ -15,7 +15,7 @@ from binpick.grasping.database import (
     load_or_build,
     self_collision_free,
 )
-from binpick.grasping.hand import hand_boxes
+from binpick.hand import hand_boxes
 from binpick.parts import get_part, load_mesh_part
 
 

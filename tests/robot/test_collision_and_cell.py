@@ -182,7 +182,7 @@ def test_hand_prefilter_only_flags_true_collisions(robot: RobotModel):
 
 def test_collision_model_carries_the_chamfered_fingertips(robot: RobotModel):
     from binpick.config import replace
-    from binpick.grasping.hand import LEFT_TIP, hand_boxes
+    from binpick.hand import LEFT_TIP, hand_boxes
 
     h = robot.cfg.hand
     _, half = hand_boxes(h, h.stroke)

@@ -26,9 +26,9 @@ def test_mjcf_uses_measured_settings():
     assert np.all(m.geom_condim == 4)
     assert np.allclose(m.geom_solref, [0.005, 1.0])
     assert np.allclose(m.geom_solimp[:, :3], [0.95, 0.99, 0.001])
-    fingers = cell._ids.finger_geoms
+    fingers = cell.ids.finger_geoms
     assert np.allclose(m.geom_friction[fingers, 0], 1.0)
-    assert np.allclose(m.geom_friction[cell._ids.part_geoms[0], 0], 0.4)
+    assert np.allclose(m.geom_friction[cell.ids.part_geoms[0], 0], 0.4)
     assert m.vis.global_.offwidth >= 640 and m.vis.global_.offheight >= 480
 
 
@@ -43,8 +43,8 @@ def test_hand_reaches_tilted_pose():
     cell.set_hand(T, 0.04)
     assert np.allclose(cell.tcp_pose(), T, atol=1e-9)
     q = hand_joint_targets(T)
-    assert np.allclose(cell.data.qpos[cell._ids.hand_qpos], q)
-    opening = float(np.sum(cell.data.qpos[cell._ids.finger_qpos]))
+    assert np.allclose(cell.data.qpos[cell.ids.hand_qpos], q)
+    opening = float(np.sum(cell.data.qpos[cell.ids.finger_qpos]))
     assert opening == pytest.approx(0.04)
 
 
@@ -54,7 +54,7 @@ def test_remove_part_parks_it_and_keeps_the_others():
     before = cell.truth_poses()
     cell.remove_part(0)
     assert cell.present() == [1]
-    assert np.all(cell.model.geom_contype[cell._ids.part_geoms[0]] == 0)
+    assert np.all(cell.model.geom_contype[cell.ids.part_geoms[0]] == 0)
     cell.settle(0.3)
     after = cell.truth_poses()
     assert np.linalg.norm(after[0, :3, 3]) > 5.0  # far outside the cell
@@ -93,7 +93,7 @@ def _mesh_world_vertices(cell: SimCell) -> np.ndarray:
     """World vertices of all mesh geoms of part 0, as MuJoCo places them."""
     m, d = cell.model, cell.data
     out = []
-    for g in cell._ids.part_geoms[0]:
+    for g in cell.ids.part_geoms[0]:
         mid = m.geom_dataid[g]
         a, n = m.mesh_vertadr[mid], m.mesh_vertnum[mid]
         v = m.mesh_vert[a:a + n]
@@ -127,12 +127,12 @@ def test_mesh_part_pose_is_the_body_frame(tmp_path, monkeypatch, nonconvex):
     assert np.allclose(got.max(0), expected.max(0), atol=2e-3)
     assert np.allclose(cell.truth_poses()[0], T, atol=1e-9)
     # the geom frame is NOT the part frame (MuJoCo re-centres and re-orients each mesh)
-    g0 = cell._ids.part_geoms[0][0]
+    g0 = cell.ids.part_geoms[0][0]
     same_pos = np.allclose(cell.data.geom_xpos[g0], T[:3, 3], atol=1e-4)
     same_rot = np.allclose(cell.data.geom_xmat[g0].reshape(3, 3), T[:3, :3], atol=1e-4)
     assert not (same_pos and same_rot)
     if nonconvex:
-        assert len(cell._ids.part_geoms[0]) >= 2
+        assert len(cell.ids.part_geoms[0]) >= 2
         assert list((tmp_path / "cache" / "coacd").glob(f"{part.fingerprint}.npz"))
 
 
@@ -162,7 +162,7 @@ def test_chamfered_fingertips_are_in_the_compiled_hand():
     xml = build_mjcf(cfg, get_part("rect"), 1)
     assert 'mesh name="finger_l_mesh"' in xml and 'mesh name="finger_r_mesh"' in xml
     cell = SimCell(cfg, get_part("rect"), 1)
-    for g, sign in zip(cell._ids.finger_geoms, (1.0, -1.0), strict=True):
+    for g, sign in zip(cell.ids.finger_geoms, (1.0, -1.0), strict=True):
         assert cell.model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH
         v = _finger_vertices(cell, g)
         y = sign * v[:, 1]  # outwards from the inner face
@@ -173,17 +173,17 @@ def test_chamfered_fingertips_are_in_the_compiled_hand():
         assert np.isclose(v[full, 2].max(), -0.010, atol=1e-6)  # full thickness from 10 mm up
     square = SimCell(replace(cfg, **{"hand.tip_chamfer_width": 0.0, "hand.tip_chamfer_height": 0.0}),
                      get_part("rect"), 1)
-    assert np.all(square.model.geom_type[square._ids.finger_geoms] == mujoco.mjtGeom.mjGEOM_BOX)
+    assert np.all(square.model.geom_type[square.ids.finger_geoms] == mujoco.mjtGeom.mjGEOM_BOX)
 
 
 def test_bin_friction_and_part_density_reach_the_compiled_model():
     cfg = replace(Config(), **{"physics.bin_friction": 0.9, "physics.part_density": 5000.0})
     cell = SimCell(cfg, get_part("rect"), 2)
     m = cell.model
-    lining = [g for g in cell._bin_geoms if m.geom(g).name.startswith("bin_")]  # floor slab + 4 walls
+    lining = [g for g in cell.bin_geoms if m.geom(g).name.startswith("bin_")]  # floor slab + 4 walls
     assert len(lining) == 5 and np.allclose(m.geom_friction[lining, 0], 0.9)
-    assert np.allclose(m.geom_friction[np.concatenate(cell._ids.part_geoms), 0], 0.4)
-    assert np.allclose(m.body_mass[cell._ids.part_body], 5000.0 * 0.06 * 0.03 * 0.02)
+    assert np.allclose(m.geom_friction[np.concatenate(cell.ids.part_geoms), 0], 0.4)
+    assert np.allclose(m.body_mass[cell.ids.part_body], 5000.0 * 0.06 * 0.03 * 0.02)
     default = SimCell(Config(), get_part("rect"), 1)
-    bin_floor = [g for g in default._bin_geoms if default.model.geom(g).name == "bin_floor_slab"]
+    bin_floor = [g for g in default.bin_geoms if default.model.geom(g).name == "bin_floor_slab"]
     assert np.isclose(default.model.geom_friction[bin_floor[0], 0], 0.7)  # a lined bin (docs/regime.md)

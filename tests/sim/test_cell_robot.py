@@ -6,6 +6,7 @@ from binpick.config import Config
 from binpick.geometry import look_at, make_pose
 from binpick.parts import get_part
 from binpick.sim.cell import build_cell
+from binpick.sim.execute import execute
 from binpick.sim.sensor import default_sensor_pose
 from binpick.types import GraspCommand
 
@@ -36,10 +37,10 @@ def test_unreachable_grasp_is_not_attempted():
     cell = _cell()
     R_down = np.diag([1.0, -1.0, -1.0])  # tool z pointing down
     far = GraspCommand(make_pose(R_down, [1.5, 0.0, 0.01]), opening=0.04)
-    out = cell.execute(far)
+    out = execute(cell, far)
     assert not out.valid and not out.success and "reachable" in out.reason
     # the same grasp over the part is reachable and executed by physics
     near = GraspCommand(make_pose(R_down @ np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1.0]]).T,
                                   [0.0, 0.0, 0.005]), opening=0.045)
-    res = cell.execute(near)
+    res = execute(cell, near)
     assert res.valid and res.reason != "" and "reachable" not in res.reason

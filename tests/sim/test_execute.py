@@ -9,6 +9,7 @@ from binpick.config import Config, replace
 from binpick.errors import SimulationError
 from binpick.parts import get_part
 from binpick.sim.cell import build_cell
+from binpick.sim.execute import execute
 from binpick.sim.piles import build_scene
 from binpick.types import GraspCommand
 
@@ -27,7 +28,7 @@ def test_isolated_part_gripped_at_its_centre_is_lifted(name):
         T = pose(*rng.uniform(-0.06, 0.06, 2), REST_HEIGHT[name], rng.uniform(0, 2 * np.pi))
         cell = build_cell(cfg, part, np.array([T]), settle=0.05)
         err = np.append(rng.normal(0.0, 0.002, 2), 0.0)  # 2 mm position error
-        out = cell.execute(top_down(cell.truth_poses()[0], 0.05, err))
+        out = execute(cell, top_down(cell.truth_poses()[0], 0.05, err))
         assert out.valid and out.target == 0
         wins += out.success
         if out.success:
@@ -40,7 +41,7 @@ def test_finger_landing_on_a_neighbour_fails():
     h = REST_HEIGHT["rect"]
     # neighbour 5 mm away: the +y finger (y in 25..33 mm) lands on its top face
     cell = build_cell(cfg, get_part("rect"), np.array([pose(0, 0, h), pose(0, 0.04, h)]), settle=0.05)
-    out = cell.execute(top_down(cell.truth_poses()[0], 0.05))
+    out = execute(cell, top_down(cell.truth_poses()[0], 0.05))
     assert out.valid and out.target == 0
     assert not out.success
     assert 1 in out.touched
@@ -55,10 +56,9 @@ def test_edge_pinch_after_stall_is_not_a_success():
     cfg = replace(Config(), **SQUARE)
     h = REST_HEIGHT["rect"]
     poses = np.array([pose(0, 0, h), pose(0, 0.044, h)])
-    honest = build_cell(cfg, get_part("rect"), poses, settle=0.05).execute(
-        top_down(poses[0], 0.05))
+    honest = execute(build_cell(cfg, get_part("rect"), poses, settle=0.05), top_down(poses[0], 0.05))
     lax_cfg = replace(cfg, **{"hand.depth_tolerance": 0.05})
-    lax = build_cell(lax_cfg, get_part("rect"), poses, settle=0.05).execute(top_down(poses[0], 0.05))
+    lax = execute(build_cell(lax_cfg, get_part("rect"), poses, settle=0.05), top_down(poses[0], 0.05))
     assert lax.success and 0 in lax.lifted  # without the criterion: a false success
     assert not honest.success and 0 in honest.lifted
     assert honest.extras["depth_deficit"] > cfg.hand.depth_tolerance
@@ -74,7 +74,7 @@ def test_chamfered_fingertip_rides_past_a_neighbours_edge():
     outs = {}
     for name, cfg in (("square", replace(Config(), **SQUARE)), ("chamfer", Config())):
         cell = build_cell(cfg, get_part("rect"), poses, settle=0.05)
-        outs[name] = cell.execute(top_down(cell.truth_poses()[0], 0.05), check_reach=False)
+        outs[name] = execute(cell, top_down(cell.truth_poses()[0], 0.05), check_reach=False)
     tol = Config().hand.depth_tolerance
     assert not outs["square"].success and outs["square"].extras["depth_deficit"] > tol
     assert outs["chamfer"].success and outs["chamfer"].touched == (1,)
@@ -86,7 +86,7 @@ def test_brushed_neighbour_is_traversed():
     h = REST_HEIGHT["rect"]
     # neighbour edge at y = 33 mm: exactly where the square finger's outer face passes
     cell = build_cell(cfg, get_part("rect"), np.array([pose(0, 0, h), pose(0, 0.048, h)]), settle=0.05)
-    out = cell.execute(top_down(cell.truth_poses()[0], 0.05))
+    out = execute(cell, top_down(cell.truth_poses()[0], 0.05))
     assert out.success and out.touched == (1,)
     assert out.extras["depth_deficit"] < cfg.hand.depth_tolerance
 
@@ -96,7 +96,7 @@ def test_cylinder_neighbour_is_pushed_aside():
     h = REST_HEIGHT["cyl"]
     # the finger's outer face overlaps the neighbour cylinder by 4 mm: it rolls away
     cell = build_cell(cfg, get_part("cyl"), np.array([pose(0, 0, h), pose(0, 0.044, h)]), settle=0.05)
-    out = cell.execute(top_down(cell.truth_poses()[0], 0.05))
+    out = execute(cell, top_down(cell.truth_poses()[0], 0.05))
     assert out.success and 1 in out.touched
     assert out.neighbour_displacement > 0.004
     assert out.lifted == (0,)
@@ -106,13 +106,13 @@ def test_success_removes_the_part_and_a_second_pick_works():
     cfg = Config()
     cell = build_scene(cfg, get_part("cyl"), np.random.default_rng(2), layout="flat", count=2)
     first = cell.truth_poses()[0]
-    out1 = cell.execute(top_down(first, 0.05))
+    out1 = execute(cell, top_down(first, 0.05))
     assert out1.success and out1.target == 0
     assert cell.present() == [1]
-    out2 = cell.execute(top_down(cell.truth_poses()[1], 0.05))
+    out2 = execute(cell, top_down(cell.truth_poses()[1], 0.05))
     assert out2.success and out2.target == 1
     assert cell.present() == []
-    out3 = cell.execute(top_down(first, 0.05))
+    out3 = execute(cell, top_down(first, 0.05))
     assert not out3.success and "empty" in out3.reason
 
 
@@ -122,7 +122,7 @@ def test_same_scene_same_grasp_same_outcome():
     for _ in range(2):
         cell = build_scene(cfg, get_part("rect"), np.random.default_rng(4), count=4)
         T = cell.truth_poses()[1]
-        o = cell.execute(top_down(T, 0.05, np.array([0.0, 0.012, 0.0])))
+        o = execute(cell, top_down(T, 0.05, np.array([0.0, 0.012, 0.0])))
         outs.append((o.success, o.target, o.touched, o.lifted, o.neighbour_displacement, o.reason))
         poses.append(cell.truth_poses())
     assert outs[0] == outs[1]
@@ -133,8 +133,8 @@ def test_absurd_velocity_is_an_invalid_trial():
     cfg = Config()
     cell = build_cell(cfg, get_part("rect"), np.array([pose(0, 0, 0.01), pose(0.08, 0, 0.01)]))
     before = cell.truth_poses()
-    cell.data.qvel[cell._ids.part_dof[1]:cell._ids.part_dof[1] + 3] = [0.0, 0.0, 300.0]
-    out = cell.execute(top_down(before[0], 0.05))
+    cell.data.qvel[cell.ids.part_dof[1]:cell.ids.part_dof[1] + 3] = [0.0, 0.0, 300.0]
+    out = execute(cell, top_down(before[0], 0.05))
     assert not out.valid and not out.success
     assert "blow-up" in out.reason
     assert cell.present() == [0, 1]  # nothing removed
@@ -145,8 +145,8 @@ def test_nan_state_is_an_invalid_trial(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     cfg = Config()
     cell = build_cell(cfg, get_part("cyl"), np.array([pose(0, 0, 0.015)]))
-    cell.data.qvel[cell._ids.part_dof[0]] = np.nan
-    out = cell.execute(top_down(cell.truth_poses()[0], 0.05))
+    cell.data.qvel[cell.ids.part_dof[0]] = np.nan
+    out = execute(cell, top_down(cell.truth_poses()[0], 0.05))
     assert not out.valid and not out.success and "blow-up" in out.reason
     assert not (tmp_path / "MUJOCO_LOG.TXT").exists()  # MuJoCo's warning was captured, not logged
 
@@ -154,23 +154,23 @@ def test_nan_state_is_an_invalid_trial(tmp_path, monkeypatch):
 def test_opening_is_clamped_to_the_stroke_and_bad_grasps_refused():
     cfg = Config()
     cell = build_cell(cfg, get_part("rect"), np.array([pose(0, 0, 0.01)]))
-    out = cell.execute(top_down(cell.truth_poses()[0], 0.5))
+    out = execute(cell, top_down(cell.truth_poses()[0], 0.5))
     assert out.extras["opening_clamped"] == 1.0 and out.success
     cell = build_cell(cfg, get_part("rect"), np.array([pose(0, 0, 0.01)]))
     with pytest.raises(SimulationError, match="opening"):
-        cell.execute(top_down(cell.truth_poses()[0], -0.01))
+        execute(cell, top_down(cell.truth_poses()[0], -0.01))
     bad = np.eye(4)
     bad[:3, :3] *= 2.0
     with pytest.raises(SimulationError, match="rotation"):
-        cell.execute(GraspCommand(bad, 0.05))
+        execute(cell, GraspCommand(bad, 0.05))
     with pytest.raises(SimulationError, match="finite"):
-        cell.execute(GraspCommand(np.full((4, 4), np.nan), 0.05))
+        execute(cell, GraspCommand(np.full((4, 4), np.nan), 0.05))
 
 
 def test_grasp_beside_the_part_closes_on_nothing():
     cfg = Config()
     cell = build_cell(cfg, get_part("rect"), np.array([pose(0, 0, 0.01)]))
-    out = cell.execute(top_down(cell.truth_poses()[0], 0.02, np.array([0.09, 0.0, 0.0])))
+    out = execute(cell, top_down(cell.truth_poses()[0], 0.02, np.array([0.09, 0.0, 0.0])))
     assert not out.success and out.valid and out.lifted == ()
 
 
@@ -183,7 +183,7 @@ def test_tilted_grasp_lifts_a_cylinder():
     T = g.T_world_tcp.copy()
     # tilt the approach by 30 degrees about the cylinder's axis (world x): fingers still straddle it
     T[:3, :3] = Rotation.from_euler("x", 0.5).as_matrix() @ T[:3, :3]
-    out = cell.execute(GraspCommand(T, 0.05), check_reach=False)  # hand physics only
+    out = execute(cell, GraspCommand(T, 0.05), check_reach=False)  # hand physics only
     assert out.success, out.reason
 
 
@@ -193,5 +193,5 @@ def test_approach_pose_inside_a_part_fails_without_physics():
     g = top_down(cell.truth_poses()[0], 0.05)
     T = g.T_world_tcp.copy()
     T[:3, 3] = cell.truth_poses()[1][:3, 3]  # fingertips start inside part 1
-    out = cell.execute(GraspCommand(T, 0.01, approach_distance=0.0))
+    out = execute(cell, GraspCommand(T, 0.01, approach_distance=0.0))
     assert out.valid and not out.success and "collides with part 1" in out.reason

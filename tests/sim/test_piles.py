@@ -108,7 +108,7 @@ def test_mesh_part_scene_lies_on_its_largest_stable_face(tmp_path, monkeypatch):
     assert np.allclose(np.abs(poses[:, 2, 2]), 1.0, atol=0.02)  # 12 mm axis vertical: lying flat
     lowest = np.array([(part.mesh.vertices @ T[:3, :3].T + T[:3, 3])[:, 2].min() for T in poses])
     assert np.allclose(lowest, 0.0, atol=1e-3)  # resting on the floor
-    assert len(cell._ids.part_geoms[0]) >= 2  # convex pieces
+    assert len(cell.ids.part_geoms[0]) >= 2  # convex pieces
 
 
 def _deep(count: int = 30) -> Config:

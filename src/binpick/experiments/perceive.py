@@ -1,9 +1,22 @@
-"""``binpick perceive``: perception on a seeded simulated scene, with figures and an evaluation.
+"""``binpick perceive``: perception on a seeded simulated scene or a recorded frame, with figures
+and an evaluation.
 
-The views are the Picker's (:meth:`binpick.picking.Picker.look`): the first-capture pose, then the
-poses that reveal the most occluded cells; each frame is merged into what perception kept. The
-planner side sees depth frames only; the world's evaluation-only truth is read afterwards, to score
-the hypotheses.
+Scenes (:func:`perceive_scene`): the views are the Picker's (:meth:`binpick.picking.Picker.look`):
+the first-capture pose, then the poses that reveal the most occluded cells; each frame is merged
+into what perception kept. The planner side sees depth frames only; the world's evaluation-only
+truth is read afterwards, to score the hypotheses.
+
+Recordings (:func:`perceive_recorded`): a folder holding
+
+* ``camera.json``: ``K`` (3x3), ``T_world_cam`` (4x4, OpenCV camera axes, world frame = centre of
+  the bin's inner floor, z up), ``width``, ``height`` and, for ``depth.png``, ``depth_scale``
+  (metres per count, e.g. 0.001);
+* the depth image: ``depth.png`` (16-bit counts, 0 = invalid), ``depth.npy`` (``(H, W)`` float32
+  metres, 0 = invalid) or ``depth.tiff``;
+
+read and validated by :func:`binpick.io.frames.load_frame_dir` (anything wrong raises
+:class:`~binpick.errors.DepthError` naming the file and the problem), and scored against a
+``scene.json`` (ground truth written by ``binpick scene``) when the folder holds one.
 """
 
 from __future__ import annotations
@@ -16,11 +29,12 @@ from typing import Any
 import numpy as np
 
 from binpick.config import Config
-from binpick.errors import BinPickError
+from binpick.errors import BinPickError, DepthError
 from binpick.parts import Part
 from binpick.perception.evaluate import detection_counts, match_poses
 from binpick.perception.figures import hypothesis_json, plot_grid, plot_segments
 from binpick.perception.pipeline import PerceptionResult
+from binpick.types import FloatArray
 
 
 def perceive_scene(cfg: Config, part: Part, views: int = 1, out: Path | None = None) -> dict[str, Any]:
@@ -47,26 +61,74 @@ def perceive_scene(cfg: Config, part: Part, views: int = 1, out: Path | None = N
     if not results:
         raise BinPickError("no sensor pose candidate is reachable by the right arm")
     res = results[-1]
-    matches = match_poses(part, res.hypotheses, truth)
-    det = detection_counts(matches, len(res.hypotheses))
-    by_h = {m.hypothesis: m for m in matches if m.hypothesis >= 0}
-    t_err = [m.t_err * 1e3 for m in matches if m.hypothesis >= 0]
-    r_err = [float(np.degrees(m.r_err)) for m in matches if m.hypothesis >= 0]
-    summary: dict[str, Any] = {
-        "detected": int(det["detected"]), "parts": len(truth),
-        "median_t_err_mm": float(np.median(t_err)) if t_err else float("nan"),
-        "median_r_err_deg": float(np.median(r_err)) if r_err else float("nan"),
-        "seconds": round(seconds, 4),
-    }
+    summary, det, by_h = _evaluate(part, res, truth, seconds)
     if out is not None:
-        out = Path(out)
-        out.mkdir(parents=True, exist_ok=True)
-        hyps = [hypothesis_json(h, by_h.get(j)) for j, h in enumerate(res.hypotheses)]
-        doc = {"part": part.name, "seed": cfg.seed, "views": views, "summary": summary,
-               "recall": det["recall"], "precision": det["precision"],
-               "timings_s": [r.timings for r in results], "hypotheses": hyps}
-        (out / "hypotheses.json").write_text(json.dumps(doc, indent=2))
-        plot_segments(res, part, out / "segments.png")
-        plot_grid(res, out / "grid.png")
+        _write(out, res, part, by_h, {"part": part.name, "seed": cfg.seed, "views": views, "summary": summary,
+                                      "recall": det["recall"], "precision": det["precision"],
+                                      "timings_s": [r.timings for r in results]})
         summary["out"] = str(out)
     return summary
+
+
+def perceive_recorded(cfg: Config, part: Part, folder: str | Path, out: Path | None = None) -> dict[str, Any]:
+    """Perceive the recording in ``folder`` (module doc); write ``hypotheses.json``,
+    ``segments.png`` and ``grid.png`` to ``out`` when given.
+
+    If the folder also holds a ``scene.json`` (ground truth written by ``binpick scene``), the
+    hypotheses are scored against it after perception; otherwise ``parts`` and the error keys are
+    None.
+    """
+    from binpick.io.frames import load_frame_dir
+    from binpick.perception.guard import guard_frame
+    from binpick.perception.pipeline import Perceiver
+
+    frame = load_frame_dir(folder, cfg.bin)
+    frame, _, _ = guard_frame(frame, cfg, str(folder))  # with bin.localise: the corrected frame
+    with Perceiver(cfg, part) as perceiver:
+        t0 = time.perf_counter()
+        res = perceiver.observe(frame)
+        seconds = time.perf_counter() - t0
+    truth_file = Path(folder) / "scene.json"
+    truth: list[FloatArray] | None = None
+    if truth_file.is_file():  # evaluation only, after perception
+        try:
+            truth = [np.asarray(p["T_world_part"], dtype=np.float64)
+                     for p in json.loads(truth_file.read_text())["parts"]]
+        except (ValueError, KeyError, TypeError) as exc:
+            raise DepthError(f"{truth_file} is not a scene file: {exc}") from None
+    summary, _det, by_h = _evaluate(part, res, truth, seconds)
+    if out is not None:
+        _write(out, res, part, by_h, {"part": part.name, "recording": str(folder), "summary": summary,
+                                      "timings_s": res.timings})
+    return summary
+
+
+def _evaluate(part: Part, res: PerceptionResult, truth: list[FloatArray] | None, seconds: float,
+              ) -> tuple[dict[str, Any], dict[str, Any], dict[int, Any]]:
+    """The summary of one perception (``detected``, ``parts``, median errors in mm and degrees:
+    None without ground truth or without a match; ``seconds``), the detection counts and
+    ``{hypothesis index: its match}`` against the ground-truth poses ``truth`` (None: there is none)."""
+    summary: dict[str, Any] = {"detected": len(res.hypotheses), "parts": None,
+                               "median_t_err_mm": None, "median_r_err_deg": None,
+                               "seconds": round(seconds, 4)}
+    if truth is None:
+        return summary, {"recall": None, "precision": None}, {}
+    matches = match_poses(part, res.hypotheses, truth)
+    det = detection_counts(matches, len(res.hypotheses))
+    found = [m for m in matches if m.hypothesis >= 0]
+    summary["detected"] = int(det["detected"])
+    summary["parts"] = len(truth)
+    if found:
+        summary["median_t_err_mm"] = float(np.median([m.t_err * 1e3 for m in found]))
+        summary["median_r_err_deg"] = float(np.median([np.degrees(m.r_err) for m in found]))
+    return summary, det, {m.hypothesis: m for m in found}
+
+
+def _write(out: Path, res: PerceptionResult, part: Part, by_h: dict[int, Any], doc: dict[str, Any]) -> None:
+    """``hypotheses.json`` (``doc`` with the hypotheses), ``segments.png`` and ``grid.png`` in ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    doc["hypotheses"] = [hypothesis_json(h, by_h.get(j)) for j, h in enumerate(res.hypotheses)]
+    (out / "hypotheses.json").write_text(json.dumps(doc, indent=2))
+    plot_segments(res, part, out / "segments.png")
+    plot_grid(res, out / "grid.png")

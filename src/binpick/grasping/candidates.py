@@ -20,7 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 from binpick.config import BinConfig, GraspingConfig, HandConfig
 from binpick.geometry import FloatArray
 from binpick.grasping.database import GraspDatabase
-from binpick.grasping.hand import box_corners, hand_boxes
+from binpick.hand import box_corners, hand_boxes
 from binpick.types import GraspCommand, ObjectHypothesis
 
 #: ``feasible(T_world_tcp (N, 4, 4), opening (N,) m) -> (N,) bool``: IK-solvable and collision-free

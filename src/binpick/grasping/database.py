@@ -70,7 +70,7 @@ from binpick.cache import cache_dir, replacing
 from binpick.config import GraspingConfig, HandConfig
 from binpick.errors import DataError, PartError
 from binpick.geometry import FloatArray
-from binpick.grasping.hand import box_corners, hand_boxes
+from binpick.hand import box_corners, hand_boxes
 from binpick.parts import Part
 
 DB_FORMAT = 5  # 5: closing axes inside the antipodal cone where the normal finds no partner (wedges)

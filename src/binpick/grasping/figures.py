@@ -16,8 +16,8 @@ from numpy.typing import ArrayLike, NDArray
 from binpick.config import HandConfig
 from binpick.geometry import FloatArray
 from binpick.grasping.database import GraspDatabase
-from binpick.grasping.hand import FINGER_BOXES, box_corners, hand_boxes
 from binpick.grasping.swept import FeatureParams, SweptFeaturizer
+from binpick.hand import FINGER_BOXES, box_corners, hand_boxes
 from binpick.parts import Part
 
 _EDGES = [(a, b) for a in range(8) for bit in (4, 2, 1) if not a & bit for b in [a | bit]]

@@ -30,7 +30,7 @@ from scipy.spatial import cKDTree
 
 from binpick.config import GraspingConfig, HandConfig
 from binpick.geometry import FloatArray
-from binpick.grasping.hand import hand_boxes
+from binpick.hand import hand_boxes
 from binpick.types import UNKNOWN, OccupancyGrid
 
 

@@ -41,7 +41,7 @@ The feature is the count of points per bin, flattened as ``f[j_y * b_z + j_z]``
 (``(b_y * b_z,)`` float64; 25 values for the paper's 5 x 5).
 
 **Chamfered fingertips** (``tip_chamfer_width`` c_w, ``tip_chamfer_height`` c_h, see
-:mod:`binpick.grasping.hand`): near the tip the fingers' outer face is bevelled, so ``V``'s outer
+:mod:`binpick.hand`): near the tip the fingers' outer face is bevelled, so ``V``'s outer
 bound in the grasp-phase zone is ``Y(z) = theta/2 + t(z) + m`` with ``t(z)`` falling linearly from
 ``t`` at ``z = -c_h`` to ``t - c_w`` at the tip, and ``d = Y(z) - |y|``. A neighbour's edge under
 the bevel (which the finger never reaches) is outside ``V``; one the bevel slides on lies in the
@@ -118,7 +118,7 @@ def to_tcp(points: FloatArray, T_world_tcp: FloatArray) -> FloatArray:
 
 def finger_thickness_at(fp: FeatureParams, z: FloatArray) -> FloatArray:
     """Finger thickness (m) at TCP-frame heights ``z (K,)``: ``t`` above the fingertip chamfer,
-    down to ``t - c_w`` at the tip (the profile of :func:`binpick.grasping.hand.finger_outer_y`)."""
+    down to ``t - c_w`` at the tip (the profile of :func:`binpick.hand.finger_outer_y`)."""
     t, cw, ch = fp.finger_thickness, fp.tip_chamfer_width, fp.tip_chamfer_height
     if cw <= 0 or ch <= 0:
         return np.full(np.shape(z), t)

@@ -31,7 +31,7 @@ from scipy.spatial import cKDTree
 from binpick.config import Config
 from binpick.errors import KinematicsError
 from binpick.geometry import invert, make_pose, rotation_from_euler
-from binpick.grasping.hand import LEFT, LEFT_TIP, RIGHT, RIGHT_TIP, box_corners, hand_boxes
+from binpick.hand import LEFT, LEFT_TIP, RIGHT, RIGHT_TIP, box_corners, hand_boxes
 from binpick.robot.chain import Chain
 
 FloatArray = NDArray[np.float64]

@@ -48,7 +48,7 @@ instead of crushing it. All hand bodies are gravity-compensated (``gravcomp 1``)
 Two fingers on slide joints along tool y, coupled by a joint equality (symmetric about the
 TCP), each driven by a position actuator limited to ``cfg.hand.grip_force`` (15 N). Each finger
 is one geom: a box, or with a fingertip chamfer (``hand.tip_chamfer_width/height``) the convex
-prism of :func:`binpick.grasping.hand.finger_profile` (a mesh geom ``finger_{l,r}_mesh``: flat
+prism of :func:`binpick.hand.finger_profile` (a mesh geom ``finger_{l,r}_mesh``: flat
 inner face, flat tip, steep outer bevel), the same profile the planner's hand model uses.
 
 Rendering
@@ -68,7 +68,6 @@ from __future__ import annotations
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -78,13 +77,9 @@ from binpick.cache import cache_dir, replacing
 from binpick.config import Config
 from binpick.errors import SceneError, SimulationError
 from binpick.geometry import FloatArray
-from binpick.grasping.hand import finger_profile
+from binpick.hand import finger_profile
 from binpick.parts import Part
 from binpick.robot import RobotModel
-from binpick.types import GraspCommand
-
-if TYPE_CHECKING:
-    from binpick.sim.execute import SimOutcome
 
 # Top-down rest orientation of the TCP: tool z = world -z, tool y = world -y, tool x = world x.
 R_REST: FloatArray = np.diag([1.0, -1.0, -1.0])
@@ -318,7 +313,7 @@ def hand_joint_targets(T_world_tcp: NDArray[np.floating],
 
 
 @dataclass(frozen=True)
-class _Ids:
+class CellIds:
     hand_qpos: NDArray[np.int64]   # (6,) qpos addresses of the hand joints
     hand_dof: NDArray[np.int64]    # (6,)
     finger_qpos: NDArray[np.int64]  # (2,)
@@ -336,8 +331,10 @@ class _Ids:
 class SimCell:
     """The simulated cell: a compiled MuJoCo model with N parts and the hand.
 
-    Implements :class:`binpick.faces.Robot` (``execute``, ``move_sensor``). Build one with
-    :func:`binpick.sim.piles.build_scene` (seeded layouts) or :func:`build_cell` (explicit poses).
+    The physics trial of a grasp lives above it (:func:`binpick.sim.execute.execute`, which reads
+    ``ids``, ``geom_part`` and ``bin_geoms``); :class:`binpick.sim.world.SimRobot` is the
+    :class:`binpick.faces.Robot` made of both. Build one with :func:`binpick.sim.piles.build_scene`
+    (seeded layouts) or :func:`build_cell` (explicit poses).
 
     model, data: the MuJoCo model and state. cfg: the config. part: the part in the bin.
     """
@@ -370,7 +367,7 @@ class SimCell:
         hand_body = int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "hand"))
         hand_geoms = np.flatnonzero(np.isin(m.geom_bodyid, np.flatnonzero(
             m.body_rootid == hand_body)))
-        self._ids = _Ids(
+        self.ids = CellIds(
             hand_qpos=m.jnt_qposadr[hand_j].astype(np.int64),
             hand_dof=m.jnt_dofadr[hand_j].astype(np.int64),
             finger_qpos=m.jnt_qposadr[fing_j].astype(np.int64),
@@ -382,11 +379,11 @@ class SimCell:
             tcp_site=int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "tcp")),
         )
         # geom id -> part index (-1 for non-part geoms)
-        self._geom_part = np.full(m.ngeom, -1, dtype=np.int64)
+        self.geom_part = np.full(m.ngeom, -1, dtype=np.int64)
         for i, g in enumerate(part_geoms):
-            self._geom_part[g] = i
+            self.geom_part[g] = i
         names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or "" for g in range(m.ngeom)]
-        self._bin_geoms = np.array([g for g, n in enumerate(names) if n.startswith("bin_") or n == "ground"],
+        self.bin_geoms = np.array([g for g, n in enumerate(names) if n.startswith("bin_") or n == "ground"],
                                    dtype=np.int64)
         self._present = np.ones(self.count, dtype=bool)
         self.q_right: FloatArray | None = None  # right-arm joints after move_sensor
@@ -407,11 +404,11 @@ class SimCell:
         if not np.all(np.isfinite(P)):
             raise SceneError("part poses contain non-finite values")
         for i in range(self.count):
-            a = self._ids.part_qpos[i]
+            a = self.ids.part_qpos[i]
             self.data.qpos[a:a + 3] = P[i, :3, 3]
             x, y, z, w = Rotation.from_matrix(P[i, :3, :3]).as_quat()
             self.data.qpos[a + 3:a + 7] = [w, x, y, z]
-            d = self._ids.part_dof[i]
+            d = self.ids.part_dof[i]
             self.data.qvel[d:d + 6] = 0.0
         mujoco.mj_forward(self.model, self.data)
 
@@ -419,7 +416,7 @@ class SimCell:
         """Teleport the hand to ``T_world_tcp (4, 4)`` with the fingers ``opening`` m apart, at rest."""
         import mujoco
 
-        ids = self._ids
+        ids = self.ids
         q = hand_joint_targets(T_world_tcp, self.data.qpos[ids.hand_qpos])
         half = float(np.clip(opening / 2.0, 0.0, self.cfg.hand.stroke / 2.0))
         self.data.qpos[ids.hand_qpos] = q
@@ -441,8 +438,8 @@ class SimCell:
     def tcp_pose(self) -> FloatArray:
         """Current TCP pose ``(4, 4)`` (from the simulated hand; what encoders would report)."""
         T = np.eye(4)
-        T[:3, :3] = self.data.site_xmat[self._ids.tcp_site].reshape(3, 3)
-        T[:3, 3] = self.data.site_xpos[self._ids.tcp_site]
+        T[:3, :3] = self.data.site_xmat[self.ids.tcp_site].reshape(3, 3)
+        T[:3, 3] = self.data.site_xpos[self.ids.tcp_site]
         return T
 
     def present(self) -> list[int]:
@@ -458,24 +455,25 @@ class SimCell:
         if not self._present[i]:
             return
         self._present[i] = False
-        g = self._ids.part_geoms[i]
+        g = self.ids.part_geoms[i]
         self.model.geom_contype[g] = 0
         self.model.geom_conaffinity[g] = 0
-        self.model.body_gravcomp[self._ids.part_body[i]] = 1.0
-        self._pin_parked()
+        self.model.body_gravcomp[self.ids.part_body[i]] = 1.0
+        self.pin_parked()
         mujoco.mj_forward(self.model, self.data)
 
-    def _restore_part(self, i: int) -> None:
+    def restore_part(self, i: int) -> None:
         """Undo :meth:`remove_part` for part ``i`` (its pose must be set by the caller)."""
         self._present[i] = True
-        g = self._ids.part_geoms[i]
+        g = self.ids.part_geoms[i]
         self.model.geom_contype[g] = self._contype0[g]
         self.model.geom_conaffinity[g] = self._conaff0[g]
-        self.model.body_gravcomp[self._ids.part_body[i]] = 0.0
+        self.model.body_gravcomp[self.ids.part_body[i]] = 0.0
 
-    def _pin_parked(self) -> None:
+    def pin_parked(self) -> None:
+        """Hold every removed part at its parking spot, at rest (after steps that may move it)."""
         for i in np.flatnonzero(~self._present):
-            a, d = self._ids.part_qpos[i], self._ids.part_dof[i]
+            a, d = self.ids.part_qpos[i], self.ids.part_dof[i]
             self.data.qpos[a:a + 3] = PARK_BASE + np.array([0.0, 0.2 * i, 0.0])
             self.data.qpos[a + 3:a + 7] = [1.0, 0.0, 0.0, 0.0]
             self.data.qvel[d:d + 6] = 0.0
@@ -489,7 +487,7 @@ class SimCell:
         with captured_mujoco_warnings() as messages:
             if n > 0:
                 mujoco.mj_step(self.model, self.data, nstep=n)
-        self._pin_parked()
+        self.pin_parked()
         mujoco.mj_forward(self.model, self.data)
         if messages or np.any(self.data.warning.number > warn0) or not np.all(np.isfinite(self.data.qpos)):
             detail = "; ".join(messages) or "non-finite state"
@@ -502,7 +500,7 @@ class SimCell:
         Rows of removed parts are their parked poses; use :meth:`present` to select. Read from
         the part *body* frames (= part frames), not from mesh geoms (re-centred by MuJoCo).
         """
-        ids = self._ids
+        ids = self.ids
         out = np.tile(np.eye(4), (self.count, 1, 1))
         out[:, :3, :3] = self.data.xmat[ids.part_body].reshape(-1, 3, 3)
         out[:, :3, 3] = self.data.xpos[ids.part_body]
@@ -533,26 +531,6 @@ class SimCell:
             return None
         self.q_right = q
         return self.robot.sensor_pose(q)
-
-    def execute(self, grasp: GraspCommand, check_reach: bool = True) -> SimOutcome:
-        """Execute ``grasp`` as a physics trial (see :mod:`binpick.sim.execute`).
-
-        The hand is driven directly in the simulation, but whether the left arm can make the grasp
-        comes from its IK and collision check (:meth:`RobotModel.grasp_feasible`, approach pose
-        included). A grasp the arm cannot reach is not attempted: the outcome is ``valid=False``
-        (neither a success nor a failure), as a real controller would refuse it.
-        ``check_reach=False`` skips that check (hand-made physics tests only).
-        """
-        from binpick.sim.execute import SimOutcome, check_grasp, execute_grasp, nearest_part
-
-        check_grasp(grasp)
-        if check_reach:
-            T = np.asarray(grasp.T_world_tcp, dtype=np.float64)[None]
-            if not bool(self.robot.grasp_feasible(T, approach_distance=grasp.approach_distance,
-                                                  opening=grasp.opening)[0]):
-                return SimOutcome(success=False, valid=False, target=nearest_part(self, T[0, :3, 3]),
-                                   reason="not reachable: no collision-free left-arm IK for the grasp")
-        return execute_grasp(self, grasp)
 
 
 def shared_robot(cfg: Config) -> RobotModel:

@@ -69,17 +69,14 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
 from binpick.errors import SimulationError
 from binpick.geometry import FloatArray, invert
+from binpick.sim.cell import SimCell, captured_mujoco_warnings, hand_joint_targets
 from binpick.types import GraspCommand, PickOutcome
-
-if TYPE_CHECKING:
-    from binpick.sim.cell import SimCell
 
 REGION_HALF = 1.0  # a present part outside |x|,|y| < 1 m or -0.2 < z < 1.5 m has left the cell
 MAX_SPIN = 1000.0  # rad/s: no part of the cell spins this fast unless the physics blew up
@@ -144,14 +141,14 @@ def check_grasp(grasp: GraspCommand) -> None:
 def _start_collisions(cell: SimCell, depth: float = 0.001) -> list[str]:
     """Names of what the hand penetrates by more than ``depth`` (m) at its current pose."""
     d = cell.data
-    hand = set(int(g) for g in cell._ids.hand_geoms)
+    hand = set(int(g) for g in cell.ids.hand_geoms)
     hits: set[str] = set()
     for k in range(d.ncon):
         g1, g2 = int(d.contact.geom1[k]), int(d.contact.geom2[k])
         if d.contact.dist[k] >= -depth or ((g1 in hand) == (g2 in hand)):
             continue
         other = g2 if g1 in hand else g1
-        j = int(cell._geom_part[other])
+        j = int(cell.geom_part[other])
         hits.add(f"part {j}" if j >= 0 else "the bin")
     return sorted(hits)
 
@@ -160,10 +157,27 @@ class _Blowup(Exception):
     pass
 
 
+def execute(cell: SimCell, grasp: GraspCommand, check_reach: bool = True) -> SimOutcome:
+    """Execute ``grasp`` in ``cell`` as a physics trial (module doc).
+
+    The hand is driven directly in the simulation, but whether the left arm can make the grasp
+    comes from its IK and collision check (:meth:`RobotModel.grasp_feasible`, approach pose
+    included). A grasp the arm cannot reach is not attempted: the outcome is ``valid=False``
+    (neither a success nor a failure), as a real controller would refuse it.
+    ``check_reach=False`` skips that check (hand-made physics tests only).
+    """
+    check_grasp(grasp)
+    if check_reach:
+        T = np.asarray(grasp.T_world_tcp, dtype=np.float64)[None]
+        if not bool(cell.robot.grasp_feasible(T, approach_distance=grasp.approach_distance,
+                                              opening=grasp.opening)[0]):
+            return SimOutcome(success=False, valid=False, target=nearest_part(cell, T[0, :3, 3]),
+                              reason="not reachable: no collision-free left-arm IK for the grasp")
+    return execute_grasp(cell, grasp)
+
+
 def execute_grasp(cell: SimCell, grasp: GraspCommand) -> SimOutcome:
     """Run ``grasp`` in ``cell`` (see the module docstring). Mutates the cell's physics state."""
-    from binpick.sim.cell import captured_mujoco_warnings
-
     with captured_mujoco_warnings() as messages:
         out = _execute(cell, grasp)
     if messages and not out.valid:
@@ -180,7 +194,7 @@ def _execute(cell: SimCell, grasp: GraspCommand) -> SimOutcome:
     wall0 = time.perf_counter()
     m, d = cell.model, cell.data
     hc, ph = cell.cfg.hand, cell.cfg.physics
-    ids = cell._ids
+    ids = cell.ids
     present = cell.present()
     if not present:
         return SimOutcome(success=False, reason="the bin is empty", wall_time=time.perf_counter() - wall0)
@@ -203,8 +217,6 @@ def _execute(cell: SimCell, grasp: GraspCommand) -> SimOutcome:
         return SimOutcome(success=False, valid=True, target=target, wall_time=time.perf_counter() - wall0,
                            reason=f"the approach pose collides with {', '.join(start_hits)}", extras=extras)
     q_app = d.qpos[ids.hand_qpos].copy()
-    from binpick.sim.cell import hand_joint_targets
-
     q_grasp = hand_joint_targets(T_grasp, q_app)
     poses0 = cell.truth_poses()
     pos0 = poses0[:, :3, 3].copy()
@@ -213,7 +225,7 @@ def _execute(cell: SimCell, grasp: GraspCommand) -> SimOutcome:
     fingers = ids.finger_geoms
     finger_set = set(int(g) for g in fingers)
     palm = ids.palm_geom
-    geom_part = cell._geom_part
+    geom_part = cell.geom_part
     part_dofs = np.concatenate([np.arange(a, a + 6) for a in ids.part_dof[present]])
     part_qpos = ids.part_qpos[present]
     touched: set[int] = set()
@@ -221,7 +233,7 @@ def _execute(cell: SimCell, grasp: GraspCommand) -> SimOutcome:
     is_hand = np.zeros(m.ngeom, dtype=bool)
     is_hand[ids.hand_geoms] = True
     is_bin = np.zeros(m.ngeom, dtype=bool)
-    is_bin[cell._bin_geoms] = True
+    is_bin[cell.bin_geoms] = True
     hit_bin = [False]
     vmax2 = ph.blowup_speed ** 2
     part_xyz = part_qpos[:, None] + np.arange(3)
@@ -378,12 +390,12 @@ def _execute(cell: SimCell, grasp: GraspCommand) -> SimOutcome:
     mujoco.mj_step(m, d, nstep=max(1, round(0.05 / dt)))
     cell.park_hand()
     mujoco.mj_step(m, d, nstep=max(1, round(hc.release_time / dt)))
-    cell._pin_parked()
+    cell.pin_parked()
     mujoco.mj_forward(m, d)
     valid = bool(np.all(np.isfinite(d.qpos))) and not np.any(d.warning.number > warn0)
     if not valid:
         for i in lifted if success else ():
-            cell._restore_part(i)
+            cell.restore_part(i)
         mujoco.mj_setState(m, d, state0, mujoco.mjtState.mjSTATE_INTEGRATION)
         cell.park_hand()
         mujoco.mj_forward(m, d)

@@ -327,7 +327,7 @@ def check_pile_count(cfg: Config, part: Part, count: int) -> None:
 
 def part_speeds(cell: SimCell) -> tuple[FloatArray, FloatArray]:
     """Linear speeds ``(P,)`` m/s and angular speeds ``(P,)`` rad/s of the present parts."""
-    d = np.array([cell._ids.part_dof[i] for i in cell.present()], dtype=np.int64)
+    d = np.array([cell.ids.part_dof[i] for i in cell.present()], dtype=np.int64)
     if d.size == 0:
         return np.zeros(0), np.zeros(0)
     qv = cell.data.qvel
@@ -366,7 +366,7 @@ def _drop_layers(cell: SimCell, rel: FloatArray, layers: NDArray[np.int64]) -> f
         poses[members] = rel[members]
         poses[members, 2, 3] += top
         for m in members.tolist():
-            cell._restore_part(m)
+            cell.restore_part(m)
         cell.set_part_poses(poses)
         fall = float(np.sqrt(2 * max(float(rel[members, 2, 3].max()), 0.0) / 9.81))
         rest = layer < last or cell.cfg.scene.settle_until_rest

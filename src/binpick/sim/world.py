@@ -29,7 +29,7 @@ from binpick.errors import SceneError
 from binpick.geometry import FloatArray
 from binpick.parts import Part, get_part
 from binpick.sim.cell import SimCell, build_cell
-from binpick.sim.execute import SimOutcome
+from binpick.sim.execute import SimOutcome, execute
 from binpick.sim.sensor import SimDepthSensor
 from binpick.types import GraspCommand
 
@@ -75,7 +75,7 @@ class SimRobot:
 
     def execute(self, grasp: GraspCommand) -> SimOutcome:
         """Approach, close, lift and hold in physics; a lifted part leaves the bin with the hand."""
-        out = self._cell.execute(grasp)
+        out = execute(self._cell, grasp)
         self._truth.outcomes.append(out)
         return out
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from binpick.config import Config, replace
-from binpick.grasping.hand import (
+from binpick.hand import (
     LEFT,
     LEFT_TIP,
     N_BOXES,

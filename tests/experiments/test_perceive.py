@@ -8,8 +8,9 @@ from PIL import Image
 
 from binpick.config import Config, replace
 from binpick.errors import DepthError
+from binpick.experiments.perceive import perceive_recorded
+from binpick.io.frames import load_frame_dir as load_recorded
 from binpick.parts import get_part
-from binpick.perception.recorded import load_recorded, perceive_recorded
 from binpick.sim.snapshot import capture_scene
 
 

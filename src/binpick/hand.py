@@ -1,4 +1,6 @@
-"""The parallel hand's collision boxes in the tool (TCP) frame, shared by every grasping module.
+"""The parallel hand's collision boxes and finger profile in the tool (TCP) frame: the one place of the
+hand's geometry, below both the grasping modules and the robot's collision model (and the simulated
+hand).
 
 TCP frame (see :class:`binpick.types.GraspCommand`): origin midway between the fingertips, z the
 approach direction (palm towards fingertips), y the closing direction, x = y cross z. At opening
