@@ -390,6 +390,12 @@ class PerceptionConfig(_Section):
     verify_finalists: int = Field(2, ge=1, description="general path: the best distinct candidates "
                                   "refined (polish, rest snap, top-face centre) before the final "
                                   "choice among them (ours, measured)")
+    verify_unrefined: bool = Field(True, description="general path: when no ICP-refined candidate passes "
+                                   "verification, each resting pose's best pre-scored hypothesis is "
+                                   "verified as it is: "
+                                   "ICP slid the end face of a stepped pin standing on its collar onto a "
+                                   "lying pin's mantle (ours, measured: 0 of 9 standing pins found on the "
+                                   "simulated sensor without it, 9 of 9 with it)")
     free_space_margin: float = Field(0.004, gt=0, description="general path: a model point more than this "
                                      "in front of the measured depth lies in seen free space, m (ours)")
     outline_polish: bool = Field(True, description="general path: the winner's visible model points are "

@@ -15,7 +15,12 @@ Four shapes a user might bring, each a watertight mesh in metres, sized for the 
 Also available (:data:`MORE_SHAPES`): ``hexprism``, a hexagonal prism (corner radius 20 mm, 16 mm
 high, D6). Measured on the simulated sensor its yaw is barely observable from above (the top
 face's corners are lost to the edge dropout, an outline turned by 25 degrees fits as well), so it
-is not one of the benchmark's shapes.
+is not one of the benchmark's shapes. ``pin``: a stepped pin, a body of revolution (collar radius
+10 mm, 5 mm high, on a shaft of radius 5 mm, 40 mm long in all) that stands on its collar in 8 % of
+trimesh's resting estimate and lies on its side otherwise: standing, the sensor sees little more
+than its shaft's end. ``tee``: a T-bracket (a 50 x 12 x 6 mm flange on a 40 mm high, 6 mm thick
+web, 12 mm wide; C2). ``gear``: a gear blank with 8 teeth (root radius 18 mm, tip 24 mm, 10 mm
+thick; D8).
 
 :func:`example_mesh` builds one; :func:`write_example` writes it as STL for the CLI.
 """
@@ -30,7 +35,7 @@ import trimesh
 from binpick.errors import PartError
 
 EXAMPLE_SHAPES = ("bracket", "triprism", "ring", "tall")
-MORE_SHAPES = ("hexprism",)
+MORE_SHAPES = ("hexprism", "pin", "tee", "gear")
 
 
 def _prism(polygon: np.ndarray, height: float) -> trimesh.Trimesh:
@@ -38,6 +43,20 @@ def _prism(polygon: np.ndarray, height: float) -> trimesh.Trimesh:
     poly = np.asarray(polygon, dtype=np.float64)
     v = np.vstack([np.c_[poly, np.full(len(poly), -height / 2)], np.c_[poly, np.full(len(poly), height / 2)]])
     return trimesh.convex.convex_hull(v)
+
+
+def _star_prism(outline: np.ndarray, height: float) -> trimesh.Trimesh:
+    """A right prism over the polygon ``outline (n, 2)`` (metres, counter-clockwise, star-shaped about
+    the origin: a fan from it triangulates each end), ``height`` along z, centred."""
+    n = len(outline)
+    h = height / 2
+    v = np.vstack([np.c_[outline, np.full(n, -h)], np.c_[outline, np.full(n, h)], [[0, 0, -h], [0, 0, h]]])
+    i = np.arange(n)
+    j = (i + 1) % n
+    bottom, top = 2 * n, 2 * n + 1
+    faces = np.vstack([np.c_[np.full(n, bottom), j, i], np.c_[np.full(n, top), n + i, n + j],
+                       np.c_[i, j, n + j], np.c_[i, n + j, n + i]])
+    return trimesh.Trimesh(v, faces, process=True)
 
 
 def example_mesh(name: str) -> trimesh.Trimesh:
@@ -60,6 +79,21 @@ def example_mesh(name: str) -> trimesh.Trimesh:
             v, a, b = tri[i], tri[i - 1], tri[(i + 1) % 3]
             cut += [v + 0.004 * (a - v) / np.linalg.norm(a - v), v + 0.004 * (b - v) / np.linalg.norm(b - v)]
         m = _prism(np.array(cut), 0.016)
+    elif name == "pin":
+        profile = np.array([[0.0, 0.0], [0.010, 0.0], [0.010, 0.005], [0.005, 0.005], [0.005, 0.040],
+                            [0.0, 0.040]])
+        m = trimesh.creation.revolve(profile, sections=48)
+    elif name == "tee":
+        flange = trimesh.creation.box(extents=(0.050, 0.012, 0.006))
+        flange.apply_translation((0.0, 0.0, 0.003))
+        web = trimesh.creation.box(extents=(0.006, 0.012, 0.040))
+        web.apply_translation((0.0, 0.0, 0.020))
+        m = trimesh.boolean.union([flange, web], engine="manifold")
+    elif name == "gear":
+        ang = np.arange(32) * 2 * np.pi / 32  # 8 teeth: tip, tip, root, root per tooth
+        rad = np.where(np.arange(32) % 4 < 2, 0.024, 0.018)
+        outline = np.c_[rad * np.cos(ang), rad * np.sin(ang)]
+        m = _star_prism(outline, 0.010)
     elif name == "ring":
         m = trimesh.creation.annulus(r_min=0.017, r_max=0.026, height=0.012, sections=64)
     elif name == "tall":

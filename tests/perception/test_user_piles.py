@@ -87,15 +87,16 @@ def _found(part, frame, truth, cfg=CFG):
     return detection_counts(m, len(m))["detected"], r
 
 
-@pytest.mark.parametrize("seed, key, value", [(3007, "perception.verify_finalists", 1),
-                                               (3008, "perception.verify_slack_px", 0)])
-def test_a_part_turned_onto_its_neighbouring_face_is_rejected(shapes, seed, key, value):
+@pytest.mark.parametrize("seed, off", [
+    (3007, {"perception.verify_finalists": 1}),
+    (3008, {"perception.verify_slack_px": 0})])
+def test_a_part_turned_onto_its_neighbouring_face_is_rejected(shapes, seed, off):
     part = shapes["tall"]
     frame, truth = _pile(part, seed)
     found, r = _found(part, frame, truth)
     assert found == len(truth) == 9, (found, r)
-    found_off, r_off = _found(part, frame, truth, replace(CFG, **{key: value}))
-    assert found_off < found and max(r_off) > 90, (key, found_off, r_off)
+    found_off, r_off = _found(part, frame, truth, replace(CFG, **off))
+    assert found_off < found and max(r_off) > 90, (off, found_off, r_off)
 
 
 def test_rings_on_their_rim_are_registered_onto_the_facing_mantle(shapes):

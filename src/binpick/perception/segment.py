@@ -37,6 +37,15 @@ from binpick.parts import Part
 from binpick.perception.cloud import backproject, bin_mask, bin_roi, validate_frame
 from binpick.types import DepthFrame, FloatArray
 
+#: a part's segment may be as small as this share of its smallest stable top view: a pin standing on
+#: its collar shows its shaft's end (28 % of the collar's disk) cut off from the collar by the depth
+#: jump, less the sensor's dropout along the outline (ours, measured: on the simulated sensor's
+#: default view, 4.25 mm^2 cells, the shafts' ends of 9 standing pins held 8-11 cells of the disk's
+#: 67; 0.15 kept 7 of them, 0.1 all 9)
+KEEP_VIEW_FRACTION = 0.1
+#: ... and never smaller than this many cells (the pose gates need 10 points; ours)
+MIN_SEGMENT_CELLS = 5
+
 
 @dataclass(frozen=True)
 class Segmentation:
@@ -207,11 +216,12 @@ def segment_frame(frame: DepthFrame, bin_cfg: BinConfig, pcfg: PerceptionConfig,
         return empty
     # Fragments much smaller than a part face: unlabel them and let the neighbours grow into them.
     px_area = (k * float(np.median(depth[m])) / frame.K[0, 0]) ** 2
-    min_px = pcfg.min_segment_points
+    min_px = pcfg.min_segment_points  # fragments below this are absorbed by their neighbours
     if part is not None:
         # a mesh's part on its end shows its smallest resting top view: fragments are judged by that
         least = footprint_area(part) if part.kind != "mesh" else part.smallest_view_area
         min_px = max(min_px, int(pcfg.fragment_fraction * least / px_area))
+    keep_px = min_segment_cells(part, pcfg, px_area)  # segments below this are dropped
     sizes = np.bincount(lab.ravel(), minlength=n + 1)
     small = sizes < min_px
     small[0] = False
@@ -246,16 +256,13 @@ def segment_frame(frame: DepthFrame, bin_cfg: BinConfig, pcfg: PerceptionConfig,
     # part becomes a segment as it is.
     lab_m, nm = ndimage.label(m & (lab == 0))
     if nm:
-        add = np.bincount(lab_m.ravel(), minlength=nm + 1) >= min(min_px, pcfg.min_segment_points)
+        add = np.bincount(lab_m.ravel(), minlength=nm + 1) >= keep_px
         add[0] = False
         if add.any():
             new_ids = np.where(add, lab.max() + np.cumsum(add), 0)
             lab = np.where(lab > 0, lab, new_ids[lab_m])
-    # Relabel 0..S-1, dropping segments below min_segment_points.
+    # Relabel 0..S-1, dropping segments below keep_px.
     sizes = np.bincount(lab.ravel(), minlength=lab.max() + 1)
-    # a mesh part on its end may show fewer points than min_segment_points: its own floor counts
-    keep_px = pcfg.min_segment_points if part is None or part.kind != "mesh" else min(pcfg.min_segment_points,
-                                                                                      min_px)
     good = np.nonzero(sizes >= keep_px)[0]
     good = good[good > 0]
     remap = np.full(lab.max() + 1, -1, np.int64)
@@ -273,6 +280,19 @@ def segment_frame(frame: DepthFrame, bin_cfg: BinConfig, pcfg: PerceptionConfig,
     if part is not None:
         labels = split_oversized(points, labels, part, pcfg)
     return Segmentation(points, normals, labels, pixels, offset, gp)
+
+
+def min_segment_cells(part: Part | None, pcfg: PerceptionConfig, cell_area: float) -> int:
+    """Segments of fewer segmentation cells (``seg_stride`` pixels apart, ``cell_area`` m^2 each at the
+    scene's depth) are dropped: ``min_segment_points``, or fewer for a mesh part whose smallest stable
+    top view (:attr:`~binpick.parts.Part.smallest_view_area`: a pin standing on its collar, a 4 mm
+    cube) covers fewer, ``KEEP_VIEW_FRACTION`` of it and at least ``MIN_SEGMENT_CELLS``. The
+    built-ins' tops are large, and their fragments would take the general path: they keep
+    ``min_segment_points``."""
+    if part is None or part.kind != "mesh":
+        return pcfg.min_segment_points
+    cells = KEEP_VIEW_FRACTION * part.smallest_view_area / max(cell_area, 1e-12)
+    return int(np.clip(cells, min(MIN_SEGMENT_CELLS, pcfg.min_segment_points), pcfg.min_segment_points))
 
 
 def top_view_area(points: NDArray[np.floating], cell: float = 0.002) -> float:

@@ -16,7 +16,9 @@ plus the free-space violation (model points in front of the measured depth, or b
 floor); the best ``3 refine_hypotheses`` get a short ICP, the best ``refine_hypotheses`` a full
 one, both onto the model points facing the camera only (a far side close by, such as a ring's
 inner mantle, would otherwise capture the segment). Each is then verified against the
-measured depth (:mod:`binpick.perception.pose.verify`, with ``verify_slack_px`` pixels of slack).
+measured depth (:mod:`binpick.perception.pose.verify`, with ``verify_slack_px`` pixels of slack);
+when none passes, each resting pose's best pre-scored hypothesis is verified as it is
+(``verify_unrefined``: ICP slides the end face of a pin standing on its collar onto a lying one).
 Candidates are ranked by fitness minus this violation (and minus the
 share of model points below the floor); the best ``verify_finalists`` distinct ones within
 ``FINALIST_MARGIN`` are each refined: polished (the model's visible points registered
@@ -64,6 +66,10 @@ COARSE_MODEL_STRIDE = 20
 #: (ours: in pose_timing's piles a bracket whose upright leg the segmentation cut off had its
 #: visible centroid 15 mm off the part's)
 SHIFT_LEVELS = ((-0.016, -0.008, 0.0, 0.008, 0.016), (-0.004, 0.0, 0.004), (-0.002, 0.0, 0.002))
+
+#: general path: a hypothesis within this of a resting pose's tilt (modulo symmetry) counts as that
+#: resting pose when each resting pose's best is verified without ICP (``verify_unrefined``), deg (ours)
+REST_CLASS_DEG = 5.0
 
 _TOP_BAND = 0.002  # the top face of a resting part: points this far below its top, m (ours)
 _COS75 = float(np.cos(np.radians(75.0)))
@@ -216,6 +222,12 @@ class GeneralPath(Verification):
             T = self.icp(src, T, None, 2 * pc.icp_iterations, cam)
             scored.append((self.score(Pd, T)[0], T))
         cands = self._verified(scored, view, slack)
+        if pc.verify_unrefined and (not cands or cands[0][0] < pc.min_fitness):
+            # none verified: each resting pose's best pre-scored hypothesis is verified as it is (ICP
+            # can slide a small segment, a standing pin's end face, off a right pose onto another)
+            unrefined = self._best_per_rest(shifted[top], c[top], top)
+            scored += [(self.score(Pd, shifted[i])[0], shifted[i]) for i in unrefined]
+            cands = self._verified(scored, view, slack)
         if not cands or cands[0][0] < pc.min_fitness:
             Tg = self.fpfh(src, Pd)
             if Tg is not None:
@@ -241,6 +253,20 @@ class GeneralPath(Verification):
                 best = (val, T, fit, rmse)
         assert best is not None
         return best[1], best[2], best[3]
+
+    def _best_per_rest(self, Ts: FloatArray, costs: FloatArray, index: NDArray[np.int64]) -> list[int]:
+        """For each resting pose, the entry of ``index`` whose pose of ``Ts (H, 4, 4)`` tilts within
+        ``REST_CLASS_DEG`` of it (modulo the part's symmetry) at the least of ``costs (H,)``."""
+        best: dict[int, tuple[float, int]] = {}
+        for T, cost, i in zip(Ts, costs, index, strict=True):
+            u = T[:3, :3].T @ np.array([0.0, 0.0, 1.0])  # the world's up in the part frame
+            for k, R0 in enumerate(self.rest_rotations):
+                ang, _w = self.part.symmetry.closest_direction(u, R0.T @ np.array([0.0, 0.0, 1.0]))
+                if ang < np.radians(REST_CLASS_DEG):
+                    if k not in best or cost < best[k][0]:
+                        best[k] = (float(cost), int(i))
+                    break
+        return [i for _c, i in best.values()]
 
     @staticmethod
     def _best_shifts(Ts: FloatArray, offs: FloatArray, costs: Callable[[FloatArray], FloatArray],

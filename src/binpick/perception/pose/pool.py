@@ -104,9 +104,10 @@ class PosePool:
         self.close()
 
     def candidates(self, segments: list[SegmentInput]) -> list[SegmentInput]:
-        """The ``segments`` that may be one part, best candidates first: the top layer first (the
-        segment's highest points in steps of the part's smallest extent: what lies on top is what a
-        pick can reach), then larger segments first. A box's or cylinder's segment that fails the
+        """The ``segments`` that may be one part, best candidates first: segments of at least
+        ``min_segment_points`` cells before smaller ones, then the top layer first (the segment's
+        highest points in steps of the part's smallest extent: what lies on top is what a pick can
+        reach), then larger segments first. A box's or cylinder's segment that fails the
         bounding-box gate (on all its points and on its current view) but is no larger than the part
         (a part on its end, a part partly hidden) goes to the general path; a mesh's segment must be
         no larger than the part."""
@@ -116,6 +117,10 @@ class PosePool:
         # while the current view still shows one part (and is what it is then registered on).
         cur_ok = self.pcfg.pose_from_current
         layer = max(float(est.sorted_extents[-1]), 1e-3)
+        # a mesh's segments under min_segment_points cells (segment.min_segment_cells) come after the
+        # others, which are parts rather than pieces of one (the built-ins keep no such segments)
+        mesh = self.part.kind == "mesh"
+        small_points = self.pcfg.min_segment_points * self.pcfg.seg_stride ** 2 if mesh else 0
         out = []
         for s in segments:
             views = [s.points] + ([s.current_view()[0]] if cur_ok and s.current is not None else [])
@@ -126,8 +131,9 @@ class PosePool:
             else:
                 continue
             top = float(np.percentile(s.points[:, 2], 95)) if len(s.points) else 0.0
-            out.append((-round(top / layer), -len(s.points), s.label, s))
-        return [t[-1] for t in sorted(out, key=lambda t: t[:3])]
+            small = len(s.points) < small_points  # a small part's top, or a fragment of a larger one
+            out.append((small, -round(top / layer), -len(s.points), s.label, s))
+        return [t[-1] for t in sorted(out, key=lambda t: t[:4])]
 
     def estimate(self, segments: list[SegmentInput], camera: NDArray[np.floating],
                  previous: list[ObjectHypothesis] | tuple[ObjectHypothesis, ...] = (),
