@@ -127,6 +127,12 @@ class SceneConfig(_Section):
         (0.0, 0.005), description="min/max gap between neighbouring parts in 'flat', m (ours: "
         "parts laid close, as a bin settles them; the paper's bins hold them nearly touching, and "
         "wider gaps leave most grasps free of neighbours, docs/regime.md)")
+    rest_pose: Literal["drawn", "most_probable"] = Field(
+        "most_probable", description="flat and tight: every part lies in its most probable resting "
+        "pose (trimesh's quasi-static estimate modulo the part's symmetry; a box on its largest face, "
+        "a cylinder on its side, a stepped pin on its side; the built-ins' scenes of every seed as "
+        "before), or each part's is drawn by its probability (drawn: a rect lies on its largest face "
+        "58 %, its side 33 %, its end 9 %; a stepped pin on its side 92 %, on its collar 8 %) (ours)")
     settle_time: float = Field(0.6, gt=0, description="simulated settling time, s (ours)")
     settle_until_rest: bool = Field(
         False, description="after settle_time, step on until every part is at rest (5 mm/s, 0.5 rad/s; "

@@ -170,3 +170,38 @@ def test_settle_until_rest_takes_effect():
     lin, ang = part_speeds(on)
     assert np.all(lin < REST_SPEED) and np.all(ang < REST_SPIN)
     assert on.settle_time_used > off.settle_time_used
+
+
+def test_flat_layouts_draw_resting_poses_by_their_probability(tmp_path):
+    """``scene.rest_pose = "drawn"``: over 90 rects the shares of the three resting poses follow
+    trimesh's probabilities (58 / 33 / 9 %); ``"most_probable"`` lays every part on its largest face."""
+    from binpick.sim.piles import rest_orientations
+
+    part = get_part("rect")
+    Rs, p = rest_orientations(part)
+    up = [R.T @ np.array([0.0, 0.0, 1.0]) for R in Rs]  # each pose's up, part frame
+
+    def shares(cfg):
+        counts = np.zeros(len(p))
+        for seed in range(10):
+            for T in scene_poses(cfg, part, np.random.default_rng(seed), "flat"):
+                u = T[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+                counts[int(np.argmax([abs(u @ v) for v in up]))] += 1
+        return counts / counts.sum()
+
+    drawn = shares(replace(Config(), **{"scene.rest_pose": "drawn"}))
+    assert np.all(np.abs(drawn - p) < 0.15) and drawn[1] > 0.15 and drawn[2] > 0.0, (drawn, p)
+    assert np.array_equal(shares(Config()), [1.0, 0.0, 0.0])
+
+
+def test_a_mesh_lies_in_its_most_probable_pose_not_on_its_largest_facet(tmp_path):
+    """A stepped pin's largest convex-hull facet is its collar (8 % by trimesh's estimate); its most
+    probable pose is on its side (92 %): the flat layout lays it there, as documented."""
+    from binpick.shapes import write_example
+
+    part = get_part(write_example("pin", tmp_path))
+    init = scene_poses(Config(), part, np.random.default_rng(0), "flat")
+    assert np.all(np.abs(init[:, 2, 2]) < 0.2)  # the axis (part z) horizontal: lying
+    drawn = scene_poses(replace(Config(), **{"scene.rest_pose": "drawn", "scene.count": 9}), part,
+                        np.random.default_rng(0), "flat")
+    assert drawn.shape == (9, 4, 4)

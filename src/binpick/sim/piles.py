@@ -2,8 +2,10 @@
 
 Layouts (``cfg.scene.layout``):
 
-* ``flat`` (the paper's): parts lie on the bin floor in a stable resting pose (a box on its
-  largest face, a cylinder on its side, a mesh in its most probable stable pose), at random yaw,
+* ``flat`` (the paper's): parts lie on the bin floor in a stable resting pose, each drawn by its
+  probability (``cfg.scene.rest_pose = "drawn"``: :attr:`~binpick.parts.Part.resting_poses`,
+  trimesh's quasi-static estimate modulo the part's symmetry) or every part in its most probable
+  one (``"most_probable"``: a box on its largest face, a cylinder on its side), at random yaw,
   packed close together: each new part is slid in from a random direction towards the pile's
   centre until its footprint is ``gap`` away from the nearest placed footprint, with
   ``gap ~ U(cfg.scene.gap_range)``; of a few such tries the one nearest the centre is kept. So
@@ -50,7 +52,8 @@ MAX_EXTRA_SETTLE = 3.0  # s of physics at most after the nominal settle time, pe
 
 
 def rest_orientation(part: Part) -> FloatArray:
-    """``(3, 3)`` rotation of the part frame that makes the part lie stably on the floor."""
+    """``(3, 3)`` rotation of the part frame that makes the part lie stably on the floor in its most
+    probable resting pose (a box on its largest face, a cylinder on its side)."""
     if part.kind in ("box", "cylinder"):
         if part.kind == "box":
             # largest face down: the smallest extent along world z
@@ -63,37 +66,23 @@ def rest_orientation(part: Part) -> FloatArray:
                 R[:, 1] *= -1
             return R
         return np.eye(3)  # cylinder axis = part x, horizontal
-    return _mesh_rest_orientation(part)
+    return np.asarray(part.resting_poses[0][0, :3, :3])  # a mesh's most probable resting pose
 
 
-def _mesh_rest_orientation(part: Part) -> FloatArray:
-    """Rest on the largest convex-hull facet over which the centre of mass projects (the part
-    frame is centred on the centre of mass); falls back to the largest facet."""
-    hull = part.mesh.convex_hull
-    best_n, best_key = None, (-1, -1.0)
-    for facet, n, area in zip(hull.facets, hull.facets_normal, hull.facets_area, strict=True):
-        tri = hull.triangles[facet]  # (k, 3, 3)
-        p = float(np.dot(tri[0, 0], n)) * n  # foot of the COM (the origin) on the facet's plane
-        inside = False
-        for t in tri:  # is the foot point inside one of the facet's triangles?
-            v0, v1, v2 = t[1] - t[0], t[2] - t[0], p - t[0]
-            d00, d01, d11, d20, d21 = v0 @ v0, v0 @ v1, v1 @ v1, v2 @ v0, v2 @ v1
-            den = d00 * d11 - d01 * d01
-            if den <= 0:
-                continue
-            b1 = (d11 * d20 - d01 * d21) / den
-            b2 = (d00 * d21 - d01 * d20) / den
-            if b1 >= -1e-9 and b2 >= -1e-9 and b1 + b2 <= 1 + 1e-9:
-                inside = True
-                break
-        key = (int(inside), float(area))
-        if key > best_key:
-            best_key, best_n = key, np.asarray(n, dtype=np.float64)
-    if best_n is None:
-        return np.eye(3)
-    # rotate the facet normal onto world -z
-    R, _ = Rotation.align_vectors([[0.0, 0.0, -1.0]], [best_n])
-    return np.asarray(R.as_matrix())
+def rest_orientations(part: Part) -> tuple[FloatArray, FloatArray]:
+    """``(K, 3, 3)`` rotations of the part frame that make the part rest on the floor and their
+    ``(K,)`` probabilities (summing to 1): :attr:`Part.resting_poses`, most probable first."""
+    Ts, p = part.resting_poses
+    return np.asarray(Ts[:, :3, :3]), np.asarray(p) / float(np.sum(p))
+
+
+def _draw_rest(cfg: Config, part: Part, rng: np.random.Generator) -> FloatArray:
+    """One part's resting orientation ``(3, 3)`` for a flat layout (``cfg.scene.rest_pose``): drawn
+    by probability from ``rng``, or the most probable one (:func:`rest_orientation`, no draw)."""
+    if cfg.scene.rest_pose == "most_probable":
+        return rest_orientation(part)
+    Rs, p = rest_orientations(part)
+    return np.asarray(Rs[int(rng.choice(len(p), p=p))])
 
 
 def footprint(part: Part, R: NDArray[np.floating]) -> tuple[FloatArray, float]:
@@ -172,14 +161,22 @@ def _min_distance(T: FloatArray, Ms: list[FloatArray]) -> FloatArray:
 
 
 def flat_capacity(cfg: Config, part: Part, min_gap: float) -> int:
-    """How many parts fit on the floor in a grid of their resting footprints (an upper guide)."""
-    poly, _ = footprint(part, rest_orientation(part))
-    fx, fy = np.ptp(poly, axis=0)
+    """How many parts fit on the floor in a grid of their resting footprints (an upper guide): of
+    the most probable resting pose, or (``rest_pose = "drawn"``) of the largest footprint any drawn
+    pose may have."""
+    drawn = cfg.scene.rest_pose == "drawn"
+    rots = list(rest_orientations(part)[0]) if drawn else [rest_orientation(part)]
     lx, ly = cfg.bin.inner_size[0] - 2 * WALL_MARGIN, cfg.bin.inner_size[1] - 2 * WALL_MARGIN
-    best = 0
-    for a, b in ((fx, fy), (fy, fx)):
-        best = max(best, int((lx + min_gap) // (a + min_gap)) * int((ly + min_gap) // (b + min_gap)))
-    return best
+    out = None
+    for R in rots:
+        poly, _ = footprint(part, R)
+        fx, fy = np.ptp(poly, axis=0)
+        best = 0
+        for a, b in ((fx, fy), (fy, fx)):
+            best = max(best, int((lx + min_gap) // (a + min_gap)) * int((ly + min_gap) // (b + min_gap)))
+        out = best if out is None else min(out, best)
+    assert out is not None
+    return out
 
 
 def pile_capacity(cfg: Config, part: Part) -> int:
@@ -192,7 +189,6 @@ def pile_capacity(cfg: Config, part: Part) -> int:
 
 def _flat_layout(cfg: Config, part: Part, rng: np.random.Generator, count: int,
                  gaps: tuple[float, float], tries: int = 8) -> list[FloatArray] | None:
-    R0 = rest_orientation(part)
     lx, ly = cfg.bin.inner_size[0] / 2 - WALL_MARGIN, cfg.bin.inner_size[1] / 2 - WALL_MARGIN
     placed: list[FloatArray] = []  # world footprints
     centres: list[FloatArray] = []
@@ -201,6 +197,7 @@ def _flat_layout(cfg: Config, part: Part, rng: np.random.Generator, count: int,
     radii_arr = np.zeros(0)
     for k in range(count):
         best: tuple[float, FloatArray, FloatArray, FloatArray] | None = None
+        R0 = _draw_rest(cfg, part, rng)
         for _ in range(tries if k else 1):
             yaw = rng.uniform(0, 2 * np.pi)
             # extra random spin about the part's own (symmetric) axes keeps textures/meshes varied
