@@ -51,6 +51,18 @@ def _bad(kind: str, tmp_path):
     elif kind == "millimetres":
         p = tmp_path / "mm.stl"
         trimesh.creation.box(extents=(50, 30, 20)).export(p)
+    elif kind == "random bytes":
+        p = tmp_path / "noise.stl"
+        p.write_bytes(np.random.default_rng(0).bytes(3000))
+    elif kind == "no triangles":
+        p = tmp_path / "points.obj"
+        p.write_text("v 0 0 0\nv 0.01 0 0\nv 0 0.01 0\nv 0 0 0.01\n")
+    elif kind == "two bodies":
+        a = trimesh.creation.box(extents=(0.02, 0.02, 0.02))
+        b = a.copy()
+        b.apply_translation((0.05, 0.0, 0.0))
+        p = tmp_path / "two.stl"
+        trimesh.util.concatenate([a, b]).export(p)
     else:
         p = tmp_path / "junk.obj"
         p.write_text("this is not a mesh\n")
@@ -58,7 +70,9 @@ def _bad(kind: str, tmp_path):
 
 
 @pytest.mark.parametrize(("kind", "says"), [("empty", "empty"), ("not watertight", "watertight"),
-                                            ("millimetres", "millimetres"), ("unreadable", "")])
+                                            ("millimetres", "millimetres"), ("unreadable", "cannot read"),
+                                            ("random bytes", "cannot read"), ("no triangles", "no triangles"),
+                                            ("two bodies", "2 separate bodies")])
 def test_part_check_refuses_bad_meshes(run_cli, tmp_path, kind, says):
     r = run_cli("part", "check", str(_bad(kind, tmp_path)), "--out", str(tmp_path / "o"), "--json")
     assert r.returncode == 1, (r.stdout, r.stderr)
@@ -66,6 +80,42 @@ def test_part_check_refuses_bad_meshes(run_cli, tmp_path, kind, says):
     res = _last_json(r.stdout)
     assert res["verdict"] == "unusable" and says in res["reasons"][0]
     assert r.stdout.splitlines()[0].startswith("verdict: unusable")
+    assert not (tmp_path / "o").exists()  # a refused mesh leaves no folder
+
+
+SMALL = "[grasping]\ndatabase_size = 24\ncontact_samples = 120\n"
+
+
+def test_part_check_reports_a_part_the_bin_cannot_hold(run_cli, tmp_path):
+    """A 300 mm rod: every section is printed, the verdict says why and how to fix it, exit 1."""
+    rod = tmp_path / "rod.stl"
+    trimesh.creation.box(extents=(0.30, 0.012, 0.012)).export(rod)
+    cfg = tmp_path / "small.toml"
+    cfg.write_text(SMALL)
+    r = run_cli("part", "check", str(rod), "--out", str(tmp_path / "o"), "--scenes", "1", "--config",
+                str(cfg), "--json")
+    assert r.returncode == 1, (r.stdout, r.stderr)
+    assert "Traceback" not in r.stderr
+    res = _last_json(r.stdout)
+    assert res["verdict"] == "unusable" and res["mesh"]["extents_mm"][0] == 300.0
+    q = res["problems"][-1]
+    assert ("fit" in q["cause"] or "lay" in q["cause"]) and "scene.count" in q["fix"]
+    assert "perception self-test: not run" in r.stdout and "fix:" in r.stdout
+
+
+def test_part_check_explains_a_part_nothing_segments(run_cli, tmp_path):
+    """A 3 mm plate lies within the floor margin (4 mm): nothing is segmented, and the report says so."""
+    plate = tmp_path / "plate.stl"
+    trimesh.creation.box(extents=(0.04, 0.03, 0.003)).export(plate)
+    cfg = tmp_path / "small.toml"
+    cfg.write_text("[scene]\ncount = 3\n" + SMALL)
+    r = run_cli("part", "check", str(plate), "--out", str(tmp_path / "o"), "--scenes", "1", "--config",
+                str(cfg), "--json")
+    assert r.returncode == 1, (r.stdout, r.stderr)
+    res = _last_json(r.stdout)
+    assert res["verdict"] == "unusable" and res["perception"]["found"] == [0]
+    assert any("nothing was segmented" in q["cause"] for q in res["problems"])
+    assert "median position error n/a" not in r.stdout and "error median n/a" in r.stdout
 
 
 def test_part_check_needs_a_scene(run_cli, tmp_path):

@@ -60,11 +60,14 @@ def get_config(path: Path | None, seed: int | None = None, **overrides: Any) -> 
 
 
 def emit(result: dict[str, Any], as_json: bool, human: str | None = None) -> None:
-    """Print a result: a human summary, and with ``--json`` one JSON object as the last line."""
+    """Print a result: a human summary, and with ``--json`` one strict JSON object (``null`` for
+    NaN) as the last line."""
     if human:
         typer.echo(human)
     if as_json:
-        typer.echo(json.dumps(result, sort_keys=True))
+        from binpick.io.strict import dumps
+
+        typer.echo(dumps(result, sort_keys=True))
 
 
 @config_app.command("show")
@@ -321,23 +324,34 @@ def part_check(
     try:
         res = check_part(cfg, mesh, out, scenes)
     except PartError as exc:
-        emit({"part": mesh.stem, "verdict": "unusable", "reasons": [str(exc)]}, as_json,
-             f"verdict: unusable: {exc}")
+        emit({"part": mesh.stem, "verdict": "unusable", "reasons": [str(exc)],
+              "problems": [{"problem": "the mesh cannot be a part", "cause": str(exc),
+                            "fix": "as the cause says"}]}, as_json, f"verdict: unusable: {exc}")
         raise typer.Exit(1) from None
     m, g, p = res["mesh"], res["grasps"], res["perception"]
     ext = " x ".join(f"{e:.1f}" for e in m["extents_mm"])
+
+    def num(x: float | None, unit: str) -> str:
+        return "n/a" if x is None else f"{x} {unit}"
+
+    if p.get("error"):
+        test = f"perception self-test: not run ({p['error']})"
+    else:
+        test = (f"perception self-test ({p['scenes']} scenes): found {p['found']} of {p['parts_per_scene']}, "
+                f"error median {num(p['median_t_err_mm'], 'mm')} / {num(p['median_r_err_deg'], 'deg')} "
+                f"(p90 {num(p['p90_t_err_mm'], 'mm')} / {num(p['p90_r_err_deg'], 'deg')}), "
+                f"{p['median_seconds'] * 1e3:.0f} ms -> {p['figure']}")
     lines = [f"{res['part']}: {ext} mm, watertight, {m['volume_cm3']:.2f} cm^3, {m['triangles']} triangles",
              f"symmetry: {m['symmetry']}",
              "stable resting poses: " + ", ".join(
                  f"{sp['probability']:.2f} (down {tuple(sp['down_axis'])})" for sp in m["stable_poses"]),
              f"grasp database: {g['entries']} grasps, stability {g['stability_min']:.3f}.."
              f"{g['stability_max']:.3f} -> {g['figure']}",
-             f"perception self-test ({p['scenes']} scenes): found {p['found']} of {p['parts_per_scene']}, "
-             f"error median {p['median_t_err_mm']} mm / {p['median_r_err_deg']} deg "
-             f"(p90 {p['p90_t_err_mm']} mm / "
-             f"{p['p90_r_err_deg']} deg), {p['median_seconds'] * 1e3:.0f} ms -> {p['figure']}",
-             f"verdict: {res['verdict']}" + (f" ({'; '.join(res['reasons'])})" if res["reasons"] else "")]
+             test, f"verdict: {res['verdict']}"]
+    lines += [f"  {q['problem']}: {q['cause']}\n    fix: {q['fix']}" for q in res["problems"]]
     emit(res, as_json, "\n".join(lines))
+    if res["verdict"] == "unusable":
+        raise typer.Exit(1)
 
 
 # --- perception commands (perceive) ----------------------------------------------------------
@@ -361,24 +375,28 @@ def perceive_cmd(
     """Perceive a seeded simulated scene (or a recorded frame): segments, poses, grid; scored
     against ground truth where there is one."""
     from binpick.experiments.perceive import perceive_recorded, perceive_scene
-    from binpick.io.paths import out_dir
+    from binpick.io.paths import check_out_dir
     from binpick.parts import get_part
 
     if out is not None:
-        out = out_dir(out)
+        out = check_out_dir(out)  # created once the inputs are valid: a refusal leaves no folder
     if views < 1:
         raise BinPickError(f"--views must be >= 1 (got {views})")
     cfg = get_config(config, seed, **_layout(layout))
+    the_part = get_part(part)
     if recorded is not None:
-        res = perceive_recorded(cfg, get_part(part), recorded, out)
+        res = perceive_recorded(cfg, the_part, recorded, out)
         if out is not None:
             res["out"] = str(out)
     else:
-        res = perceive_scene(cfg, get_part(part), views, out)
-    err = ("no ground truth to score against" if res["median_t_err_mm"] is None else
+        res = perceive_scene(cfg, the_part, views, out)
+    err = ("no ground truth to score against" if res["parts"] is None else
+           "none matched the ground truth" if res["median_t_err_mm"] is None else
            f"median error {res['median_t_err_mm']:.2f} mm / {res['median_r_err_deg']:.2f} deg")
-    human = (f"{res['detected']}/{res['parts'] or '?'} parts detected, {err}, "
-             f"{res['seconds'] * 1e3:.0f} ms" + (f"; wrote {res['out']}" if "out" in res else ""))
+    human = (f"{res['detected']}/{res['parts'] or '?'} parts detected ({res['posed']} poses of "
+             f"{res['segments']} segments; perception.max_objects = {res['max_objects']} first, the rest "
+             f"posed after), {err}, {res['seconds'] * 1e3:.0f} ms"
+             + (f"; wrote {res['out']}" if "out" in res else ""))
     res.pop("out", None)
     emit(res, as_json, human)
 

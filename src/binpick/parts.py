@@ -8,13 +8,17 @@ Built-ins (dimensions ours, sized so 9 lie close on the bin floor and the hand c
 A user mesh (``.stl``, ``.obj``, ``.ply``) is given in metres; its frame is re-centred on its
 centre of mass (axes kept), and its symmetry group is found from the geometry
 (:mod:`binpick.symmetry`; the built-ins' groups come from the same computation). It is validated:
-empty, broken, non-watertight meshes and meshes
-obviously in millimetres are refused with a :class:`~binpick.errors.PartError`.
+empty (no triangles) and unreadable files, meshes of several separate bodies, non-watertight
+meshes and meshes obviously in millimetres are refused with a :class:`~binpick.errors.PartError`.
+A mesh of more than ``MAX_FACES`` triangles is simplified to that many (Open3D's quadric
+decimation, cached on disk by the file's content, with a progress line on the log): a 200k-face
+mesh made the scene layout's footprint hulls and the symmetry search run for over 20 minutes.
 """
 
 from __future__ import annotations
 
 import hashlib
+import logging
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -30,6 +34,9 @@ BUILTIN_PARTS = ("rect", "cyl")
 MESH_SUFFIXES = (".stl", ".obj", ".ply")
 MAX_EXTENT_M = 0.5  # larger than this is surely millimetres (or not a bin-picking part)
 MIN_EXTENT_M = 0.003
+MAX_FACES = 20000  # a mesh is simplified to this many triangles for planning and physics (ours)
+
+_log = logging.getLogger("binpick.parts")
 
 
 @dataclass(frozen=True)
@@ -186,12 +193,20 @@ def load_mesh_part(path: str | Path, symmetry_tolerance: float = DEFAULT_TOLERAN
         raise PartError(f"mesh file not found: {p}")
     if p.suffix.lower() not in MESH_SUFFIXES:
         raise PartError(f"unsupported mesh format {p.suffix!r}: use one of {', '.join(MESH_SUFFIXES)}")
+    raw = p.read_bytes()
+    if not raw.strip():
+        raise PartError(f"mesh {p} is empty (0 bytes of data): export the part again")
     try:
         mesh = trimesh.load(p, force="mesh", process=True)
     except Exception as exc:  # trimesh raises many types for corrupt files
         raise PartError(f"cannot read mesh {p}: {exc}") from None
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0 or len(mesh.vertices) < 4:
-        raise PartError(f"mesh {p} is empty (no triangles)")
+        if _declares_no_triangles(raw, p.suffix.lower()):
+            raise PartError(f"mesh {p} is empty (no triangles): export the part's surface, not only "
+                            "its points")
+        raise PartError(f"cannot read mesh {p}: not a valid {p.suffix.lower()[1:].upper()} file "
+                        f"({len(raw)} bytes, no triangles could be parsed): export it again as STL, "
+                        "OBJ or PLY")
     if not np.all(np.isfinite(mesh.vertices)):
         raise PartError(f"mesh {p} has non-finite vertex coordinates")
     ext = float(np.max(mesh.extents))
@@ -202,6 +217,12 @@ def load_mesh_part(path: str | Path, symmetry_tolerance: float = DEFAULT_TOLERAN
             f"than {MAX_EXTENT_M} m is not supported)")
     if ext < MIN_EXTENT_M:
         raise PartError(f"mesh {p} is only {ext * 1000:.2f} mm across: too small to pick")
+    bodies = mesh.body_count
+    if bodies > 1:
+        raise PartError(f"mesh {p} holds {bodies} separate bodies: a part is one rigid body; export "
+                        "the one you mean alone (or join them into one solid)")
+    if len(mesh.faces) > MAX_FACES:
+        mesh = _simplified(mesh, raw, p)
     if not mesh.is_watertight:
         raise PartError(f"mesh {p} is not watertight (it has holes or open edges): "
                         "close it before using it as a part")
@@ -210,6 +231,48 @@ def load_mesh_part(path: str | Path, symmetry_tolerance: float = DEFAULT_TOLERAN
     mesh.apply_translation(-mesh.center_mass)
     return Part(p.stem, mesh, symmetry_of(mesh, symmetry_tolerance), "mesh",
                 tuple(float(e) for e in mesh.extents), source=p.resolve())
+
+
+def _declares_no_triangles(raw: bytes, suffix: str) -> bool:
+    """True when the file's own structure says it holds no triangles (an empty but valid file),
+    False when it does not parse as its format at all."""
+    if suffix == ".stl":
+        if raw.lstrip().lower().startswith(b"solid") and b"facet" not in raw:
+            return True
+        return len(raw) == 84 and int.from_bytes(raw[80:84], "little") == 0
+    try:
+        text = raw.decode("ascii")
+    except UnicodeDecodeError:
+        return False
+    if suffix == ".obj":
+        lines = [ln.split()[0] for ln in text.splitlines() if ln.split()]
+        return "v" in lines and "f" not in lines
+    return text.startswith("ply") and "element face 0" in text  # .ply
+
+
+def _simplified(mesh: trimesh.Trimesh, raw: bytes, p: Path) -> trimesh.Trimesh:
+    """``mesh`` decimated to ``MAX_FACES`` triangles (Open3D's quadric decimation), cached under
+    ``cache_dir("meshes")`` by the file's content; a progress line goes to the log."""
+    from binpick.cache import cache_dir, replacing
+
+    path = cache_dir("meshes") / f"{hashlib.sha256(raw).hexdigest()[:16]}-{MAX_FACES}.npz"
+    if path.is_file():
+        data = np.load(path)
+        return trimesh.Trimesh(data["vertices"], data["faces"], process=True)
+    _log.warning("simplifying %s for planning: %d -> %d triangles (once; cached)", p, len(mesh.faces),
+                 MAX_FACES)
+    import open3d as o3d
+
+    om = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(mesh.vertices, np.float64)),
+                                   o3d.utility.Vector3iVector(np.asarray(mesh.faces, np.int32)))
+    om = om.simplify_quadric_decimation(target_number_of_triangles=MAX_FACES)
+    out = trimesh.Trimesh(np.asarray(om.vertices), np.asarray(om.triangles), process=True)
+    trimesh.repair.fix_normals(out)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with replacing(path) as tmp:
+        np.savez(tmp, vertices=np.asarray(out.vertices), faces=np.asarray(out.faces))
+    _log.warning("simplified %s: %d triangles, watertight %s", p, len(out.faces), out.is_watertight)
+    return out
 
 
 def get_part(name_or_path: str | Path, symmetry_tolerance: float = DEFAULT_TOLERANCE_M) -> Part:

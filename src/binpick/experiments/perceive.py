@@ -30,6 +30,7 @@ import numpy as np
 
 from binpick.config import Config
 from binpick.errors import BinPickError, DepthError
+from binpick.io.strict import dumps
 from binpick.parts import Part
 from binpick.perception.evaluate import detection_counts, match_poses
 from binpick.perception.figures import hypothesis_json, plot_grid, plot_segments
@@ -57,11 +58,15 @@ def perceive_scene(cfg: Config, part: Part, views: int = 1, out: Path | None = N
             t0 = time.perf_counter()
             results.append(picker.perceiver.observe(looked[1]))
             seconds += time.perf_counter() - t0
+        if results:  # every segment is posed and reported, beyond max_objects too
+            t0 = time.perf_counter()
+            results[-1] = picker.perceiver.pose_deferred(results[-1])
+            seconds += time.perf_counter() - t0
         truth = list(world.truth.poses())  # evaluation only
     if not results:
         raise BinPickError("no sensor pose candidate is reachable by the right arm")
     res = results[-1]
-    summary, det, by_h = _evaluate(part, res, truth, seconds)
+    summary, det, by_h = _evaluate(cfg, part, res, truth, seconds)
     if out is not None:
         _write(out, res, part, by_h, {"part": part.name, "seed": cfg.seed, "views": views, "summary": summary,
                                       "recall": det["recall"], "precision": det["precision"],
@@ -86,7 +91,7 @@ def perceive_recorded(cfg: Config, part: Part, folder: str | Path, out: Path | N
     frame, _, _ = guard_frame(frame, cfg, str(folder))  # with bin.localise: the corrected frame
     with Perceiver(cfg, part) as perceiver:
         t0 = time.perf_counter()
-        res = perceiver.observe(frame)
+        res = perceiver.pose_deferred(perceiver.observe(frame))  # every segment, beyond max_objects too
         seconds = time.perf_counter() - t0
     truth_file = Path(folder) / "scene.json"
     truth: list[FloatArray] | None = None
@@ -96,20 +101,24 @@ def perceive_recorded(cfg: Config, part: Part, folder: str | Path, out: Path | N
                      for p in json.loads(truth_file.read_text())["parts"]]
         except (ValueError, KeyError, TypeError) as exc:
             raise DepthError(f"{truth_file} is not a scene file: {exc}") from None
-    summary, _det, by_h = _evaluate(part, res, truth, seconds)
+    summary, _det, by_h = _evaluate(cfg, part, res, truth, seconds)
     if out is not None:
         _write(out, res, part, by_h, {"part": part.name, "recording": str(folder), "summary": summary,
                                       "timings_s": res.timings})
     return summary
 
 
-def _evaluate(part: Part, res: PerceptionResult, truth: list[FloatArray] | None, seconds: float,
-              ) -> tuple[dict[str, Any], dict[str, Any], dict[int, Any]]:
+def _evaluate(cfg: Config, part: Part, res: PerceptionResult, truth: list[FloatArray] | None,
+              seconds: float) -> tuple[dict[str, Any], dict[str, Any], dict[int, Any]]:
     """The summary of one perception (``detected``, ``parts``, median errors in mm and degrees:
-    None without ground truth or without a match; ``seconds``), the detection counts and
-    ``{hypothesis index: its match}`` against the ground-truth poses ``truth`` (None: there is none)."""
+    None without ground truth or without a match; ``posed`` poses of ``segments`` segments, with
+    ``max_objects`` the first batch; ``seconds``), the detection counts and ``{hypothesis index: its
+    match}`` against the ground-truth poses ``truth`` (None: there is none)."""
     summary: dict[str, Any] = {"detected": len(res.hypotheses), "parts": None,
                                "median_t_err_mm": None, "median_r_err_deg": None,
+                               "posed": len(res.hypotheses),
+                               "segments": len(np.unique(res.labels[res.labels >= 0])),
+                               "max_objects": cfg.perception.max_objects,
                                "seconds": round(seconds, 4)}
     if truth is None:
         return summary, {"recall": None, "precision": None}, {}
@@ -129,6 +138,6 @@ def _write(out: Path, res: PerceptionResult, part: Part, by_h: dict[int, Any], d
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     doc["hypotheses"] = [hypothesis_json(h, by_h.get(j)) for j, h in enumerate(res.hypotheses)]
-    (out / "hypotheses.json").write_text(json.dumps(doc, indent=2))
+    (out / "hypotheses.json").write_text(dumps(doc, indent=2))
     plot_segments(res, part, out / "segments.png")
     plot_grid(res, out / "grid.png")
