@@ -109,6 +109,10 @@ def _bin_occluders(cfg) -> list:
     return out
 
 
+#: the shapes new users tried in issue 20 (generated in code, binpick.shapes): a T-bracket, a gear
+#: blank of 8 teeth, a symmetric (hexagonal) prism and a stepped pin
+ISSUE_SHAPES = ("tee", "gear", "hexprism", "pin")
+
 #: visible-fraction classes of the user-mesh breakdown (share of the part's image the scene leaves)
 VISIBLE_CLASSES = (("visible >= 90%", 0.9, 1.01), ("50-90%", 0.5, 0.9), ("< 50%", 0.0, 0.5))
 
@@ -143,13 +147,15 @@ def _user_meshes(cfg, n_scenes: int, repeats: int, all_cpus, b_t, b_r, b_det, b_
         return round(float(np.percentile(x, 90)), 3) if len(x) else None
 
     occluders = _bin_occluders(cfg)
-    rows = {"builtins flat": {"scenes": len(b_det), "median_t_err_mm": med(b_t), "p90_t_err_mm": p90(b_t),
-                              "median_r_err_deg": med(b_r), "p90_r_err_deg": p90(b_r),
-                              "median_detected": med(b_det), "min_detected": int(min(b_det)),
-                              "median_ms": round(float(np.median(b_time)) * 1e3, 1),
-                              "median_cpu_ms": round(float(np.median(b_cpu)) * 1e3, 1)}}
+    rows = {}
+    if b_det:  # the built-ins' figures of the same run (none with --meshes-only)
+        rows["builtins flat"] = {"scenes": len(b_det), "median_t_err_mm": med(b_t), "p90_t_err_mm": p90(b_t),
+                                 "median_r_err_deg": med(b_r), "p90_r_err_deg": p90(b_r),
+                                 "median_detected": med(b_det), "min_detected": int(min(b_det)),
+                                 "median_ms": round(float(np.median(b_time)) * 1e3, 1),
+                                 "median_cpu_ms": round(float(np.median(b_cpu)) * 1e3, 1)}
     with tempfile.TemporaryDirectory() as d:
-        for name in shapes or EXAMPLE_SHAPES:
+        for name in shapes or EXAMPLE_SHAPES + ISSUE_SHAPES:
             part = get_part(write_example(name, d))
             for layout in ("flat", "pile"):
                 te, re, det, tm, cpu, parts = [], [], [], [], [], []
@@ -216,11 +222,32 @@ def _user_meshes(cfg, n_scenes: int, repeats: int, all_cpus, b_t, b_r, b_det, b_
     return rows
 
 
+def _meshes_only(args: Any, shapes: tuple[str, ...] | None) -> None:
+    """``--meshes-only``: the user-mesh rows alone (``--shapes``, ``--scenes``), JSON last."""
+    from binpick.config import Config, replace
+
+    cfg = replace(Config(), **{"perception.max_objects": 9})
+    all_cpus = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else {0}
+    n_scenes = args.scenes or size(args, 10, 3, 1)
+    users = _user_meshes(cfg, n_scenes, size(args, 3, 1, 1), all_cpus, [], [], [], [], [],
+                         shapes=shapes or size(args, None, None, ("bracket",)))
+    emit({"user_meshes": users, "scenes_per_part": n_scenes,
+          "load_avg": os.getloadavg()[0] if hasattr(os, "getloadavg") else None}, args)
+
+
 def main() -> None:
     ap = parser(__doc__, quick="3 scenes per part and layout, 1 repeat",
                 smoke="1 rect scene per layout, table rows 1 and 9, the bracket alone")
     ap.add_argument("--scenes", type=int, default=None, help="scenes per part and layout (default 10)")
+    ap.add_argument("--shapes", default=None, help="comma-separated mesh shapes of binpick.shapes for the "
+                    "user-mesh rows (default: the four examples and the issue's tee, gear, hexprism, pin)")
+    ap.add_argument("--meshes-only", action="store_true", help="only the user-mesh rows (no built-in "
+                    "table, accuracy or reuse figures)")
     args = ap.parse_args()
+    shapes = tuple(args.shapes.split(",")) if args.shapes else None
+    if args.meshes_only:
+        _meshes_only(args, shapes)
+        return
     n_scenes = args.scenes or size(args, 10, 3, 1)
     repeats = size(args, 3, 1, 1)
     parts = size(args, ("rect", "cyl"), ("rect", "cyl"), ("rect",))
@@ -358,7 +385,7 @@ def main() -> None:
           f"{med(reuse_off) * 1e3:.1f} ms -> {speed:.2f}x (pose stage {pose_speed:.2f}x); "
           f"poses reused: median {med(reused_counts)} of 8")
     users = _user_meshes(cfg, n_scenes, repeats, all_cpus, t_err, r_err, detected, worst9, cpu9,
-                         shapes=size(args, None, None, ("bracket",)))
+                         shapes=shapes or size(args, None, None, ("bracket",)))
     out = {
         "user_meshes": users,
         "table": {w: {str(n): v for n, v in rows.items()} for w, rows in tab.items()},

@@ -76,3 +76,25 @@ def test_mesh_validation(tmp_path):
     junk.write_text("this is not a mesh\n")
     with pytest.raises(PartError):
         get_part(str(junk))
+
+
+def test_a_mesh_over_the_face_budget_is_simplified_once(tmp_path, monkeypatch, caplog):
+    import logging
+
+    import trimesh
+
+    import binpick.parts as parts_mod
+
+    monkeypatch.setenv("BINPICK_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(parts_mod, "MAX_FACES", 400)
+    path = tmp_path / "block.stl"
+    trimesh.creation.box(extents=(0.03, 0.02, 0.01)).subdivide().subdivide().subdivide().export(path)  # 768
+    with caplog.at_level(logging.WARNING, logger="binpick.parts"):
+        part = parts_mod.get_part(path)
+    assert len(part.mesh.faces) <= 400 and part.mesh.is_watertight
+    np.testing.assert_allclose(part.extents, [0.03, 0.02, 0.01], atol=1e-4)
+    assert any("simplifying" in r.message for r in caplog.records)  # the progress line
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="binpick.parts"):
+        again = parts_mod.get_part(path)
+    assert np.array_equal(again.mesh.faces, part.mesh.faces) and not caplog.records  # from the cache
