@@ -16,8 +16,9 @@ the machine is shared. The process CPU time is reported beside the wall time.
   and rotation error (modulo symmetry) of matched hypotheses, detections per scene (within
   10 mm / 10 degrees), and the under-segmented fraction of segments.
 * **User meshes**: the four example shapes of :mod:`binpick.shapes` (a non-convex bracket, a
-  triangular prism, a ring, a tall trapezoidal prism), ``--scenes`` seeded scenes each, ``flat``
-  and ``pile``: detected, errors modulo symmetry and time, beside the built-ins' flat figures.
+  triangular prism, a ring, a tall trapezoidal prism) and the four of issue 20 (``ISSUE_SHAPES``: a
+  T-bracket, a gear blank, a hexagonal prism, a stepped pin), or ``--shapes a,b``, ``--scenes``
+  seeded scenes each, ``flat`` and ``pile`` (``--meshes-only``: these rows alone): detected, errors modulo symmetry and time, beside the built-ins' flat figures.
   Scenes are 9 parts as built by the simulator (a pile may hold fewer when parts fall out).
   Beside "found of all", the parts the segmentation got right (one segment holds 80 % of their
   points and is 80 % theirs) and how many of those were found, and found by visible fraction
@@ -33,7 +34,7 @@ Prints the figures and one JSON object as the last line (keys in the issue: ``ta
 ``--smoke``: one scene per part and layout of rect only, table rows 1 and 9 with 1 and 2 process
 workers, the bracket alone among the user meshes.
 
-    python benchmarks/pose_timing.py [--quick | --smoke] [--scenes N]
+    python benchmarks/pose_timing.py [--quick | --smoke] [--scenes N] [--shapes a,b] [--meshes-only]
 """
 
 from __future__ import annotations
