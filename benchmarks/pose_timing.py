@@ -18,8 +18,9 @@ the machine is shared. The process CPU time is reported beside the wall time.
 * **User meshes**: the four example shapes of :mod:`binpick.shapes` (a non-convex bracket, a
   triangular prism, a ring, a tall trapezoidal prism) and the four of issue 20 (``ISSUE_SHAPES``: a
   T-bracket, a gear blank, a hexagonal prism, a stepped pin), or ``--shapes a,b``, ``--scenes``
-  seeded scenes each, ``flat`` and ``pile`` (``--meshes-only``: these rows alone): detected, errors modulo symmetry and time, beside the built-ins' flat figures.
-  Scenes are 9 parts as built by the simulator (a pile may hold fewer when parts fall out).
+  seeded scenes each, ``flat`` and ``pile`` (``--meshes-only``: these rows alone): detected, errors
+  modulo symmetry and time, beside the built-ins' flat figures. Scenes are 9 parts as built by the
+  simulator (a pile may hold fewer when parts fall out).
   Beside "found of all", the parts the segmentation got right (one segment holds 80 % of their
   points and is 80 % theirs) and how many of those were found, and found by visible fraction
   (how much of a part's image the rest of the true scene leaves: >= 90 %, 50-90 %, < 50 %).
