@@ -127,6 +127,12 @@ class SceneConfig(_Section):
         (0.0, 0.005), description="min/max gap between neighbouring parts in 'flat', m (ours: "
         "parts laid close, as a bin settles them; the paper's bins hold them nearly touching, and "
         "wider gaps leave most grasps free of neighbours, docs/regime.md)")
+    rest_pose: Literal["drawn", "most_probable"] = Field(
+        "most_probable", description="flat and tight: every part lies in its most probable resting "
+        "pose (trimesh's quasi-static estimate modulo the part's symmetry; a box on its largest face, "
+        "a cylinder on its side, a stepped pin on its side; the built-ins' scenes of every seed as "
+        "before), or each part's is drawn by its probability (drawn: a rect lies on its largest face "
+        "58 %, its side 33 %, its end 9 %; a stepped pin on its side 92 %, on its collar 8 %) (ours)")
     settle_time: float = Field(0.6, gt=0, description="simulated settling time, s (ours)")
     settle_until_rest: bool = Field(
         False, description="after settle_time, step on until every part is at rest (5 mm/s, 0.5 rad/s; "
@@ -390,6 +396,12 @@ class PerceptionConfig(_Section):
     verify_finalists: int = Field(2, ge=1, description="general path: the best distinct candidates "
                                   "refined (polish, rest snap, top-face centre) before the final "
                                   "choice among them (ours, measured)")
+    verify_unrefined: bool = Field(True, description="general path: when no ICP-refined candidate passes "
+                                   "verification, each resting pose's best pre-scored hypothesis is "
+                                   "verified as it is: "
+                                   "ICP slid the end face of a stepped pin standing on its collar onto a "
+                                   "lying pin's mantle (ours, measured: 0 of 9 standing pins found on the "
+                                   "simulated sensor without it, 9 of 9 with it)")
     free_space_margin: float = Field(0.004, gt=0, description="general path: a model point more than this "
                                      "in front of the measured depth lies in seen free space, m (ours)")
     outline_polish: bool = Field(True, description="general path: the winner's visible model points are "
@@ -794,6 +806,20 @@ def replace(cfg: Config, **overrides: Any) -> Config:
     _check_keys(data, overrides)
     _apply_overrides(data, overrides)
     return config_from_dict(data, "override")
+
+
+def config_hash(cfg: Config) -> str:
+    """Hash of the config without its run seed (trials of one experiment share it; saved planner
+    states and the demo's cache are keyed by it) and without its ``learning`` section (when and how
+    the forest is refitted does not change what a trial is: an online store accepts the rows of
+    another schedule): 16 hex digits of the SHA-256 of its JSON."""
+    import hashlib
+    import json
+
+    data = cfg.model_dump(mode="json")
+    data.pop("seed", None)
+    data.pop("learning", None)
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def to_toml(cfg: Config) -> str:
