@@ -17,8 +17,20 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from binpick.errors import ConfigError
+from binpick.geometry import rigid_pose
 
 Vec3 = tuple[float, float, float]
+Row4 = tuple[float, float, float, float]
+Mat4 = tuple[Row4, Row4, Row4, Row4]
+"""A rigid transform: given as a 4x4 matrix or 7 numbers ``x, y, z, qx, qy, qz, qw`` (m, quaternion
+xyzw), kept as the 4x4 (:func:`binpick.geometry.rigid_pose` checks it is rigid)."""
+IDENTITY: Mat4 = ((1.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.0, 0.0), (0.0, 0.0, 1.0, 0.0), (0.0, 0.0, 0.0, 1.0))
+
+
+def _mat4(value: Any, what: str) -> Mat4:
+    """``value`` (4x4 or xyz + quaternion xyzw) as a rigid :data:`Mat4`; ValueError naming ``what``."""
+    A = rigid_pose(value, what)
+    return tuple(tuple(float(x) for x in row) for row in A)  # type: ignore[return-value]
 
 
 MAX_GRID_CELLS = 2**24  # (ours) the occupancy grid's cells at most (16 MiB of states; the default 0.01 m
@@ -47,6 +59,14 @@ BIN_PRESETS: dict[str, Vec3] = {
 # wall whatever the arm); ``binpick robot check`` measures it.
 BIN_PRESET_ROBOT: dict[str, dict[str, Any]] = {
     "deep": {"base_xyz": (-0.35, 0.0, -0.86), "hand_mount_length": 0.10},
+}
+# The built-in robots and what each sets in the robot section unless the config gives it: the UR5e
+# stands on a stand beside the bin, its base frame at the height of the bin's floor, 0.55 m from
+# the bin's centre on the -x side (ours, chosen with binpick robot check: the whole floor reachable
+# straight down and the wrist camera's view candidates at 0.45 and 0.55 m above the bin).
+BUILTIN_ROBOTS = ("hironx", "ur5e")
+MODEL_ROBOT: dict[str, dict[str, Any]] = {
+    "ur5e": {"base_xyz": (-0.55, 0.0, 0.0)},
 }
 
 
@@ -79,6 +99,15 @@ class BinConfig(_Section):
                                       "drift)")
     localise_max_turn_deg: float = Field(2.0, gt=0, description="the largest rotation localise may apply, "
                                          "deg: beyond it the frame is refused (ours, as localise_max_shift)")
+    pose_in_base: Mat4 | None = Field(
+        None, description="the bin's frame (centre of the inner floor, z up) in the robot's base frame: "
+        "a 4x4 or [x, y, z, qx, qy, qz, qw], m; the cell's one placement of the robot (None: from "
+        "robot.base_xyz / base_yaw; give only one of the two) (ours)")
+
+    @field_validator("pose_in_base", mode="before")
+    @classmethod
+    def _rigid_pose_in_base(cls, v: Any) -> Any:
+        return None if v is None else _mat4(v, "pose_in_base")
 
     @model_validator(mode="before")
     @classmethod
@@ -269,6 +298,44 @@ class SensorConfig(_Section):
                            "(ours, as the perception probe)")
     default_eye: Vec3 = Field((-0.10, 0.0, 0.60), description="default camera position, world, m")
     default_target: Vec3 = Field((0.0, 0.0, 0.0), description="default look-at point, world, m")
+    mount: Literal["wrist", "fixed"] = Field(
+        "wrist", description="wrist: the camera rides on the robot's sensing arm at T_flange_cam "
+        "(eye-in-hand; the paper's Xtion on the right wrist) and the view planner chooses where; "
+        "fixed: cameras at T_base_cam (eye-to-hand), no view planning, each pick captures from "
+        "them (ours)")
+    T_flange_cam: Mat4 | None = Field(
+        None, description="wrist mount: the camera's optical frame (OpenCV axes) in the sensing arm's "
+        "flange frame, the hand-eye calibration's result, 4x4 or [x, y, z, qx, qy, qz, qw], m (None: "
+        "robot.sensor_mount_xyz / rpy) (ours)")
+    T_base_cam: tuple[Mat4, ...] = Field(
+        (), description="fixed mount: each camera's optical frame (OpenCV axes) in the robot's base "
+        "frame, one or more, 4x4 or [x, y, z, qx, qy, qz, qw], m (ours)")
+
+    @field_validator("T_flange_cam", mode="before")
+    @classmethod
+    def _rigid_flange_cam(cls, v: Any) -> Any:
+        return None if v is None else _mat4(v, "T_flange_cam")
+
+    @field_validator("T_base_cam", mode="before")
+    @classmethod
+    def _rigid_base_cams(cls, v: Any) -> Any:
+        if not isinstance(v, (list, tuple)):
+            raise ValueError("T_base_cam must be a list of camera poses")
+        first = v[0] if v else None
+        if isinstance(first, (int, float)) or (isinstance(first, (list, tuple)) and len(first) == 4
+                                                and isinstance(first[0], (int, float))):
+            v = [v]  # one camera given bare: 7 numbers or one 4x4 (a row of 4 numbers)
+        return tuple(_mat4(p, f"T_base_cam[{i}]") for i, p in enumerate(v))
+
+    @model_validator(mode="after")
+    def _check_mount(self) -> SensorConfig:
+        if self.mount == "fixed" and not self.T_base_cam:
+            raise ValueError("mount 'fixed' needs at least one camera pose in T_base_cam")
+        if self.mount == "fixed" and self.T_flange_cam is not None:
+            raise ValueError("T_flange_cam applies to mount 'wrist' only (mount is 'fixed')")
+        if self.mount == "wrist" and self.T_base_cam:
+            raise ValueError("T_base_cam applies to mount 'fixed' only (mount is 'wrist')")
+        return self
 
     @model_validator(mode="after")
     def _check_ranges(self) -> SensorConfig:
@@ -280,10 +347,30 @@ class SensorConfig(_Section):
 
 
 class RobotConfig(_Section):
-    """HiroNX-like dual-arm robot (published NEXTAGE kinematics, in ``binpick/assets/robot/hironx.xml``).
+    """The robot, from its description (:mod:`binpick.robot.description`).
 
-    The robot's base frame is its floor point below the waist (the waist link is 0.97 m above it).
+    ``model = "hironx"`` (default): the HiroNX-like dual-arm robot (published NEXTAGE kinematics,
+    ``binpick/assets/robot/hironx.xml``), hand on the left arm, camera on the right; its base
+    frame is its floor point below the waist (the waist link is 0.97 m above it).
+    ``"ur5e"``: a UR5e (the ur5e.urdf of the ``airo-models`` package) on a stand beside the bin,
+    hand and wrist camera on its one arm. A path: your own URDF (or MJCF), with ``base_link``,
+    ``flange_link`` and ``joints`` naming its chain.
     """
+
+    model: str = Field("hironx", min_length=1, description="hironx | ur5e | a path to a URDF (.urdf) "
+                       "or MJCF (.xml) file (ours)")
+    base_link: str | None = Field(None, description="URDF/MJCF model: the robot's base frame (a link, "
+                                  "body or frame fixed to the model's root); built-ins name their own")
+    flange_link: str | None = Field(None, description="URDF/MJCF model: the arm's flange frame (z out "
+                                    "of the wrist, e.g. ROS-Industrial's tool0), child of the last joint")
+    joints: tuple[str, ...] | None = Field(None, description="URDF/MJCF model: the arm's 6 revolute "
+                                           "joints, base to flange")
+    home: tuple[float, ...] | None = Field(None, description="URDF/MJCF model: the arm's rest joints, "
+                                           "rad (None: zeros)")
+    T_flange_hand: Mat4 = Field(IDENTITY, description="the hand's base (the mount plate below the "
+                                "palm; the hand's z = its approach) in the picking arm's flange frame, "
+                                "4x4 or [x, y, z, qx, qy, qz, qw], m (ours: identity, the hand along "
+                                "the flange z)")
 
     base_xyz: Vec3 = Field((-0.35, 0.0, -0.92), description="robot base (floor below the waist) in the "
                            "world, m (ours: chosen on a grid so that top-down grasps over the whole bin "
@@ -319,6 +406,29 @@ class RobotConfig(_Section):
                                     "m (ours)")
     sensor_roll_steps: int = Field(12, ge=1, description="camera roll angles about the optical axis tried "
                                    "by solve_sensor_pose when the exact roll is unreachable (ours)")
+
+    @field_validator("T_flange_hand", mode="before")
+    @classmethod
+    def _rigid_flange_hand(cls, v: Any) -> Any:
+        return _mat4(v, "T_flange_hand")
+
+    @model_validator(mode="after")
+    def _check_chain(self) -> RobotConfig:
+        chain = {k: getattr(self, k) for k in ("base_link", "flange_link", "joints", "home")}
+        given = [k for k, v in chain.items() if v is not None]
+        if self.model in BUILTIN_ROBOTS:
+            if given:
+                raise ValueError(f"{', '.join(given)} apply to a URDF/MJCF model only: the built-in "
+                                 f"{self.model!r} names its own chain")
+            return self
+        missing = [k for k in ("base_link", "flange_link", "joints") if chain[k] is None]
+        if missing:
+            raise ValueError(f"model {self.model!r} is a file: give {', '.join(missing)} too")
+        if self.joints is not None and len(self.joints) != 6:
+            raise ValueError(f"joints must name 6 revolute joints (got {len(self.joints)})")
+        if self.home is not None and len(self.home) != 6:
+            raise ValueError(f"home must give 6 joint values, rad (got {len(self.home)})")
+        return self
 
 
 class PerceptionConfig(_Section):
@@ -699,15 +809,35 @@ class Config(_Section):
     @model_validator(mode="before")
     @classmethod
     def _bin_preset_places_robot(cls, data: Any) -> Any:
-        """The bin preset's robot placement (``BIN_PRESET_ROBOT``) where the robot section is silent."""
-        if not isinstance(data, dict) or not isinstance(data.get("bin"), dict):
+        """The robot model's and the bin preset's robot placement (``MODEL_ROBOT``,
+        ``BIN_PRESET_ROBOT``) where the robot section is silent; none with ``bin.pose_in_base``."""
+        if not isinstance(data, dict) or not isinstance(data.get("robot", {}), dict):
             return data
-        fill = BIN_PRESET_ROBOT.get(str(data["bin"].get("preset")))
-        if fill is None or not isinstance(data.get("robot", {}), dict):
+        robot: dict[str, Any] = data.get("robot", {})
+        b: dict[str, Any] = data["bin"] if isinstance(data.get("bin"), dict) else {}
+        fill = dict(MODEL_ROBOT.get(str(robot.get("model", "hironx")), {}))
+        fill.update(BIN_PRESET_ROBOT.get(str(b.get("preset")), {}))
+        if b.get("pose_in_base") is not None:
+            fill.pop("base_xyz", None)
+        if not fill:
             return data
         data = dict(data)
-        data["robot"] = {**fill, **data.get("robot", {})}
+        data["robot"] = {**fill, **robot}
         return data
+
+    @model_validator(mode="after")
+    def _one_placement(self) -> Config:
+        if self.bin.pose_in_base is not None:
+            both = sorted({"base_xyz", "base_yaw"} & self.robot.model_fields_set)
+            if both:
+                raise ValueError(f"bin.pose_in_base and robot.{' / '.join(both)} both place the robot: "
+                                 "give only one")
+        if self.sensor.T_flange_cam is not None:
+            both = sorted({"sensor_mount_xyz", "sensor_mount_rpy"} & self.robot.model_fields_set)
+            if both:
+                raise ValueError(f"sensor.T_flange_cam and robot.{' / '.join(both)} both mount the camera: "
+                                 "give only one")
+        return self
 
 
 def _format_validation(exc: ValidationError, source: str) -> str:
@@ -734,6 +864,7 @@ def config_from_dict(data: dict[str, Any], source: str = "dict") -> Config:
 # the preset sets the inner size and the robot's placement (BIN_PRESET_ROBOT), and an inner size
 # alone names its own preset ("custom" or the one it equals)
 _DERIVED = {"bin.preset": ("bin.inner_size", "robot.base_xyz", "robot.hand_mount_length"),
+            "robot.model": ("robot.base_xyz",),
             "bin.inner_size": ("bin.preset",)}
 
 

@@ -116,3 +116,42 @@ class Intrinsics:
         """Intrinsics from a ``(3, 3)`` camera matrix and the image size."""
         return cls(int(width), int(height), float(K[0, 0]), float(K[1, 1]),
                    float(K[0, 2]), float(K[1, 2]))
+
+
+def rigid_pose(value: object, what: str = "pose") -> FloatArray:
+    """``(4, 4)`` rigid transform from a ``(4, 4)`` nested list/array or 7 numbers ``x, y, z, qx, qy,
+    qz, qw`` (metres; quaternion xyzw, normalised here). Raises ``ValueError`` naming ``what`` when
+    the value is neither, not finite, or not rigid (rotation not orthonormal within 1e-6, a
+    reflection, or a last row other than ``0 0 0 1``)."""
+    try:
+        A = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be a 4x4 matrix or [x, y, z, qx, qy, qz, qw]") from None
+    if not np.all(np.isfinite(A)):
+        raise ValueError(f"{what} contains NaN or inf")
+    if A.shape == (7,):
+        q = A[3:]
+        n = float(np.linalg.norm(q))
+        if n < 1e-9:
+            raise ValueError(f"{what}: the quaternion [qx, qy, qz, qw] is zero")
+        return make_pose(Rotation.from_quat(q / n).as_matrix(), A[:3])
+    if A.shape != (4, 4):
+        raise ValueError(f"{what} must be a 4x4 matrix or [x, y, z, qx, qy, qz, qw] (got shape {A.shape})")
+    R = A[:3, :3]
+    err = float(np.abs(R @ R.T - np.eye(3)).max())
+    if err > 1e-6 or np.linalg.det(R) < 0:
+        raise ValueError(f"{what} is not a rigid transform: its rotation part is not a rotation "
+                         f"(|R R^T - I| = {err:.2e}, det {np.linalg.det(R):.3f})")
+    if not np.allclose(A[3], [0.0, 0.0, 0.0, 1.0], atol=1e-9):
+        raise ValueError(f"{what} is not a rigid transform: last row {A[3].tolist()} is not [0, 0, 0, 1]")
+    return A.copy()
+
+
+def pose_xyz_quat(T: NDArray[np.floating]) -> tuple[list[float], list[float]]:
+    """Position ``[x, y, z]`` (m) and quaternion ``[qx, qy, qz, qw]`` (scipy's xyzw order, w >= 0) of
+    a pose ``(4, 4)``."""
+    A = np.asarray(T, dtype=np.float64)
+    q = Rotation.from_matrix(A[:3, :3]).as_quat()
+    if q[3] < 0:
+        q = -q
+    return [float(v) for v in A[:3, 3]], [float(v) for v in q]

@@ -1,24 +1,30 @@
-"""The HiroNX-like robot: one model file read by Pinocchio, FK, IK, collision checks, sensor pose.
+"""The robot of the cell from its description: one model file read by Pinocchio, FK, IK, collision
+checks, sensor pose. The description (:mod:`binpick.robot.description`) says which file and which
+chains; the HiroNX (default) and the UR5e are built in, a URDF/MJCF of your own works the same way.
 
 Frames (all poses ``(4, 4)`` float64, metres):
 
 * world: centre of the bin's inner floor, z up (see :mod:`binpick.geometry`).
-* base: the robot's floor point below the waist, at ``cfg.robot.base_xyz`` / ``base_yaw`` in the world.
-* left tool (TCP): midway between the fingertips of the left hand, z = approach, y = closing
-  (as :class:`~binpick.types.GraspCommand`).
-* right tool (camera): the depth camera's optical frame on the right wrist (OpenCV axes: z forward,
-  x right, y down), at ``cfg.robot.sensor_mount_xyz/rpy`` in the right flange frame.
+* base: the description's base link (HiroNX: the floor point below the waist; UR5e: ``base_link``),
+  at ``T_world_base`` (``bin.pose_in_base`` inverted, or ``robot.base_xyz`` / ``base_yaw``).
+* left tool (TCP): midway between the fingertips of the hand on the picking arm ("left"), z =
+  approach, y = closing (as :class:`~binpick.types.GraspCommand`); the hand's base is at
+  ``robot.T_flange_hand`` in that arm's flange frame.
+* right tool (camera): the depth camera's optical frame on the sensing arm ("right"; OpenCV axes:
+  z forward, x right, y down), at ``sensor.T_flange_cam`` (or ``robot.sensor_mount_xyz/rpy``) in
+  its flange frame. On a single-arm robot both tools ride on the same arm; with
+  ``sensor.mount = "fixed"`` there is no sensing arm.
 
-Arm joint vectors ``q_arm`` are ``(6,)`` (or ``(N, 6)``) radians, J0..J5; full configurations
-``q_full`` are ``(15,)``: chest, head pan, head tilt, left J0..J5, right J0..J5 (the order of the
-model file). The chest is held at ``cfg.robot.waist_yaw`` during arm IK.
+Arm joint vectors ``q_arm`` are ``(6,)`` (or ``(N, 6)``) radians, base to flange; full
+configurations ``q_full`` are ``(nq,)`` in the model file's order (HiroNX: 15, chest, head pan,
+head tilt, left J0..J5, right J0..J5; UR5e: 6). Joints of no arm are held at the rest posture
+(HiroNX's chest at ``cfg.robot.waist_yaw``).
 """
 
 from __future__ import annotations
 
 import functools
 import json
-from importlib import resources
 from pathlib import Path
 from typing import Literal
 
@@ -33,15 +39,13 @@ from binpick.errors import KinematicsError
 from binpick.geometry import invert, make_pose, rotation_from_euler
 from binpick.grasping.hand import LEFT, LEFT_TIP, RIGHT, RIGHT_TIP, box_corners, hand_boxes
 from binpick.robot.chain import Chain
+from binpick.robot.description import RobotDescription, describe, hironx_path, world_base
 
 FloatArray = NDArray[np.float64]
 Arm = Literal["left", "right"]
 ARMS: tuple[Arm, Arm] = ("left", "right")
-_PREFIX = {"left": "LARM", "right": "RARM"}
-_SHORT = {"left": "larm", "right": "rarm"}
 _AXIS = {"JointModelRX": 0, "JointModelRY": 1, "JointModelRZ": 2}
 _TOOL_FRAME = {"left": "left_tcp", "right": "right_camera"}
-_ROBOT_BODY = ("pedestal", "waist", "torso", "shoulder_bar", "head")
 # approximate nearest seeds (within 1 + eps of the true distance): 3x faster lookups, the same
 # convergence (measured: first-seed success 0.866 vs 0.869)
 _KD_EPS = 1.0
@@ -52,14 +56,8 @@ _FINGER_BOX_NAMES = {"hand_finger_a": LEFT, "hand_finger_b": RIGHT,
 
 
 def model_path() -> Path:
-    """Path of the robot description (MJCF) shipped with the package."""
-    return Path(str(resources.files("binpick") / "assets" / "robot" / "hironx.xml"))
-
-
-def _check_arm(arm: str) -> Arm:
-    if arm not in ARMS:
-        raise KinematicsError(f"unknown arm {arm!r}: expected 'left' or 'right'")
-    return arm  # type: ignore[return-value]
+    """Path of the HiroNX description (MJCF) shipped with the package."""
+    return hironx_path()
 
 
 def _as_poses(T: NDArray[np.floating], what: str) -> tuple[FloatArray, bool]:
@@ -90,25 +88,37 @@ class RobotModel:
     def __init__(self, cfg: Config, path: str | Path | None = None) -> None:
         self.cfg = cfg
         rc = cfg.robot
-        self.path = Path(path) if path is not None else model_path()
-        if not self.path.is_file():
-            raise KinematicsError(f"robot model file not found: {self.path}")
-        try:
-            self.model = pin.buildModelFromMJCF(str(self.path))
-            self.geom_model = pin.buildGeomFromMJCF(self.model, str(self.path), pin.COLLISION)
-        except (RuntimeError, ValueError) as exc:
-            raise KinematicsError(f"cannot read robot model {self.path}: {exc}") from None
-        self.T_world_base = make_pose(rotation_from_euler("z", [rc.base_yaw]), np.array(rc.base_xyz))
+        desc = describe(cfg)
+        if path is not None:
+            desc = RobotDescription(desc.name, Path(path), desc.format, desc.base_link, desc.arms, desc.hold,
+                                    desc.home, desc.body_from, desc.tool_upto)
+        self.description = desc
+        self.path = desc.path
+        self.arms: tuple[Arm, ...] = tuple(a for a in ARMS if a in desc.arms)
+        self._load()
+        self.T_world_base = world_base(cfg)
         self.T_base_world = invert(self.T_world_base)
+        base_fid = self.model.getFrameId(desc.base_link)
+        if base_fid >= len(self.model.frames):
+            raise KinematicsError(f"robot model {self.path} has no link or frame {desc.base_link!r} "
+                                  "(robot.base_link)")
+        if self.model.frames[base_fid].parentJoint != 0:
+            raise KinematicsError(f"robot model {self.path}: base link {desc.base_link!r} moves with a "
+                                  "joint; the base must be fixed to the model's root")
+        # the model file's own root in the world (HiroNX: its base body is the root)
+        T_root_base = self.model.frames[base_fid].placement.homogeneous
+        self._T_world_root = self.T_world_base @ invert(T_root_base)
+        self._T_root_world = invert(self._T_world_root)
         refs = {e.key(): np.array(e.data()) for e in self.model.referenceConfigurations}
         self.q_home: FloatArray = refs.get("home", np.array(pin.neutral(self.model))).copy()
-        self.q_home[self.model.getJointId("CHEST_JOINT0") - 1] = rc.waist_yaw
+        for name, value in {**desc.home, **desc.hold}.items():
+            self.q_home[self.model.joints[self._joint_id(name)].idx_q] = value
         self.q_home.setflags(write=False)
         self.lower = np.array(self.model.lowerPositionLimit)
         self.upper = np.array(self.model.upperPositionLimit)
-        self._joint_ids = {a: [self.model.getJointId(f"{_PREFIX[a]}_JOINT{i}") for i in range(6)]
-                           for a in ARMS}
-        self.arm_index = {a: np.array([self.model.joints[j].idx_q for j in self._joint_ids[a]]) for a in ARMS}
+        self._joint_ids = {a: [self._joint_id(j) for j in desc.arms[a].joints] for a in self.arms}
+        self.arm_index = {a: np.array([self.model.joints[j].idx_q for j in self._joint_ids[a]])
+                          for a in self.arms}
         self._add_tool_frames()
         self.data = self.model.createData()
         self._add_tool_geometry()
@@ -118,10 +128,10 @@ class RobotModel:
         self.geom_data = pin.GeometryData(self.geom_model)
         for req in self.geom_data.collisionRequests:
             req.security_margin = rc.collision_margin
-        self._chains = {a: self._make_chain(a) for a in ARMS}
-        self._reduced = {a: self._make_reduced(a) for a in ARMS}
-        self._tables = {a: self._make_table(a, np.random.default_rng(0)) for a in ARMS}
-        self._reach = {a: self._make_reach(a) for a in ARMS}
+        self._chains = {a: self._make_chain(a) for a in self.arms}
+        self._reduced = {a: self._make_reduced(a) for a in self.arms}
+        self._tables = {a: self._make_table(a, np.random.default_rng(0)) for a in self.arms}
+        self._reach = {a: self._make_reach(a) for a in self.arms}
 
     @classmethod
     def from_config(cls, cfg: Config) -> RobotModel:
@@ -130,10 +140,46 @@ class RobotModel:
 
     # --- construction -----------------------------------------------------------------------------
 
+    def _load(self) -> None:
+        """Pinocchio's kinematic and collision models of the description's file (meshes as convex hulls)."""
+        p = str(self.path)
+        if not self.path.is_file():
+            raise KinematicsError(f"robot model file not found: {self.path}")
+        try:
+            if self.description.format == "urdf":
+                self.model = pin.buildModelFromUrdf(p)
+                self.geom_model = pin.buildGeomFromUrdf(self.model, p, pin.COLLISION,
+                                                        package_dirs=[str(self.path.parent)])
+            else:
+                self.model = pin.buildModelFromMJCF(p)
+                self.geom_model = pin.buildGeomFromMJCF(self.model, p, pin.COLLISION)
+        except (RuntimeError, ValueError, OSError) as exc:
+            raise KinematicsError(f"cannot read robot model {self.path}: {exc}") from None
+        for obj in self.geom_model.geometryObjects:
+            geom = obj.geometry
+            if isinstance(geom, coal.BVHModelBase):  # a mesh: its convex hull (GJK, fast and conservative)
+                geom.buildConvexRepresentation(False)
+                obj.geometry = geom.convex
+
+    def _joint_id(self, name: str) -> int:
+        jid = int(self.model.getJointId(name))
+        if jid >= self.model.njoints:
+            raise KinematicsError(f"robot model {self.path} has no joint {name!r} (robot.joints)")
+        return jid
+
+    def _check_arm(self, arm: str) -> Arm:
+        if arm not in ARMS:
+            raise KinematicsError(f"unknown arm {arm!r}: expected 'left' or 'right'")
+        if arm not in self.arms:
+            raise KinematicsError("no sensing arm: sensor.mount is 'fixed' (the cameras are at "
+                                  "sensor.T_base_cam)")
+        return arm  # type: ignore[return-value]
+
     def _flange(self, arm: Arm) -> pin.Frame:
-        fid = self.model.getFrameId(f"{_SHORT[arm]}_flange")
+        name = self.description.arms[arm].flange
+        fid = self.model.getFrameId(name)
         if fid >= len(self.model.frames):
-            raise KinematicsError(f"robot model {self.path} has no site {_SHORT[arm]}_flange")
+            raise KinematicsError(f"robot model {self.path} has no link or frame {name!r} (the flange)")
         return self.model.frames[fid]
 
     def tool_in_flange(self, arm: Arm) -> FloatArray:
@@ -141,17 +187,23 @@ class RobotModel:
         if arm == "left":
             h = self.cfg.hand
             z = self.cfg.robot.hand_mount_length + h.palm_size[2] + h.finger_length
-            return make_pose(t=np.array([0.0, 0.0, z]))
+            return self._T_flange_hand @ make_pose(t=np.array([0.0, 0.0, z]))
+        if self.cfg.sensor.T_flange_cam is not None:
+            return np.array(self.cfg.sensor.T_flange_cam, dtype=np.float64)
         rc = self.cfg.robot
         return make_pose(rotation_from_euler("xyz", list(rc.sensor_mount_rpy)), np.array(rc.sensor_mount_xyz))
 
+    @property
+    def _T_flange_hand(self) -> FloatArray:
+        return np.array(self.cfg.robot.T_flange_hand, dtype=np.float64)
+
     def _add_tool_frames(self) -> None:
-        for arm in ARMS:
+        for arm in self.arms:
             fl = self._flange(arm)
             placement = fl.placement * pin.SE3(self.tool_in_flange(arm))
             frame = pin.Frame(_TOOL_FRAME[arm], fl.parentJoint, placement, pin.FrameType.OP_FRAME)
             self.model.addFrame(frame)
-        self._tool_fid = {a: self.model.getFrameId(_TOOL_FRAME[a]) for a in ARMS}
+        self._tool_fid = {a: self.model.getFrameId(_TOOL_FRAME[a]) for a in self.arms}
 
     def _add_box(self, name: str, joint: int, placement: FloatArray,
                  size: tuple[float, ...] | NDArray[np.floating]) -> None:
@@ -164,7 +216,7 @@ class RobotModel:
     def _add_tool_geometry(self) -> None:
         h = self.cfg.hand
         fl = self._flange("left")
-        F = fl.placement.homogeneous
+        F = fl.placement.homogeneous @ self._T_flange_hand
         L = self.cfg.robot.hand_mount_length
         if L > 0:
             r = self.cfg.robot.hand_mount_radius
@@ -186,6 +238,8 @@ class RobotModel:
                 continue
             self._add_box(name, fl.parentJoint, T_tcp @ make_pose(t=c[0, b]), size)
         self._T_joint_tcp = T_tcp  # the TCP in the flange joint's frame, where the fingers hang
+        if "right" not in self.arms:
+            return
         fr = self._flange("right")
         bx, by, bz = self.cfg.robot.sensor_box
         T_cam = fr.placement.homogeneous @ self.tool_in_flange("right")
@@ -205,33 +259,59 @@ class RobotModel:
             "bin_wall_yp": ((0, (ly + w) / 2, zc), (lx, w, h)),
         }
         for name, (c, size) in boxes.items():
-            self._add_box(name, 0, self.T_base_world @ make_pose(t=np.array(c, dtype=float)), size)
+            self._add_box(name, 0, self._T_root_world @ make_pose(t=np.array(c, dtype=float)), size)
         # the table the bin stands on: everything below the bin's outer bottom (z <= -w in the world)
-        table = pin.GeometryObject("table", 0, pin.SE3(self.T_base_world @ make_pose(t=np.array([0, 0, -w]))),
+        T_table = self._T_root_world @ make_pose(t=np.array([0, 0, -w]))
+        table = pin.GeometryObject("table", 0, pin.SE3(T_table),
                                    coal.Halfspace(np.array([0.0, 0.0, 1.0]), 0.0))
         self.geom_model.addGeometryObject(table)
 
     def _add_collision_pairs(self) -> None:
+        """The pairs the collision check tests, from the description's chains.
+
+        Each model geom belongs to the arm joint it hangs on (index k along that arm) or, on no arm
+        joint, to the robot's body. For each arm: its links with ``k >= 1`` and its tools (hand;
+        camera) against the bin and the table; its links with ``k >= body_from`` and its tools
+        against the body; its tools against its own links with ``k <= tool_upto``; and everything
+        of one arm against everything of another (HiroNX: body_from = tool_upto = 1, the shoulder
+        and upper arm).
+        """
         gm = self.geom_model
         names = [o.name for o in gm.geometryObjects]
         gid = {n: i for i, n in enumerate(names)}
         fingers = [n for n in _FINGER_BOX_NAMES if n in gid]
-        tools = {"left": ["hand_palm", *fingers], "right": ["camera"]}
+        hand = ["hand_palm", *fingers]
         if "hand_mount" in gid:
-            tools["left"].insert(0, "hand_mount")
-        links = {a: [f"{_SHORT[a]}_{k}" for k in ("shoulder", "upper", "fore", "wrist")] for a in ARMS}
-        for n in [*_ROBOT_BODY, *links["left"], *links["right"], *tools["left"], *tools["right"]]:
-            if n not in gid:
-                raise KinematicsError(f"robot model {self.path} has no collision geom {n!r}")
+            hand.insert(0, "hand_mount")
+        tool_names = {*hand, "camera", *_ENV}
+        on_joint = {j: (a, k) for a in self.arms for k, j in enumerate(self._joint_ids[a])}
+        arms = {self.description.arms[a].joints: a for a in self.arms}  # distinct arms: one role each
+        links: dict[Arm, list[tuple[str, int]]] = {a: [] for a in arms.values()}
+        body: list[str] = []
+        for o in gm.geometryObjects:
+            if o.name in tool_names:
+                continue
+            a, k = on_joint.get(int(o.parentJoint), (None, -1))
+            if a is not None:
+                links[arms[self.description.arms[a].joints]].append((o.name, k))
+            else:
+                body.append(o.name)
+        tools: dict[Arm, list[str]] = {a: [] for a in links}
+        for role, names_ in (("left", hand), ("right", ["camera"])):
+            if role in self.arms:
+                tools[arms[self.description.arms[role].joints]] += names_
+        d = self.description
         pairs: set[tuple[str, str]] = set()
-        for a in ARMS:
-            moving = links[a][1:] + tools[a]
+        for a in links:
+            moving = [n for n, k in links[a] if k >= 1] + tools[a]
             pairs |= {(m, e) for m in moving for e in _ENV}  # arm vs bin and table
-            pairs |= {(m, body) for m in moving for body in _ROBOT_BODY}  # arm vs torso, head, base
-            pairs |= {(t, lk) for t in tools[a] for lk in links[a][:2]}  # tool vs own shoulder/upper arm
-        left = links["left"] + tools["left"]
-        right = links["right"] + tools["right"]
-        pairs |= {(x, y) for x in left for y in right}  # arm vs arm
+            near_body = [n for n, k in links[a] if k >= d.body_from] + tools[a]
+            pairs |= {(m, b) for m in near_body for b in body}  # arm vs the robot's body and base
+            pairs |= {(t, n) for t in tools[a] for n, k in links[a] if k <= d.tool_upto}  # tool vs own arm
+        groups = [[n for n, _ in links[a]] + tools[a] for a in links]
+        for i, gi in enumerate(groups):
+            for gj in groups[i + 1:]:
+                pairs |= {(x, y) for x in gi for y in gj}  # arm vs arm
         for x, y in sorted(pairs):
             gm.addCollisionPair(pin.CollisionPair(gid[x], gid[y]))
         self._pair_names = [(names[p.first], names[p.second]) for p in gm.collisionPairs]
@@ -256,7 +336,7 @@ class RobotModel:
         lo, hi = [], []
         for name in _ENV[:-1]:
             P, size = self._boxes[name]
-            c = (self.T_world_base @ P)[:3, 3]
+            c = (self._T_world_root @ P)[:3, 3]
             lo.append(c - size / 2)
             hi.append(c + size / 2)
         m = self.cfg.robot.collision_margin
@@ -288,7 +368,7 @@ class RobotModel:
         q = self.q_home.copy()
         pin.forwardKinematics(self.model, self.data, q)
         parent = self.model.parents[jids[0]]
-        T_root = self.T_world_base @ self.data.oMi[parent].homogeneous
+        T_root = self._T_world_root @ self.data.oMi[parent].homogeneous
         M = np.stack([self.model.jointPlacements[j].homogeneous for j in jids])
         try:
             axes = tuple(_AXIS[self.model.joints[j].shortname()] for j in jids)
@@ -322,16 +402,18 @@ class RobotModel:
 
     def full_q(self, left: NDArray[np.floating] | None = None,
                right: NDArray[np.floating] | None = None) -> FloatArray:
-        """Full configuration ``(15,)``: the home posture with the given arm joints ``(6,)`` replaced."""
+        """Full configuration ``(nq,)``: the home posture with the given arm joints ``(6,)`` replaced
+        (on a single-arm robot both name the same joints: give one)."""
         q = self.q_home.copy()
         for arm, qa in zip(ARMS, (left, right), strict=True):
             if qa is not None:
+                self._check_arm(arm)
                 q[self.arm_index[arm]] = self._check_q_arm(qa)[0]
         return q
 
     def arm_limits(self, arm: str) -> tuple[FloatArray, FloatArray]:
         """Lower and upper joint limits ``(6,)`` of an arm, rad."""
-        a = _check_arm(arm)
+        a = self._check_arm(arm)
         return self._chains[a].lower.copy(), self._chains[a].upper.copy()
 
     def within_limits(self, arm: str, q: NDArray[np.floating]) -> NDArray[np.bool_]:
@@ -352,24 +434,24 @@ class RobotModel:
 
     def chain(self, arm: str) -> Chain:
         """The vectorised chain of an arm (world frame, tool frame included, chest at ``waist_yaw``)."""
-        return self._chains[_check_arm(arm)]
+        return self._chains[self._check_arm(arm)]
 
     def fk(self, arm: str, q: NDArray[np.floating]) -> FloatArray:
         """Tool pose in the world: ``(4, 4)`` for ``q (6,)``, ``(N, 4, 4)`` for ``q (N, 6)``.
 
         Left arm: the TCP; right arm: the camera's optical frame.
         """
-        a = _check_arm(arm)
+        a = self._check_arm(arm)
         qq = self._check_q_arm(q)
         T = self._chains[a].fk(qq)
         return T[0] if np.ndim(q) == 1 else T
 
     def fk_pinocchio(self, arm: str, q_full: NDArray[np.floating]) -> FloatArray:
         """Tool pose ``(4, 4)`` in the world from a full configuration ``(15,)``, computed by Pinocchio."""
-        a = _check_arm(arm)
+        a = self._check_arm(arm)
         q = self._check_q_full(q_full)
         pin.framesForwardKinematics(self.model, self.data, q)
-        return self.T_world_base @ self.data.oMf[self._tool_fid[a]].homogeneous
+        return self._T_world_root @ self.data.oMf[self._tool_fid[a]].homogeneous
 
     def frame_pose(self, name: str, q_full: NDArray[np.floating]) -> FloatArray:
         """World pose ``(4, 4)`` of any frame of the model (joint, body or site name)."""
@@ -377,7 +459,7 @@ class RobotModel:
         if fid >= len(self.model.frames):
             raise KinematicsError(f"robot model has no frame {name!r}")
         pin.framesForwardKinematics(self.model, self.data, self._check_q_full(q_full))
-        return self.T_world_base @ self.data.oMf[fid].homogeneous
+        return self._T_world_root @ self.data.oMf[fid].homogeneous
 
     def _check_q_full(self, q_full: NDArray[np.floating]) -> FloatArray:
         q = np.asarray(q_full, dtype=np.float64)
@@ -391,20 +473,29 @@ class RobotModel:
 
     def reach_bounds(self, arm: str) -> tuple[FloatArray, float, float]:
         """Shoulder centre ``(3,)`` in the world and the min/max distance (m) from it to the wrist (J5)."""
-        c, rmin, rmax = self._reach[_check_arm(arm)]
+        c, rmin, rmax = self._reach[self._check_arm(arm)]
         return c.copy(), rmin, rmax
 
     def _make_reach(self, arm: Arm) -> tuple[FloatArray, float, float]:
         # J0 and J1 turn about axes through the shoulder centre, so the shoulder-wrist distance
         # depends on J2..J4 only: bound it on a grid of those (1 cm slack for the grid spacing)
+        # (at least 1 cm, or the largest change between grid neighbours); a chain whose J1 axis
+        # misses J0's origin gets no prefilter
         ch = self._chains[arm]
         shoulder = (ch.T_root @ ch.M[0])[:3, 3]
+        T1 = ch.T_root @ ch.M[0] @ ch.M[1]
+        axis1 = T1[:3, ch.axes[1]]
+        off = shoulder - T1[:3, 3]
+        if np.linalg.norm(off - axis1 * (off @ axis1)) > 1e-6:
+            return shoulder, 0.0, np.inf
         g = [np.linspace(ch.lower[i], ch.upper[i], 31) for i in (2, 3, 4)]
         grid = np.stack(np.meshgrid(*g, indexing="ij"), axis=-1).reshape(-1, 3)
         q = np.zeros((len(grid), 6))
         q[:, 2:5] = grid
         d = np.linalg.norm(self._wrist_points(arm, ch.fk(q)) - shoulder, axis=1)
-        return shoulder, float(d.min()) - 0.01, float(d.max()) + 0.01
+        dd = d.reshape(31, 31, 31)
+        slack = max(0.01, *(float(np.abs(np.diff(dd, axis=k)).max()) for k in range(3)))
+        return shoulder, float(d.min()) - slack, float(d.max()) + slack
 
     def _wrist_points(self, arm: Arm, T: FloatArray) -> FloatArray:
         """``(N, 3)`` world position of the last joint (J5) for tool poses ``T (N, 4, 4)``."""
@@ -413,7 +504,7 @@ class RobotModel:
 
     def reachable_prefilter(self, arm: str, T_targets: NDArray[np.floating]) -> NDArray[np.bool_]:
         """``(N,)`` False for tool targets ``(N, 4, 4)`` whose wrist lies outside the reach shell."""
-        a = _check_arm(arm)
+        a = self._check_arm(arm)
         T, _ = _as_poses(T_targets, "T_targets")
         c, rmin, rmax = self._reach[a]
         d = np.linalg.norm(self._wrist_points(a, T) - c, axis=1)
@@ -429,7 +520,7 @@ class RobotModel:
         meaningless) and ``ok (N,)``: converged to the position/orientation tolerances.
         Collisions are not checked here (see :meth:`in_collision`, :meth:`grasp_feasible`).
         """
-        a = _check_arm(arm)
+        a = self._check_arm(arm)
         T, _ = _as_poses(T_targets, "T_targets")
         n = len(T)
         q_out = np.zeros((n, 6))
@@ -482,7 +573,7 @@ class RobotModel:
         Tries ``q_seed`` (if given) then the ``cfg.robot.ik_seeds`` nearest precomputed solutions.
         Returns ``q (6,)`` rad within the joint limits, or None (unreachable, or not converged).
         """
-        a = _check_arm(arm)
+        a = self._check_arm(arm)
         T, single = _as_poses(T_target, "T_target")
         if not single:
             raise KinematicsError("ik takes one (4, 4) target; use ik_batch for (N, 4, 4)")
@@ -502,7 +593,7 @@ class RobotModel:
     def _pin_dls(self, arm: Arm, T_world_tool: FloatArray, q0: FloatArray) -> FloatArray | None:
         rc = self.cfg.robot
         red, data, fid = self._reduced[arm]
-        T = self.T_base_world @ T_world_tool
+        T = self._T_root_world @ T_world_tool
         Rt, pt = T[:3, :3], T[:3, 3]
         lo, hi = red.lowerPositionLimit, red.upperPositionLimit
         q = np.clip(np.array(q0, dtype=np.float64), lo, hi)
@@ -550,11 +641,12 @@ class RobotModel:
                          opening: ArrayLike | None = None) -> NDArray[np.bool_]:
         """``(N,)`` collision flags of arm configurations ``q (N, 6)``, the rest of the robot at home
         (or the other arm at ``q_other (6,)``)."""
-        a = _check_arm(arm)
+        a = self._check_arm(arm)
         qq = self._check_q_arm(q)
         base = self.q_home.copy()
-        if q_other is not None:
-            base[self.arm_index["right" if a == "left" else "left"]] = self._check_q_arm(q_other)[0]
+        other: Arm = "right" if a == "left" else "left"
+        if q_other is not None and other in self.arms and not self.description.single_arm:
+            base[self.arm_index[other]] = self._check_q_arm(q_other)[0]
         idx = self.arm_index[a]
         out = np.zeros(len(qq), dtype=bool)
         th = None if opening is None or a != "left" else self._openings(opening, len(qq))
@@ -595,7 +687,7 @@ class RobotModel:
         Different seeds may land on different IK branches (elbow, wrist); collision-aware callers
         pick the first branch that is free (see :meth:`grasp_feasible`).
         """
-        a = _check_arm(arm)
+        a = self._check_arm(arm)
         T, _ = _as_poses(T_targets, "T_targets")
         n, k = len(T), self.cfg.robot.ik_seeds
         q_out = np.zeros((k, n, 6))
@@ -625,7 +717,7 @@ class RobotModel:
         opening: the left hand's finger opening at each target, m (scalar or ``(N,)``; None: the
         full stroke).
         """
-        a = _check_arm(arm)
+        a = self._check_arm(arm)
         T, _ = _as_poses(T_targets, "T_targets")
         q, ok = self.ik_batch(a, T)
         free = np.zeros(len(T), dtype=bool)
