@@ -264,32 +264,43 @@ def _load_model(cfg: Config, model: Path, part: str) -> Any:
 
 # --- robot commands --------------------------------------------------------------------------
 
-robot_app = typer.Typer(add_completion=False, no_args_is_help=True, help="The dual-arm robot's kinematics.")
+robot_app = typer.Typer(add_completion=False, no_args_is_help=True, help="The robot's kinematics (from its description).")
 app.add_typer(robot_app, name="robot")
 
 
 @robot_app.command("check")
 def robot_check(config: ConfigOpt = None, as_json: JsonOpt = False) -> None:
-    """Reachability of the cell: grasp grids over the bin floor and the default sensor poses."""
+    """Reachability of the cell for the configured robot and camera mount: grasp grids over the bin
+    floor, the reachable view candidates and on which sides of the bin (wrist camera), or the fixed
+    cameras' coverage of the floor."""
     from binpick.robot import RobotModel
     from binpick.robot.reach import check_cell
 
     cfg = get_config(config)
     out = check_cell(RobotModel.from_config(cfg))
-    lines = [f"robot base {out['base_xyz']} yaw {out['base_yaw']}"]
+    lines = [f"robot {out['robot']}, camera mount {out['mount']}; base in the bin's frame "
+             f"{out['base_in_world']['xyz']} (quat xyzw {out['base_in_world']['quat_xyzw']}), bin in the base "
+             f"frame {out['bin_pose_in_base']['xyz']}"]
     for name in ("topdown", "tilt30"):
         n, ik, feas = (out[f"grasps_{name}{k}"] for k in ("", "_ik", "_feasible"))
         lines.append(f"{name:8s} grasps over the floor: {n:4d}, IK {ik:.3f}, IK + collision-free {feas:.3f}")
+    lines.append(f"bin floor (1 cm cells) with a straight-down grasp at the floor, approach included: "
+                 f"{out['floor_topdown_reachable']:.3f}")
+    if out["mount"] == "fixed":
+        lines.append(f"fixed cameras: {out['fixed_cameras']}, floor coverage each "
+                     f"{out['fixed_floor_coverage']}, together {out['fixed_floor_coverage_any']:.3f}")
+        emit(out, as_json, "\n".join(lines))
+        return
     for pose in out["sensor_poses"]:
         lines.append(f"sensor at {pose['eye']}: {'reachable' if pose['reachable'] else 'NOT reachable'}")
     lines.append(f"sensor poses over the upper hemisphere ({out['sensor_hemisphere_poses']}): "
                  f"{out['sensor_hemisphere_reachable']:.3f} reachable")
-    lines.append(f"bin floor (1 cm cells) with a straight-down grasp at the floor: "
-                 f"{out['floor_topdown_reachable']:.3f}")
     n_views, dropped = out["view_candidates"], out["view_candidates_rejected"]
     tilts = f", tilts {out['view_candidates_tilt_deg']} deg" if n_views else ""
     lines.append(f"view candidates: {n_views or 'NONE'} of {out['view_candidates_tried']} reachable{tilts} "
                  f"(dropped: {dropped})")
+    sides = ", ".join(f"{k} {v}" for k, v in out["view_candidates_sides"].items() if v)
+    lines.append(f"reachable view candidates by side of the bin: {sides or 'none'}")
     emit(out, as_json, "\n".join(lines))
 
 

@@ -827,16 +827,19 @@ class Config(_Section):
 
     @model_validator(mode="after")
     def _one_placement(self) -> Config:
-        if self.bin.pose_in_base is not None:
-            both = sorted({"base_xyz", "base_yaw"} & self.robot.model_fields_set)
+        """``bin.pose_in_base`` replaces ``robot.base_xyz / base_yaw`` and ``sensor.T_flange_cam``
+        replaces ``robot.sensor_mount_xyz / rpy``: those must then keep their defaults (a whole
+        config dumped and read again carries the defaults; a value of its own would not take effect)."""
+        fields = RobotConfig.model_fields
+        for new, olds, what in (("bin.pose_in_base", ("base_xyz", "base_yaw"), "place the robot"),
+                                ("sensor.T_flange_cam", ("sensor_mount_xyz", "sensor_mount_rpy"),
+                                 "mount the camera")):
+            section, name = new.split(".")
+            if getattr(getattr(self, section), name) is None:
+                continue
+            both = [k for k in olds if getattr(self.robot, k) != fields[k].default]
             if both:
-                raise ValueError(f"bin.pose_in_base and robot.{' / '.join(both)} both place the robot: "
-                                 "give only one")
-        if self.sensor.T_flange_cam is not None:
-            both = sorted({"sensor_mount_xyz", "sensor_mount_rpy"} & self.robot.model_fields_set)
-            if both:
-                raise ValueError(f"sensor.T_flange_cam and robot.{' / '.join(both)} both mount the camera: "
-                                 "give only one")
+                raise ValueError(f"{new} and robot.{' / '.join(both)} both {what}: give only one")
         return self
 
 
@@ -865,6 +868,8 @@ def config_from_dict(data: dict[str, Any], source: str = "dict") -> Config:
 # alone names its own preset ("custom" or the one it equals)
 _DERIVED = {"bin.preset": ("bin.inner_size", "robot.base_xyz", "robot.hand_mount_length"),
             "robot.model": ("robot.base_xyz",),
+            "bin.pose_in_base": ("robot.base_xyz", "robot.base_yaw"),
+            "sensor.T_flange_cam": ("robot.sensor_mount_xyz", "robot.sensor_mount_rpy"),
             "bin.inner_size": ("bin.preset",)}
 
 
@@ -931,4 +936,4 @@ def to_toml(cfg: Config) -> str:
     """The config as TOML text (what ``binpick config show`` prints and runs save)."""
     import tomli_w
 
-    return tomli_w.dumps(cfg.model_dump(mode="json"))
+    return tomli_w.dumps(cfg.model_dump(mode="json", exclude_none=True))  # TOML has no null: None = absent

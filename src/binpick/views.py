@@ -208,6 +208,8 @@ def sensor_candidates(cfg: Config, robot: SensingArm) -> ViewCandidates:
     """The valid sensor poses of ``cfg`` for ``robot`` (see the module doc for the construction and
     the filters). ``robot`` is a :class:`binpick.robot.RobotModel` (or anything with its
     ``ik_batch``, ``solve_sensor_pose`` and ``sensor_pose``)."""
+    if cfg.sensor.mount == "fixed":
+        return fixed_candidates(cfg)
     vc = cfg.views
     rim = float(cfg.bin.inner_size[2])
     normals = view_directions(cfg)
@@ -252,6 +254,20 @@ def sensor_candidates(cfg: Config, robot: SensingArm) -> ViewCandidates:
         tried_eye=np.array(eyes).reshape(-1, 3),
         tried_status=tuple(status),
     )
+
+
+def fixed_candidates(cfg: Config) -> ViewCandidates:
+    """With ``sensor.mount = "fixed"`` the candidates are the fixed cameras themselves
+    (``sensor.T_base_cam`` in the world), in the config's order: nothing to reach, nothing
+    dropped; ``face`` is -1 and ``distance`` the camera's distance to the bin's floor centre."""
+    from binpick.robot.description import fixed_cameras
+
+    T = fixed_cameras(cfg)
+    m = len(T)
+    return ViewCandidates(T_world_cam=T, face=np.full(m, -1, dtype=np.int64),
+                          distance=np.linalg.norm(T[:, :3, 3], axis=1), q_right=np.zeros((m, 6)),
+                          T_reached=T.copy(), rejected=dict.fromkeys(FILTERS, 0),
+                          tried_eye=T[:, :3, 3].copy(), tried_status=("kept",) * m)
 
 
 @dataclass(frozen=True)

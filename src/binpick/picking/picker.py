@@ -276,8 +276,9 @@ class Picker:
 
     # ------------------------------------------------- the view rule, for callers driving a cell
     def begin_pick(self) -> None:
-        """A new pick: it may return to any sensor pose but the one the last pick ended on."""
-        self._used = self._used[-1:]
+        """A new pick: it may return to any sensor pose but the one the last pick ended on (fixed
+        cameras: to any, each pick captures from them again)."""
+        self._used = [] if self.cfg.sensor.mount == "fixed" else self._used[-1:]
         self.pick_captures = 0
 
     def choose_view(self, last: PlanRound | None = None) -> ViewChoice | None:

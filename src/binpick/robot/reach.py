@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from binpick.config import Config
-from binpick.geometry import look_at, make_pose, rotation_from_euler
+from binpick.geometry import look_at, make_pose, pose_xyz_quat, rotation_from_euler
 from binpick.robot.model import FloatArray, RobotModel
 from binpick.views import sensor_candidates
 
@@ -112,7 +112,13 @@ def check_cell(robot: RobotModel) -> dict[str, Any]:
     """
     cfg = robot.cfg
     flip = make_pose(rotation_from_euler("z", [np.pi]))
-    out: dict[str, Any] = {"base_xyz": list(cfg.robot.base_xyz), "base_yaw": cfg.robot.base_yaw}
+    xyz, quat = pose_xyz_quat(robot.T_world_base)
+    bxyz, bquat = pose_xyz_quat(robot.T_base_world)
+    out: dict[str, Any] = {"robot": robot.description.name, "mount": cfg.sensor.mount,
+                           "base_in_world": {"xyz": _r(xyz), "quat_xyzw": _r(quat)},
+                           "bin_pose_in_base": {"xyz": _r(bxyz), "quat_xyzw": _r(bquat)},
+                           "base_xyz": _r(xyz), "base_yaw": round(float(np.arctan2(robot.T_world_base[1, 0],
+                                                                                   robot.T_world_base[0, 0])), 4)}
     # tilted hands reach lower at one finger's edge, so the tilted grid keeps the TCP 3 cm up
     for name, tilt, height in (("topdown", 0.0, 0.005), ("tilt30", 30.0, 0.03)):
         T = floor_grasp_grid(cfg, tilt_deg=tilt, height=height)
@@ -121,6 +127,18 @@ def check_cell(robot: RobotModel) -> dict[str, Any]:
         out[f"grasps_{name}"] = len(T)
         out[f"grasps_{name}_ik"] = float(ik_ok.mean())
         out[f"grasps_{name}_feasible"] = float(feas.mean())
+    _, _, floor = floor_reach_map(robot)
+    out["floor_topdown_reachable"] = float(floor.mean())
+    if cfg.sensor.mount == "fixed":
+        out.update(fixed_coverage(cfg))
+        views = sensor_candidates(cfg, robot)
+        out["view_candidates"] = len(views)
+        out["view_candidates_tried"] = len(views)
+        out["view_candidates_rejected"] = dict(views.rejected)
+        out["view_candidates_tilt_deg"] = [round(float(np.degrees(np.arccos(np.clip(-T[2, 2], -1.0, 1.0)))), 1)
+                                           for T in views.T_reached]
+        out["view_candidates_sides"] = view_sides(views.T_reached)
+        return out
     sensor = []
     for T in default_sensor_poses(cfg):
         q = robot.solve_sensor_pose(T)
@@ -134,12 +152,49 @@ def check_cell(robot: RobotModel) -> dict[str, Any]:
     out["sensor_hemisphere_poses"] = len(hemi)
     reach = [robot.solve_sensor_pose(T) is not None for T in hemi]
     out["sensor_hemisphere_reachable"] = float(np.mean(reach))
-    _, _, floor = floor_reach_map(robot)
-    out["floor_topdown_reachable"] = float(floor.mean())
     views = sensor_candidates(cfg, robot)
     out["view_candidates"] = len(views)
     out["view_candidates_tried"] = len(views.tried_status)
     out["view_candidates_rejected"] = dict(views.rejected)
     out["view_candidates_tilt_deg"] = [round(float(np.degrees(np.arccos(np.clip(-T[2, 2], -1.0, 1.0)))), 1)
                                        for T in views.T_reached]
+    out["view_candidates_sides"] = view_sides(views.T_reached)
     return out
+
+
+def _r(v: list[float]) -> list[float]:
+    return [round(float(x), 4) + 0.0 for x in v]  # + 0.0: no -0.0
+
+
+def view_sides(T_world_cam: FloatArray) -> dict[str, int]:
+    """How many camera poses ``(M, 4, 4)`` look from above the bin (within 15 deg of straight down)
+    and from each of its sides (-x: the robot's side by default; +x; -y; +y), by the camera's
+    position relative to the bin's floor centre."""
+    out = dict.fromkeys(("top", "-x", "+x", "-y", "+y"), 0)
+    for T in np.asarray(T_world_cam).reshape(-1, 4, 4):
+        e = T[:3, 3]
+        if np.degrees(np.arctan2(np.hypot(e[0], e[1]), e[2])) <= 15.0:
+            out["top"] += 1
+        elif abs(e[0]) >= abs(e[1]):
+            out["-x" if e[0] < 0 else "+x"] += 1
+        else:
+            out["-y" if e[1] < 0 else "+y"] += 1
+    return out
+
+
+def fixed_coverage(cfg: Config) -> dict[str, Any]:
+    """The fixed cameras' coverage of the bin floor: the share of the grid's floor cells each
+    camera sees (in its image and range, not hidden by the walls) and all of them together."""
+    from binpick.geometry import Intrinsics
+    from binpick.perception.occupancy import make_grid
+    from binpick.robot.description import fixed_cameras
+    from binpick.views import static_visibility
+
+    sc = cfg.sensor
+    grid = make_grid(cfg.bin, cfg.perception)
+    intr = Intrinsics.from_fov(sc.width, sc.height, sc.fov_x_deg, sc.fov_y_deg)
+    rim = float(cfg.bin.inner_size[2])
+    seen = np.stack([static_visibility(grid, T, intr, sc.min_range, sc.max_range, rim)[:, :, 0]
+                     for T in fixed_cameras(cfg)])
+    return {"fixed_cameras": len(seen), "fixed_floor_coverage": [round(float(v.mean()), 4) for v in seen],
+            "fixed_floor_coverage_any": round(float(seen.any(axis=0).mean()), 4)}

@@ -81,6 +81,7 @@ from binpick.geometry import FloatArray
 from binpick.grasping.hand import finger_profile
 from binpick.parts import Part
 from binpick.robot import RobotModel
+from binpick.robot.description import fixed_camera_index, fixed_cameras
 from binpick.types import GraspCommand
 
 if TYPE_CHECKING:
@@ -517,21 +518,32 @@ class SimCell:
     # ---------------------------------------------------------------------------- Robot face
     @property
     def robot(self) -> RobotModel:
-        """The HiroNX-like arm kinematics (:mod:`binpick.robot`) that place the sensor and judge reach."""
+        """The robot's kinematics (:mod:`binpick.robot`, from its description) that place the sensor and
+        judge reach."""
         return shared_robot(self.cfg)
 
     def move_sensor(self, T_world_cam: NDArray[np.floating]) -> NDArray[np.float64] | None:
-        """Move the right (sensing) arm so the wrist camera is at ``T_world_cam (4, 4)``.
+        """Move the sensing arm so the wrist camera is at ``T_world_cam (4, 4)``.
+
+        With ``sensor.mount = "fixed"`` nothing moves: the pose reached is the fixed camera at
+        ``T_world_cam`` (None for any other pose). On a single-arm robot the hand rides on the same
+        arm, so it is put where the arm's forward kinematics say (it may show in the image).
 
         Solves the right arm's IK without collision (the camera may be turned about its optical
         axis when the exact pose is out of reach: same view, image rotated). Returns the camera
         pose the arm reached, computed by forward kinematics from the joints, or None when no
         collision-free solution exists. ``self.q_right`` keeps the joints.
         """
-        q = self.robot.solve_sensor_pose(np.asarray(T_world_cam, dtype=np.float64))
+        T = np.asarray(T_world_cam, dtype=np.float64)
+        if self.cfg.sensor.mount == "fixed":  # nothing moves: the pose must be one of the cameras
+            i = fixed_camera_index(self.cfg, T)
+            return None if i is None else fixed_cameras(self.cfg)[i]
+        q = self.robot.solve_sensor_pose(T)
         if q is None:
             return None
         self.q_right = q
+        if self.robot.description.single_arm:  # the hand rides on the camera's arm (UR5e): it is there
+            self.set_hand(self.robot.fk("left", q), self.cfg.hand.stroke)
         return self.robot.sensor_pose(q)
 
     def execute(self, grasp: GraspCommand, check_reach: bool = True) -> SimOutcome:
@@ -551,7 +563,7 @@ class SimCell:
             if not bool(self.robot.grasp_feasible(T, approach_distance=grasp.approach_distance,
                                                   opening=grasp.opening)[0]):
                 return SimOutcome(success=False, valid=False, target=nearest_part(self, T[0, :3, 3]),
-                                   reason="not reachable: no collision-free left-arm IK for the grasp")
+                                   reason="not reachable: no collision-free picking-arm IK for the grasp")
         return execute_grasp(self, grasp)
 
 
