@@ -264,7 +264,8 @@ def _load_model(cfg: Config, model: Path, part: str) -> Any:
 
 # --- robot commands --------------------------------------------------------------------------
 
-robot_app = typer.Typer(add_completion=False, no_args_is_help=True, help="The robot's kinematics (from its description).")
+robot_app = typer.Typer(add_completion=False, no_args_is_help=True,
+                        help="The robot's kinematics (from its description).")
 app.add_typer(robot_app, name="robot")
 
 
@@ -279,8 +280,8 @@ def robot_check(config: ConfigOpt = None, as_json: JsonOpt = False) -> None:
     cfg = get_config(config)
     out = check_cell(RobotModel.from_config(cfg))
     lines = [f"robot {out['robot']}, camera mount {out['mount']}; base in the bin's frame "
-             f"{out['base_in_world']['xyz']} (quat xyzw {out['base_in_world']['quat_xyzw']}), bin in the base "
-             f"frame {out['bin_pose_in_base']['xyz']}"]
+             f"{out['base_in_world']['xyz']} (quat xyzw {out['base_in_world']['quat_xyzw']}), "
+             f"bin in the base frame {out['bin_pose_in_base']['xyz']}"]
     for name in ("topdown", "tilt30"):
         n, ik, feas = (out[f"grasps_{name}{k}"] for k in ("", "_ik", "_feasible"))
         lines.append(f"{name:8s} grasps over the floor: {n:4d}, IK {ik:.3f}, IK + collision-free {feas:.3f}")

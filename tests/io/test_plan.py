@@ -74,6 +74,17 @@ def test_frame_bag_and_bop_give_the_in_process_grasp(scene, tmp_path, run_cli):
     doc = _last(run_cli("plan", "--frame", str(scene / "a"), "--part", "rect", "--out", str(tmp_path / "o"),
                         "--json"))
     _same(doc, ref)
+    # the grasp in the robot's base frame, with the joints a controller is sent (FK reaches it)
+    b = doc["grasp"]["base"]
+    assert b["frame"] == "base" and len(b["joints"]) == 6 and len(b["tcp"]["quat_xyzw"]) == 4
+    from binpick.robot import shared_robot_model
+
+    robot = shared_robot_model(cfg)
+    fk = robot.T_base_world @ robot.fk("left", np.array(b["joints"]))
+    np.testing.assert_allclose(fk[:3, 3], b["tcp"]["position"], atol=2e-4)
+    np.testing.assert_allclose(robot.T_world_base @ np.array(b["tcp"]["matrix"]),
+                               np.asarray(doc["grasp"]["T_world_tcp"]) @ (
+                                   np.diag([-1.0, -1, 1, 1]) if b["turned_180"] else np.eye(4)), atol=1e-6)
     for name in ("plan.json", "grasp_cloud.png", "grasp_swept.png", "grasp_feature.png"):
         assert (tmp_path / "o" / name).is_file(), name
     assert doc["timings"]["plan_s"] > 0 and doc["timings"]["startup_s"] > 0

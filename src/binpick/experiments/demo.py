@@ -202,8 +202,14 @@ def run_demo(cfg: Config, part_spec: str, out: Path, max_picks: int | None = Non
             write_scene(world, rnd.frame, out / "scene", with_cloud=True)
             plot_segments(rnd.perception, part, figures / "segments.png")
 
+    bases: list[Any] = []
+
     def each_pick(row: DemoPick, records: list[PickRecord], rows: list[DemoPick]) -> None:
-        _write_picks(out, rows, records)  # after every pick: an interrupted demo keeps its picks
+        from binpick.io.plan import base_frame_grasp
+
+        ex = records[-1].executed
+        bases.append(None if ex is None else base_frame_grasp(cfg, ex.command(cfg.hand.approach_distance)))
+        _write_picks(out, rows, records, bases)  # after every pick: an interrupted demo keeps its picks
         if on_pick is not None:
             on_pick(row)
 
@@ -290,8 +296,14 @@ def clear_bin(cfg: Config, part: str | Part, forest: Any, *, seed: int | None = 
                   picker.views)
 
 
-def _write_picks(out: Path, rows: list[DemoPick], records: list[Any]) -> None:
-    picks = [{**asdict(r), "record": rec.as_dict()} for r, rec in zip(rows, records, strict=True)]
+def _write_picks(out: Path, rows: list[DemoPick], records: list[Any], bases: list[Any]) -> None:
+    """``picks.json``; ``bases``: each record's executed grasp in the robot's base frame (or None)."""
+    picks = []
+    for r, rec, base in zip(rows, records, bases, strict=True):
+        d = rec.as_dict()
+        if base is not None and d["executed"] is not None:  # the grasp as a controller is sent it
+            d["executed"]["base"] = base
+        picks.append({**asdict(r), "record": d})
     with replacing(out / "picks.json") as tmp:
         tmp.write_text(json.dumps(picks, indent=1) + "\n")
 

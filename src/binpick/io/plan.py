@@ -21,7 +21,7 @@ import numpy as np
 from binpick.config import Config
 from binpick.errors import DataError
 from binpick.parts import Part
-from binpick.types import DepthFrame, FloatArray
+from binpick.types import DepthFrame, FloatArray, GraspCommand
 
 
 def _mat(T: FloatArray | None) -> list[list[float]] | None:
@@ -32,12 +32,22 @@ def _num(x: float) -> float | None:
     return None if x is None or not np.isfinite(x) else float(x)
 
 
+def base_frame_grasp(cfg: Config, cmd: GraspCommand) -> dict[str, Any]:
+    """The grasp ``cmd`` in the robot's base frame with the picking arm's joints
+    (:func:`binpick.robot.frames.grasp_in_base`, the robot of ``cfg``)."""
+    from binpick.robot import shared_robot_model
+    from binpick.robot.frames import grasp_in_base
+
+    return grasp_in_base(shared_robot_model(cfg), cmd.T_world_tcp, cmd.opening, cmd.approach_distance)
+
+
 def round_json(rnd: Any, cfg: Config) -> dict[str, Any]:
     """The JSON view of a :class:`~binpick.picking.PlanRound`: the best grasp (TCP and approach
-    poses, opening, S, n_b, score, predicted label, its ``b_y*b_z`` swept-volume feature: the row
-    online learning stores with its outcome), the target's estimated pose, the candidate funnel,
-    the next sensor pose when the prediction is failure, the camera pose planned with and, with
-    ``bin.localise``, its correction."""
+    poses in the bin's frame, opening, S, n_b, score, predicted label, its ``b_y*b_z`` swept-volume
+    feature: the row online learning stores with its outcome; ``base``: the grasp and pre-grasp
+    poses in the robot's base frame, position + quaternion xyzw and 4x4, with the arm's joints), the
+    target's estimated pose, the candidate funnel, the next sensor pose when the prediction is
+    failure, the camera pose planned with and, with ``bin.localise``, its correction."""
     seen = rnd.perception
     best = rnd.best
     grasp: dict[str, Any] | None = None
@@ -51,7 +61,8 @@ def round_json(rnd: Any, cfg: Config) -> dict[str, Any]:
                  "stability": float(best.stability), "predicted_success": bool(best.predicted_success),
                  "feature": [float(x) for x in np.asarray(best.feature).ravel()],
                  "target": {"hypothesis": int(c.hypothesis), "T_world_obj": _mat(target.T_world_obj),
-                            "fitness": float(target.fitness), "segment": int(target.segment)}}
+                            "fitness": float(target.fitness), "segment": int(target.segment)},
+                 "base": base_frame_grasp(cfg, cmd)}
     nv = rnd.next_view
     return {
         "grasp": grasp,

@@ -709,17 +709,18 @@ class RobotModel:
 
     def feasible_ik(self, arm: str, T_targets: NDArray[np.floating],
                     q_other: NDArray[np.floating] | None = None,
-                    opening: ArrayLike | None = None) -> tuple[FloatArray, NDArray[np.bool_]]:
+                    opening: ArrayLike | None = None,
+                    q_seed: NDArray[np.floating] | None = None) -> tuple[FloatArray, NDArray[np.bool_]]:
         """Collision-free IK of many targets: ``q (N, 6)`` and ``ok (N,)``.
 
         The fast batch solution is checked first; when it collides, the other seeds' branches
         are tried in turn. The rest of the robot is at home (the other arm at ``q_other``).
         opening: the left hand's finger opening at each target, m (scalar or ``(N,)``; None: the
-        full stroke).
+        full stroke). q_seed: ``(6,)`` or ``(N, 6)`` first seed (:meth:`ik_batch`).
         """
         a = self._check_arm(arm)
         T, _ = _as_poses(T_targets, "T_targets")
-        q, ok = self.ik_batch(a, T)
+        q, ok = self.ik_batch(a, T, q_seed)
         free = np.zeros(len(T), dtype=bool)
         idx = np.flatnonzero(ok)
         th = None if opening is None else self._openings(opening, len(T))

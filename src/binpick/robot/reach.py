@@ -113,12 +113,13 @@ def check_cell(robot: RobotModel) -> dict[str, Any]:
     cfg = robot.cfg
     flip = make_pose(rotation_from_euler("z", [np.pi]))
     xyz, quat = pose_xyz_quat(robot.T_world_base)
+    yaw = float(np.arctan2(robot.T_world_base[1, 0], robot.T_world_base[0, 0]))
     bxyz, bquat = pose_xyz_quat(robot.T_base_world)
     out: dict[str, Any] = {"robot": robot.description.name, "mount": cfg.sensor.mount,
                            "base_in_world": {"xyz": _r(xyz), "quat_xyzw": _r(quat)},
                            "bin_pose_in_base": {"xyz": _r(bxyz), "quat_xyzw": _r(bquat)},
-                           "base_xyz": _r(xyz), "base_yaw": round(float(np.arctan2(robot.T_world_base[1, 0],
-                                                                                   robot.T_world_base[0, 0])), 4)}
+                           "base_xyz": _r(xyz),
+                           "base_yaw": round(yaw, 4)}
     # tilted hands reach lower at one finger's edge, so the tilted grid keeps the TCP 3 cm up
     for name, tilt, height in (("topdown", 0.0, 0.005), ("tilt30", 30.0, 0.03)):
         T = floor_grasp_grid(cfg, tilt_deg=tilt, height=height)
@@ -135,8 +136,7 @@ def check_cell(robot: RobotModel) -> dict[str, Any]:
         out["view_candidates"] = len(views)
         out["view_candidates_tried"] = len(views)
         out["view_candidates_rejected"] = dict(views.rejected)
-        out["view_candidates_tilt_deg"] = [round(float(np.degrees(np.arccos(np.clip(-T[2, 2], -1.0, 1.0)))), 1)
-                                           for T in views.T_reached]
+        out["view_candidates_tilt_deg"] = _tilts(views.T_reached)
         out["view_candidates_sides"] = view_sides(views.T_reached)
         return out
     sensor = []
@@ -156,10 +156,14 @@ def check_cell(robot: RobotModel) -> dict[str, Any]:
     out["view_candidates"] = len(views)
     out["view_candidates_tried"] = len(views.tried_status)
     out["view_candidates_rejected"] = dict(views.rejected)
-    out["view_candidates_tilt_deg"] = [round(float(np.degrees(np.arccos(np.clip(-T[2, 2], -1.0, 1.0)))), 1)
-                                       for T in views.T_reached]
+    out["view_candidates_tilt_deg"] = _tilts(views.T_reached)
     out["view_candidates_sides"] = view_sides(views.T_reached)
     return out
+
+
+def _tilts(T_world_cam: FloatArray) -> list[float]:
+    """Each camera's tilt from looking straight down, deg."""
+    return [round(float(np.degrees(np.arccos(np.clip(-T[2, 2], -1.0, 1.0)))), 1) for T in T_world_cam]
 
 
 def _r(v: list[float]) -> list[float]:

@@ -294,8 +294,8 @@ class Cell:
         g = doc.get("grasp")
         self.history.append({
             "pick": self.picks + 1, "views": self.pick_views, "action": doc.get("action"), "stop": stop,
-            "grasp": None if g is None else {k: g[k] for k in ("T_world_tcp", "opening", "S", "n_b", "score",
-                                                                "predicted_success")},
+            "grasp": None if g is None else {k: g.get(k) for k in ("T_world_tcp", "opening", "S", "n_b",
+                                                                    "score", "predicted_success", "base")},
             "detected": doc.get("detected"), "outcome": outcome, "time": round(time.time(), 3)})
         self.picks += 1
         self.pick_views = 0
