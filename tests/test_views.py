@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from binpick.config import Config, load_config
 from binpick.errors import ConfigError, ViewError
@@ -374,3 +375,30 @@ def test_plot_views_writes_a_png(tmp_path: Path) -> None:
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 10_000
     plot_views(pl, None, [], tmp_path / "bare.png")
     assert (tmp_path / "bare.png").is_file()
+
+
+def test_fixed_cameras_are_the_candidates_and_the_next_one_is_looked_through() -> None:
+    """sensor.mount = "fixed": no view planning, the candidates are the fixed cameras (no arm asked);
+    the first view is the one seeing the whole floor, and after it the other camera is the next
+    view (a predicted failure looks through it before executing); each pick may use both again."""
+    cams = [[0.35, 0.0, 1.52, 1.0, 0.0, 0.0, 0.0],  # 0.6 m above the floor centre, straight down
+            [0.2, -0.35, 1.45, *Rotation.from_euler("x", 180 + 40, degrees=True).as_quat()]]
+    cfg = load_config(**{"sensor.mount": "fixed", "sensor.T_base_cam": cams})
+    arm = FakeArm(ik_ok=lambda eye: False)
+    planner = ViewPlanner(cfg, arm)
+    assert len(planner.candidates) == 2 and not arm.ik_targets
+    np.testing.assert_allclose(planner.candidates.T_world_cam[0][:3, 3], [0.0, 0.0, 0.6], atol=1e-9)
+    assert planner.first_view().index == 0
+    grid = make_grid(cfg.bin, cfg.perception)
+    nxt = planner.next_view(grid, exclude=[0])
+    assert nxt is not None and nxt.index == 1
+    assert planner.next_view(grid, exclude=[0, 1]) is None
+
+    from binpick.parts import get_part
+    from binpick.picking.picker import Picker
+
+    picker = Picker.from_config(cfg, get_part("rect"))
+    picker.mark_used(0)
+    picker.mark_used(1)
+    picker.begin_pick()
+    assert picker.used_views == ()  # with fixed cameras a new pick may capture from all of them

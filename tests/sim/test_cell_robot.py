@@ -1,6 +1,9 @@
 """The cell uses the robot: the sensor pose comes from the right arm, reach from the left arm's IK."""
 
+from pathlib import Path
+
 import numpy as np
+import pytest
 
 from binpick.config import Config
 from binpick.geometry import look_at, make_pose
@@ -43,3 +46,41 @@ def test_unreachable_grasp_is_not_attempted():
                                   [0.0, 0.0, 0.005]), opening=0.045)
     res = cell.execute(near)
     assert res.valid and res.reason != "" and "reachable" not in res.reason
+
+
+def _ur5e(**overrides):
+    from binpick.config import load_config
+
+    return load_config(Path(__file__).resolve().parents[2] / "configs" / overrides.pop("config"), **overrides)
+
+
+def test_fixed_camera_moves_nothing_and_only_its_pose_is_reached():
+    from binpick.robot.description import fixed_cameras
+
+    cfg = _ur5e(config="ur5e-fixed.toml")
+    cell = build_cell(cfg, get_part("rect"), make_pose(t=[0.0, 0.0, 0.01])[None])
+    T = fixed_cameras(cfg)[0]
+    np.testing.assert_allclose(T[:3, 3], [0.0, 0.0, 0.6], atol=1e-9)  # 0.6 m above the floor centre
+    np.testing.assert_allclose(cell.move_sensor(T), T)
+    assert cell.move_sensor(default_sensor_pose(cfg)) is None and cell.q_right is None
+
+
+def test_the_ur5e_wrist_camera_carries_the_hand():
+    cfg = _ur5e(config="ur5e-wrist.toml")
+    cell = build_cell(cfg, get_part("rect"), make_pose(t=[0.0, 0.0, 0.01])[None])
+    T = cell.move_sensor(look_at([0.0, 0.0, 0.45], [0.0, 0.0, 0.0]))
+    assert T is not None and cell.q_right is not None
+    np.testing.assert_allclose(cell.tcp_pose(), cell.robot.fk("left", cell.q_right), atol=1e-6)
+    # the camera sees the bin from above: the hand rides beside it, out of its way
+    assert T[2, 3] > cell.tcp_pose()[2, 3] - 0.2
+
+
+@pytest.mark.parametrize("config", ["ur5e-wrist.toml", "ur5e-fixed.toml"])
+def test_a_ur5e_cell_clears_a_small_bin(config):
+    """End to end, the same Picker: the UR5e's kinematics judge reach, physics every pick."""
+    from binpick.experiments.demo import clear_bin
+
+    cfg = _ur5e(config=config, **{"scene.count": 3, "seed": 1})
+    run = clear_bin(cfg, "rect", None, keep_rounds=False)
+    assert run.left == 0, run.stop
+    assert all(r.outcome.valid for r in run.records if r.outcome is not None)
