@@ -408,8 +408,9 @@ def plan_cmd(
                                                     "only one).")] = None,
     info_topic: Annotated[str | None, typer.Option("--info-topic", help="CameraInfo topic in --bag "
                                                    "(default: the only one).")] = None,
-    camera_pose: Annotated[Path | None, typer.Option("--camera-pose", help="JSON with T_world_cam (hand-eye "
-                                                     "result) for --bag or --bop, instead of /tf or "
+    camera_pose: Annotated[Path | None, typer.Option("--camera-pose", help="JSON with T_world_cam (4x4 or "
+                                                     "x y z qx qy qz qw), or the sensing arm's joints (and "
+                                                     "T_flange_cam), for --bag or --bop, instead of /tf or "
                                                      "cam_R_w2c.")] = None,
     world_frame: Annotated[str | None, typer.Option("--world-frame", help="The bin's /tf frame in --bag "
                                                     "(default: world).")] = None,
@@ -462,11 +463,11 @@ def plan_cmd(
     if camera_pose is not None:
         from binpick.io.bag import read_camera_pose
 
-        pose = read_camera_pose(camera_pose)
+        pose = read_camera_pose(camera_pose, cfg)
     if frame:
         from binpick.io.frames import load_frame_dir
 
-        frames = [load_frame_dir(f, cfg.bin) for f in frame]
+        frames = [load_frame_dir(f, cfg.bin, cfg) for f in frame]
         names = [str(f) for f in frame]
     elif bag is not None:
         from binpick.io.bag import read_bag, select_frames

@@ -224,3 +224,37 @@ def test_a_point_cloud_frame_is_the_depth_image_it_projects_to(good):
     np.save(good / "cloud.npy", P * np.array([1.0, 1.0, -1.0]))  # behind the camera: not optical
     with pytest.raises(DepthError, match="optical frame"):
         load_frame_dir(good, CFG.bin)
+
+
+def test_camera_pose_as_quaternion_or_from_joints(good, tmp_path):
+    """camera.json's pose as xyz + quaternion (xyzw), or the sensing arm's joints with the hand-eye
+    transform (forward kinematics), gives the same frame as the 4x4; --camera-pose reads the same."""
+    from scipy.spatial.transform import Rotation
+
+    from binpick.io.bag import read_camera_pose
+    from binpick.robot import shared_robot_model
+
+    ref = load_frame_dir(good, CFG.bin)
+    T = ref.T_world_cam
+    quat = [*T[:3, 3], *Rotation.from_matrix(T[:3, :3]).as_quat()]
+    f = load_frame_dir(_edit(good, camera={"T_world_cam": quat}), CFG.bin)
+    np.testing.assert_allclose(f.T_world_cam, T, atol=1e-9)
+    robot = shared_robot_model(CFG)
+    q = robot.solve_sensor_pose(T)
+    assert q is not None
+    cam = json.loads((good / "camera.json").read_text())
+    del cam["T_world_cam"]
+    cam["joints"] = q.tolist()
+    (good / "camera.json").write_text(json.dumps(cam))
+    with pytest.raises(DepthError, match="needs the cell's robot config"):
+        load_frame_dir(good, CFG.bin)
+    f = load_frame_dir(good, CFG.bin, CFG)
+    np.testing.assert_allclose(f.T_world_cam, robot.sensor_pose(q), atol=1e-9)
+    # a hand-eye transform given with the joints replaces the config's mount
+    shifted = [0.0, 0.06, 0.03, 0.0, 0.0, 0.0, 1.0]
+    p = tmp_path / "pose.json"
+    p.write_text(json.dumps({"joints": q.tolist(), "T_flange_cam": shifted}))
+    T_flange = robot.sensor_pose(q) @ np.linalg.inv(robot.tool_in_flange("right"))
+    np.testing.assert_allclose(read_camera_pose(p, CFG)[:3, 3], (T_flange @ [0, 0.06, 0.03, 1])[:3], atol=1e-9)
+    p.write_text(json.dumps(quat))
+    np.testing.assert_allclose(read_camera_pose(p), T, atol=1e-9)

@@ -37,7 +37,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from binpick.errors import DataError, DepthError, require_extra
+from binpick.config import Config
+from binpick.errors import BinPickError, DataError, DepthError, require_extra
 from binpick.types import DepthFrame, FloatArray
 
 IMAGE = "sensor_msgs/msg/Image"
@@ -392,18 +393,25 @@ def write_bag(path: str | Path, frames: list[DepthFrame] | tuple[DepthFrame, ...
     return p
 
 
-def read_camera_pose(path: str | Path) -> FloatArray:
-    """``T_world_cam (4, 4)`` from a JSON file (``{"T_world_cam": [[...], ...]}`` or a bare 4x4)."""
+def read_camera_pose(path: str | Path, cfg: Config | None = None) -> FloatArray:
+    """``T_world_cam (4, 4)`` from a JSON file: ``{"T_world_cam": ...}`` or a bare pose, a 4x4 or 7
+    numbers ``x, y, z, qx, qy, qz, qw``; or ``{"joints": [6], "T_flange_cam": ...}`` (the sensing
+    arm's joint state and, optionally, the hand-eye transform; the pose from forward kinematics of
+    ``cfg``'s robot): :func:`binpick.io.frames.camera_pose`."""
     import json
+
+    from binpick.io.frames import camera_pose
 
     p = Path(path)
     if not p.is_file():
         raise DataError(f"camera pose file not found: {p}")
     try:
         doc = json.loads(p.read_text())
-        T = np.asarray(doc["T_world_cam"] if isinstance(doc, dict) else doc, dtype=np.float64)
-    except (ValueError, KeyError, TypeError) as exc:
+        T = camera_pose(doc, str(p), cfg)
+    except ValueError as exc:
         raise DataError(f"{p} is not a camera pose file ({{\"T_world_cam\": 4x4}}): {exc}") from None
+    except BinPickError as exc:
+        raise DataError(str(exc)) from None
     if T.shape != (4, 4):
-        raise DataError(f"{p}: T_world_cam must be 4x4 (got shape {T.shape})")
+        raise DataError(f"{p}: T_world_cam must be 4x4 or 7 numbers (got shape {T.shape})")
     return T

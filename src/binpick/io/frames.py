@@ -2,8 +2,11 @@
 
 A frame folder holds
 
-* ``camera.json``: ``K`` (3x3 pixels), ``T_world_cam`` (4x4, OpenCV camera axes: z forward,
-  x right, y down; world frame = centre of the bin's inner floor, z up), ``width``, ``height``
+* ``camera.json``: ``K`` (3x3 pixels), ``T_world_cam`` (4x4 or ``[x, y, z, qx, qy, qz, qw]``,
+  OpenCV camera axes: z forward, x right, y down; world frame = centre of the bin's inner floor,
+  z up) or instead the sensing arm's ``joints`` (6, rad) and optionally ``T_flange_cam`` (the
+  hand-eye result; default ``sensor.T_flange_cam``): the pose from the robot's forward kinematics
+  (:func:`camera_pose`), ``width``, ``height``
   and, for integer depth images, ``depth_scale`` (metres per count, e.g. 0.001); optionally
   ``D`` (distortion coefficients, with ``distortion_model``): only all-zero ``D`` is accepted
   (:func:`check_distortion`: binpick does not undistort);
@@ -38,7 +41,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from binpick.config import BinConfig
+from binpick.config import BinConfig, Config
 from binpick.errors import DepthError, PartError
 from binpick.parts import Part
 from binpick.types import DepthFrame, FloatArray
@@ -131,17 +134,54 @@ def check_distortion(D: Any, model: str | None, source: str = "camera") -> None:
                          "driver's or depth_image_proc's image_rect) with its K and zero D")
 
 
-def read_camera(path: str | Path, check: bool = True) -> CameraModel:
+def camera_pose(cam: Any, source: str, cfg: Config | None = None) -> FloatArray:
+    """``T_world_cam (4, 4)`` from a camera document ``cam``: its ``T_world_cam`` as a 4x4 or as 7
+    numbers ``x, y, z, qx, qy, qz, qw`` (m, quaternion xyzw); or the sensing arm's ``joints`` (6, rad)
+    and optionally ``T_flange_cam`` (the hand-eye result, 4x4 or 7 numbers; default the config's
+    ``sensor.T_flange_cam``): the pose from the robot's forward kinematics (needs ``cfg``). A bare
+    4x4 or 7-number list is a ``T_world_cam``."""
+    from binpick.geometry import rigid_pose as to_pose
+
+    doc = cam if isinstance(cam, dict) else {"T_world_cam": cam}
+    try:
+        if "T_world_cam" in doc:
+            T = np.asarray(doc["T_world_cam"], dtype=np.float64)
+            return to_pose(T, f"{source}: T_world_cam") if T.shape == (7,) else T
+        if "joints" not in doc:
+            raise DepthError(f"{source}: give T_world_cam (4x4 or [x, y, z, qx, qy, qz, qw]) or the "
+                             "sensing arm's joints")
+        if cfg is None:
+            raise DepthError(f"{source}: a camera pose from joints needs the cell's robot config")
+        from binpick.errors import KinematicsError
+        from binpick.robot import shared_robot_model
+
+        robot = shared_robot_model(cfg)
+        q = np.asarray(doc["joints"], dtype=np.float64)
+        if q.shape != (6,) or not np.all(np.isfinite(q)):
+            raise DepthError(f"{source}: joints must be 6 finite joint angles, rad (got {doc['joints']!r})")
+        try:
+            T_cam = robot.fk("right", q)
+        except KinematicsError as exc:
+            raise DepthError(f"{source}: {exc}") from None
+        if doc.get("T_flange_cam") is not None:  # this frame's hand-eye result instead of the config's
+            T_flange = T_cam @ np.linalg.inv(robot.tool_in_flange("right"))
+            T_cam = T_flange @ to_pose(doc["T_flange_cam"], f"{source}: T_flange_cam")
+        return T_cam
+    except (ValueError, TypeError) as exc:
+        raise DepthError(f"{source}: {exc}") from None
+
+
+def read_camera(path: str | Path, check: bool = True, cfg: Config | None = None) -> CameraModel:
     """The camera model in ``camera.json`` at ``path``, validated by :func:`check_camera` and its
     rotation re-orthonormalised (:func:`rigid_pose`) unless ``check`` is False (the caller does both
-    after comparing the image size)."""
+    after comparing the image size). The pose: :func:`camera_pose` (``cfg`` for joints)."""
     p = Path(path)
     if not p.is_file():
         raise DepthError(f"{p.parent} has no camera.json (K, T_world_cam, width, height, depth_scale)")
     try:
         cam = json.loads(p.read_text())
         K = np.asarray(cam["K"], dtype=np.float64)
-        T = np.asarray(cam["T_world_cam"], dtype=np.float64)
+        T = camera_pose(cam, str(p), cfg)
         width, height = int(cam["width"]), int(cam["height"])
     except (ValueError, KeyError, TypeError) as exc:
         raise DepthError(f"{p} is not a camera file: {type(exc).__name__}: {exc}") from None
@@ -322,15 +362,17 @@ def check_part(part: Part, bin_cfg: BinConfig) -> None:
                         "binpick expects metres")
 
 
-def load_frame_dir(folder: str | Path, bin_cfg: BinConfig | None = None) -> DepthFrame:
+def load_frame_dir(folder: str | Path, bin_cfg: BinConfig | None = None,
+                   cfg: Config | None = None) -> DepthFrame:
     """The validated :class:`DepthFrame` in ``folder`` (module doc); with ``bin_cfg`` the frame is
-    checked against the bin too (:func:`check_against_bin`)."""
+    checked against the bin too (:func:`check_against_bin`); ``cfg``: the robot whose forward
+    kinematics give the pose of a ``camera.json`` with joints (:func:`camera_pose`)."""
     from binpick.perception.cloud import validate_frame
 
     d = Path(folder)
     if not d.is_dir():
         raise DepthError(f"recording folder not found: {d}")
-    cam = read_camera(d / "camera.json", check=False)
+    cam = read_camera(d / "camera.json", check=False, cfg=cfg)
     found = [d / n for n in DEPTH_NAMES if (d / n).is_file()]
     if not found:
         raise DepthError(f"{d} has no depth.png, depth.npy or depth.tiff")

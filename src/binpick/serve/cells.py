@@ -135,7 +135,7 @@ def frame_from_upload(depth: bytes, camera: bytes, cfg: Config) -> DepthFrame:
         (d / name).write_bytes(depth)
         (d / "camera.json").write_bytes(camera)
         try:
-            return load_frame_dir(d, cfg.bin)
+            return load_frame_dir(d, cfg.bin, cfg)
         except BinPickError as exc:
             msg = str(exc).replace(str(d) + os.sep, "").replace(str(d), "frame")
             raise type(exc)(msg) from None
