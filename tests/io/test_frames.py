@@ -255,6 +255,7 @@ def test_camera_pose_as_quaternion_or_from_joints(good, tmp_path):
     p = tmp_path / "pose.json"
     p.write_text(json.dumps({"joints": q.tolist(), "T_flange_cam": shifted}))
     T_flange = robot.sensor_pose(q) @ np.linalg.inv(robot.tool_in_flange("right"))
-    np.testing.assert_allclose(read_camera_pose(p, CFG)[:3, 3], (T_flange @ [0, 0.06, 0.03, 1])[:3], atol=1e-9)
+    want = (T_flange @ [0, 0.06, 0.03, 1])[:3]
+    np.testing.assert_allclose(read_camera_pose(p, CFG)[:3, 3], want, atol=1e-9)
     p.write_text(json.dumps(quat))
     np.testing.assert_allclose(read_camera_pose(p), T, atol=1e-9)
