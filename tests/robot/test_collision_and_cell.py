@@ -222,3 +222,22 @@ def test_a_bad_opening_is_refused(robot: RobotModel):
     for bad in (np.nan, -0.01, np.array([0.04, 0.04])):
         with pytest.raises(KinematicsError, match="opening"):
             robot.grasp_feasible(T, opening=bad)
+
+
+def test_robot_check_of_the_ur5e_cells(run_cli):
+    """binpick robot check for the configured robot and mounting: the UR5e's floor reach and its
+    wrist camera's view candidates by side of the bin, or the fixed camera's floor coverage."""
+    from pathlib import Path
+
+    configs = Path(__file__).resolve().parents[2] / "configs"
+    res = run_cli("robot", "check", "--config", str(configs / "ur5e-fixed.toml"), "--json")
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    assert out["robot"] == "ur5e" and out["mount"] == "fixed" and out["fixed_cameras"] == 1
+    assert out["fixed_floor_coverage_any"] == 1.0 and out["floor_topdown_reachable"] > 0.9
+    assert out["bin_pose_in_base"]["xyz"] == [0.55, 0.0, 0.0]
+    assert "sensor_poses" not in out and out["view_candidates_sides"]["top"] == 1
+    res = run_cli("robot", "check", "--config", str(configs / "ur5e-wrist.toml"), "--json")
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    assert out["mount"] == "wrist" and out["view_candidates"] >= 6
+    assert out["view_candidates_sides"]["top"] >= 1 and out["view_candidates_sides"]["-x"] >= 1
