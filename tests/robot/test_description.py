@@ -30,7 +30,7 @@ def _dh(q: np.ndarray) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def ur5e() -> RobotModel:
-    return RobotModel.from_config(load_config(**{"robot.model": "ur5e", "robot.ik_table_size": 2000}))
+    return RobotModel.from_config(load_config(**{"robot.model": "ur5e", "robot.ik_table_size": 5000}))
 
 
 def test_ur5e_fk_matches_published_dh(ur5e: RobotModel) -> None:

@@ -388,9 +388,14 @@ class RobotModel:
         return red, red.createData(), red.getFrameId(_TOOL_FRAME[arm])
 
     def _make_table(self, arm: Arm, rng: np.random.Generator) -> tuple[FloatArray, cKDTree]:
+        # a joint turning more than a full turn (the UR5e's +-2 pi) repeats its poses every 2 pi:
+        # seeds from one turn cover them all (a seed only starts the solve; the limits still hold)
         ch = self._chains[arm]
         n = self.cfg.robot.ik_table_size
-        q = rng.uniform(ch.lower, ch.upper, size=(n, ch.dof))
+        wide = ch.upper - ch.lower > 2 * np.pi
+        lo = np.where(wide, np.maximum(ch.lower, -np.pi), ch.lower)
+        hi = np.where(wide, np.minimum(ch.upper, np.pi), ch.upper)
+        q = rng.uniform(lo, hi, size=(n, ch.dof))
         return q, cKDTree(_pose_features(ch.fk(q)))
 
     # --- configurations ---------------------------------------------------------------------------
