@@ -84,3 +84,30 @@ def test_a_ur5e_cell_clears_a_small_bin(config):
     run = clear_bin(cfg, "rect", None, keep_rounds=False)
     assert run.left == 0, run.stop
     assert all(r.outcome.valid for r in run.records if r.outcome is not None)
+
+
+def test_the_ur5e_is_drawn_in_the_cell_where_its_kinematics_put_it():
+    """The UR5e's links are bodies of the cell (no contacts) posed by the description's FK: at rest
+    after parking, at the sensing pose after move_sensor (its last link carries the flange)."""
+    import mujoco
+
+    cfg = _ur5e(config="ur5e-wrist.toml")
+    cell = build_cell(cfg, get_part("rect"), make_pose(t=[0.0, 0.0, 0.01])[None])
+    m, d = cell.model, cell.data
+    names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b) or "" for b in range(m.nbody)]
+    arm = [b for b, n in enumerate(names) if n.startswith("arm_")]
+    assert len(arm) >= 7 and not np.any(m.geom_contype[np.isin(m.geom_bodyid, arm)])
+    robot = cell.robot
+    i = next(k for k, o in enumerate(robot.geom_model.geometryObjects) if o.name == "wrist_3_link_0")
+    body = cell._arm_bodies[f"arm_{i}"]
+    placement = robot.geom_model.geometryObjects[i].placement.homogeneous
+
+    def wrist3(q):
+        return (robot.frame_pose("wrist_3_joint", q) @ placement)[:3, 3]
+
+    T = cell.move_sensor(look_at([0.0, 0.0, 0.45], [0.0, 0.0, 0.0]))
+    assert T is not None
+    np.testing.assert_allclose(d.xpos[body], wrist3(robot.full_q(right=cell.q_right)), atol=1e-6)
+    cell.park_hand()
+    np.testing.assert_allclose(d.xpos[body], wrist3(robot.q_home), atol=1e-6)
+    assert np.linalg.norm(wrist3(robot.q_home)[:2]) > 0.3  # at rest beside the bin, out of the cameras' way

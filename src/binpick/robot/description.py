@@ -93,8 +93,9 @@ def ur5e_path() -> Path:
 
 UR5E_JOINTS = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", "wrist_2_joint",
                "wrist_3_joint")
-# a folded rest posture, tool down (ours)
-UR5E_HOME = (0.0, -1.9, 1.9, -1.571, -1.571, 0.0)
+# a folded rest posture, tool down, turned a quarter turn to the robot's right, beside the bin and out
+# of a camera above it (ours)
+UR5E_HOME = (-1.571, -1.9, 1.9, -1.571, -1.571, 0.0)
 
 
 def describe(cfg: Config) -> RobotDescription:

@@ -194,6 +194,12 @@ class RobotModel:
         return make_pose(rotation_from_euler("xyz", list(rc.sensor_mount_rpy)), np.array(rc.sensor_mount_xyz))
 
     @property
+    def T_world_model(self) -> FloatArray:
+        """``(4, 4)`` world pose of the model file's own root frame (Pinocchio's universe): the base
+        link's pose ``T_world_base`` times the root's pose in the base link."""
+        return self._T_world_root.copy()
+
+    @property
     def _T_flange_hand(self) -> FloatArray:
         return np.array(self.cfg.robot.T_flange_hand, dtype=np.float64)
 

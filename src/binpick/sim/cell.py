@@ -240,6 +240,12 @@ def build_mjcf(cfg: Config, part: Part, count: int) -> str:
         finger.format(s=s, sy=_f(sign * ft / 2), iz=_f(-fl / 2), m=_f(_FINGER_MASS), ax=_f(sign),
                       hs=_f(half_stroke), geom=finger_geom(s, sign))
         for s, sign in (("l", 1.0), ("r", -1.0)))
+    arm_assets, arm_bodies = "", ""
+    if cfg.robot.model != "hironx":  # the arm on its stand, drawn (binpick.sim.arm)
+        from binpick.sim.arm import arm_mjcf
+
+        arm_assets, arm_bodies = arm_mjcf(shared_robot(cfg))
+        assets.append(arm_assets)
     palm_z = -fl - pz / 2
     cam_w, cam_h = cfg.sensor.width, cfg.sensor.height
     rot_fr = f"{-_ROT_TORQUE} {_ROT_TORQUE}"
@@ -267,6 +273,7 @@ def build_mjcf(cfg: Config, part: Part, count: int) -> str:
     <geom name="ground" type="plane" pos="0 0 {_f(-w)}" size="3 3 0.1" rgba="0.6 0.6 0.55 1"/>
     {bin_xml}
     {"".join(bodies)}
+    {arm_bodies}
     <body name="hand" pos="0 0 0" gravcomp="1">
       <inertial pos="0 0 0" mass="0.02" diaginertia="1e-5 1e-5 1e-5"/>
       <joint name="hand_x" type="slide" axis="1 0 0" damping="0"/>
@@ -394,6 +401,11 @@ class SimCell:
         self.settle_time_used = 0.0  # simulated seconds the scene took to come to rest (build_scene)
         self._contype0 = m.geom_contype.copy()
         self._conaff0 = m.geom_conaffinity.copy()
+        self._arm_bodies: dict[str, int] = {}
+        if cfg.robot.model != "hironx":  # the drawn arm's links (binpick.sim.arm), by body name
+            body_names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b) or "" for b in range(m.nbody)]
+            self._arm_bodies = {n: b for b, n in enumerate(body_names)
+                                if n.startswith("arm_") and n != "arm_stand"}
         self.park_hand()
         mujoco.mj_forward(m, self.data)
 
@@ -431,8 +443,25 @@ class SimCell:
         self.data.ctrl[6:8] = half
         mujoco.mj_forward(self.model, self.data)
 
+    def pose_arm(self, q_full: NDArray[np.floating] | None = None) -> None:
+        """Draw the arm (robots other than the HiroNX, :mod:`binpick.sim.arm`) at ``q_full`` (default:
+        the robot's rest posture)."""
+        if not self._arm_bodies:
+            return
+        from binpick.sim.arm import arm_poses, mj_quat
+
+        robot = self.robot
+        names, T = arm_poses(robot, robot.q_home if q_full is None else q_full)
+        for n, Tn in zip(names, T, strict=True):
+            b = self._arm_bodies.get(n)
+            if b is not None:
+                self.model.body_pos[b] = Tn[:3, 3]
+                self.model.body_quat[b] = mj_quat(Tn[:3, :3])
+
     def park_hand(self) -> None:
-        """Move the hand out of the sensor's view: above and behind the bin (robot side), open."""
+        """Move the hand out of the sensor's view: above and behind the bin (robot side), open; a drawn
+        arm goes to its rest posture."""
+        self.pose_arm()
         lx = self.cfg.bin.inner_size[0]
         T = np.eye(4)
         T[:3, :3] = R_REST
@@ -542,6 +571,7 @@ class SimCell:
         if q is None:
             return None
         self.q_right = q
+        self.pose_arm(self.robot.full_q(right=q))
         if self.robot.description.single_arm:  # the hand rides on the camera's arm (UR5e): it is there
             self.set_hand(self.robot.fk("left", q), self.cfg.hand.stroke)
         return self.robot.sensor_pose(q)
