@@ -130,3 +130,19 @@ def test_fixed_mount_has_no_sensing_arm() -> None:
     assert r.arms == ("left",)
     with pytest.raises(KinematicsError, match="no sensing arm"):
         r.fk("right", np.zeros(6))
+
+
+def test_an_mjcf_path_with_its_chain_named_is_the_same_robot() -> None:
+    """robot.model as an MJCF path (here the HiroNX's own file, its left arm named): the same FK as
+    the built-in description, the hand and wrist camera on that one arm."""
+    from binpick.robot.description import hironx_path
+
+    builtin = RobotModel.from_config(load_config(**{"robot.ik_table_size": 500}))
+    own = RobotModel.from_config(load_config(**{
+        "robot.model": str(hironx_path()), "robot.base_link": "base", "robot.flange_link": "larm_flange",
+        "robot.joints": [f"LARM_JOINT{i}" for i in range(6)], "robot.ik_table_size": 500}))
+    assert own.description.format == "mjcf" and own.description.single_arm
+    q = np.array([0.1, -0.6, -1.2, 0.2, -0.4, 0.3])
+    np.testing.assert_allclose(own.fk("left", q), builtin.fk("left", q), atol=1e-12)
+    flange = own.fk("left", q) @ invert(own.tool_in_flange("left"))
+    np.testing.assert_allclose(own.fk("right", q), flange @ own.tool_in_flange("right"), atol=1e-12)
