@@ -66,7 +66,7 @@ BIN_PRESET_ROBOT: dict[str, dict[str, Any]] = {
 # straight down and the wrist camera's view candidates at 0.45 and 0.55 m above the bin).
 BUILTIN_ROBOTS = ("hironx", "ur5e")
 MODEL_ROBOT: dict[str, dict[str, Any]] = {
-    "ur5e": {"base_xyz": (-0.55, 0.0, 0.0)},
+    "ur5e": {"base_xyz": (-0.55, 0.0, 0.0), "view_clearance": 0.3},
 }
 
 
@@ -406,6 +406,12 @@ class RobotConfig(_Section):
                                     "m (ours)")
     sensor_roll_steps: int = Field(12, ge=1, description="camera roll angles about the optical axis tried "
                                    "by solve_sensor_pose when the exact roll is unreachable (ours)")
+    view_clearance: float = Field(
+        0.0, ge=0, description="a wrist camera pose is refused when the robot's own sensing arm or hand "
+        "lies in the camera's field of view within this distance, m (0: not checked). Ours: 0 for the "
+        "HiroNX (its cell draws no arm); the ur5e sets 0.3: its links are drawn in the cell, and "
+        "without the check a free roll about the optical axis put a link in 3 of 12 views of a "
+        "hemisphere sample (up to a quarter of the image)")
 
     @field_validator("T_flange_hand", mode="before")
     @classmethod

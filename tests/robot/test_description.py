@@ -146,3 +146,24 @@ def test_an_mjcf_path_with_its_chain_named_is_the_same_robot() -> None:
     np.testing.assert_allclose(own.fk("left", q), builtin.fk("left", q), atol=1e-12)
     flange = own.fk("left", q) @ invert(own.tool_in_flange("left"))
     np.testing.assert_allclose(own.fk("right", q), flange @ own.tool_in_flange("right"), atol=1e-12)
+
+
+def test_view_clearance_keeps_the_arm_out_of_the_wrist_cameras_view() -> None:
+    """robot.view_clearance (the ur5e's 0.3 m): a sensor pose whose arm puts a link in the camera's
+    field of view is refused and another roll or branch chosen; grasp checks ignore the view."""
+    from pathlib import Path
+
+    from binpick.config import replace
+    from binpick.geometry import look_at
+
+    cfg = load_config(Path(__file__).resolve().parents[2] / "configs" / "ur5e-wrist.toml")
+    assert cfg.robot.view_clearance == 0.3
+    seeing = RobotModel.from_config(cfg)
+    blind = RobotModel.from_config(replace(cfg, **{"robot.view_clearance": 0.0}))
+    T = look_at(np.array([-0.1, 0.0, 0.6]), np.zeros(3))
+    q0 = blind.solve_sensor_pose(T)
+    assert q0 is not None and seeing.arm_in_collision("right", q0[None])[0]  # a link in view
+    assert not seeing.arm_in_collision("left", q0[None])[0] and not seeing.in_collision(seeing.full_q(q0))
+    q = seeing.solve_sensor_pose(T)
+    assert q is not None and not seeing.arm_in_collision("right", q[None])[0]
+    assert np.linalg.norm(seeing.sensor_pose(q)[:3, 3] - T[:3, 3]) < 1e-3

@@ -62,7 +62,8 @@ def test_fixed_camera_moves_nothing_and_only_its_pose_is_reached():
     T = fixed_cameras(cfg)[0]
     np.testing.assert_allclose(T[:3, 3], [0.0, 0.0, 0.6], atol=1e-9)  # 0.6 m above the floor centre
     np.testing.assert_allclose(cell.move_sensor(T), T)
-    assert cell.move_sensor(default_sensor_pose(cfg)) is None and cell.q_right is None
+    np.testing.assert_allclose(default_sensor_pose(cfg), T)  # the default view is the first camera
+    assert cell.move_sensor(look_at([-0.1, 0.0, 0.6], [0.0, 0.0, 0.0])) is None and cell.q_right is None
 
 
 def test_the_ur5e_wrist_camera_carries_the_hand():

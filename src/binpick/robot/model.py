@@ -128,6 +128,8 @@ class RobotModel:
         self.geom_data = pin.GeometryData(self.geom_model)
         for req in self.geom_data.collisionRequests:
             req.security_margin = rc.collision_margin
+        for i in self._view_pairs:
+            self.geom_data.deactivateCollisionPair(i)
         self._chains = {a: self._make_chain(a) for a in self.arms}
         self._reduced = {a: self._make_reduced(a) for a in self.arms}
         self._tables = {a: self._make_table(a, np.random.default_rng(0)) for a in self.arms}
@@ -250,6 +252,16 @@ class RobotModel:
         bx, by, bz = self.cfg.robot.sensor_box
         T_cam = fr.placement.homogeneous @ self.tool_in_flange("right")
         self._add_box("camera", fr.parentJoint, T_cam @ make_pose(t=np.array([0, 0, -bz / 2])), (bx, by, bz))
+        d = self.cfg.robot.view_clearance
+        if d > 0:  # the camera's field of view up to d: a pyramid from the optical centre
+            sc = self.cfg.sensor
+            hx, hy = d * np.tan(np.radians(sc.fov_x_deg / 2)), d * np.tan(np.radians(sc.fov_y_deg / 2))
+            pts = coal.StdVec_Vec3s()
+            for p in ([0.0, 0.0, 0.005], [hx, hy, d], [-hx, hy, d], [hx, -hy, d], [-hx, -hy, d]):
+                pts.append(np.array(p))
+            view = pin.GeometryObject("camera_view", fr.parentJoint, pin.SE3(T_cam),
+                                      coal.Convex.convexHull(pts, False, None))
+            self.geom_model.addGeometryObject(view)
 
     def _add_environment(self) -> None:
         b = self.cfg.bin
@@ -289,7 +301,7 @@ class RobotModel:
         hand = ["hand_palm", *fingers]
         if "hand_mount" in gid:
             hand.insert(0, "hand_mount")
-        tool_names = {*hand, "camera", *_ENV}
+        tool_names = {*hand, "camera", "camera_view", *_ENV}
         on_joint = {j: (a, k) for a in self.arms for k, j in enumerate(self._joint_ids[a])}
         arms = {self.description.arms[a].joints: a for a in self.arms}  # distinct arms: one role each
         links: dict[Arm, list[tuple[str, int]]] = {a: [] for a in arms.values()}
@@ -318,9 +330,15 @@ class RobotModel:
         for i, gi in enumerate(groups):
             for gj in groups[i + 1:]:
                 pairs |= {(x, y) for x in gi for y in gj}  # arm vs arm
+        if "camera_view" in gid:  # the sensing arm's own links and tools in the camera's view
+            sensing = arms[self.description.arms["right"].joints]
+            pairs |= {("camera_view", n) for n in [n for n, _ in links[sensing]] + tools[sensing]
+                      if n != "camera"}
         for x, y in sorted(pairs):
             gm.addCollisionPair(pin.CollisionPair(gid[x], gid[y]))
         self._pair_names = [(names[p.first], names[p.second]) for p in gm.collisionPairs]
+        # checked only for sensor poses (arm_in_collision of the sensing arm)
+        self._view_pairs = [i for i, pn in enumerate(self._pair_names) if "camera_view" in pn]
 
     def _prepare_hand_prefilter(self) -> None:
         """Corners of the hand's boxes in the TCP frame, and the bin's boxes in the world."""
@@ -661,6 +679,9 @@ class RobotModel:
         idx = self.arm_index[a]
         out = np.zeros(len(qq), dtype=bool)
         th = None if opening is None or a != "left" else self._openings(opening, len(qq))
+        view = self._view_pairs if a == "right" else []  # a sensor pose: its view must be clear too
+        for k in view:
+            self.geom_data.activateCollisionPair(k)
         try:
             for i, row in enumerate(qq):
                 base[idx] = row
@@ -670,6 +691,8 @@ class RobotModel:
                                                True)
         finally:
             self._set_opening(self.cfg.hand.stroke)
+            for k in view:
+                self.geom_data.deactivateCollisionPair(k)
         return out
 
     def _openings(self, opening: ArrayLike, n: int) -> FloatArray:

@@ -76,7 +76,13 @@ def sensor_intrinsics(sc: SensorConfig) -> Intrinsics:
 
 
 def default_sensor_pose(cfg: Config) -> FloatArray:
-    """``T_world_cam (4, 4)`` of the default view: ``look_at(default_eye, default_target)``."""
+    """``T_world_cam (4, 4)`` of the default view: ``look_at(default_eye, default_target)``; with
+    ``sensor.mount = "fixed"`` the first fixed camera."""
+    if cfg.sensor.mount == "fixed":
+        from binpick.robot.description import fixed_cameras
+
+        T: FloatArray = fixed_cameras(cfg)[0]
+        return T
     return look_at(np.array(cfg.sensor.default_eye), np.array(cfg.sensor.default_target))
 
 

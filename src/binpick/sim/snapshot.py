@@ -160,10 +160,10 @@ def capture_scene(cfg: Config, part_spec: str, out: str | Path, *, layout: str |
     with SimWorld.build(cfg, part_spec, layout=layout, count=count) as world:
         out = _prepare_out(Path(out))
         world.robot.park()
-        T = world.robot.move_sensor(default_sensor_pose(cfg))  # the right arm places the wrist camera
+        T = world.robot.move_sensor(default_sensor_pose(cfg))  # the sensing arm places the wrist camera
         if T is None:
             raise SceneError("the default sensor pose (sensor.default_eye / default_target) is not "
-                             "reachable by the right arm without collision")
+                             "reachable by the sensing arm without collision")
         world.sensor.open()  # the GL context, created before the timed first capture
         t_cap = time.perf_counter()
         frame = world.sensor.capture(T)
