@@ -36,7 +36,11 @@ def _vec(v: FloatArray) -> str:
 
 
 def robot_mjcf(cfg: Config, *, collide: bool = False) -> str:
-    """The robot as a standalone MJCF string (see the module docstring)."""
+    """The robot as a standalone MJCF string (see the module docstring). The built-in HiroNX only:
+    the MuJoCo cell draws other robots from their description (:mod:`binpick.sim.arm`)."""
+    if cfg.robot.model != "hironx":
+        raise KinematicsError(f"robot_mjcf writes the HiroNX's model file; robot.model "
+                              f"{cfg.robot.model!r} is drawn in the cell by binpick.sim.arm")
     try:
         tree = ET.parse(model_path())
     except (OSError, ET.ParseError) as exc:
