@@ -172,7 +172,7 @@ def execute(cell: SimCell, grasp: GraspCommand, check_reach: bool = True) -> Sim
         if not bool(cell.robot.grasp_feasible(T, approach_distance=grasp.approach_distance,
                                               opening=grasp.opening)[0]):
             return SimOutcome(success=False, valid=False, target=nearest_part(cell, T[0, :3, 3]),
-                              reason="not reachable: no collision-free left-arm IK for the grasp")
+                              reason="not reachable: no collision-free picking-arm IK for the grasp")
     return execute_grasp(cell, grasp)
 
 
