@@ -3,7 +3,7 @@
 ``n_b`` counts the paper's *blue* cells: occluded (``UNKNOWN``) cells of the occupancy grid that
 the hand may touch during its approach phase, i.e. cells that overlap the volume swept by the
 two fingers (at the preshape opening, chamfered tips included: the boxes of
-:func:`~binpick.grasping.hand.hand_boxes`) and the palm while moving from the approach pose to the
+:func:`~binpick.hand.hand_boxes`) and the palm while moving from the approach pose to the
 preshape pose, widened by ``swept_margin``. Occluded cells it cannot touch (the paper's green
 ones) do not count.
 

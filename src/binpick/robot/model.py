@@ -50,7 +50,7 @@ _TOOL_FRAME = {"left": "left_tcp", "right": "right_camera"}
 # convergence (measured: first-seed success 0.866 vs 0.869)
 _KD_EPS = 1.0
 _ENV = ("bin_floor", "bin_wall_xn", "bin_wall_xp", "bin_wall_yn", "bin_wall_yp", "table")
-# the left hand's finger collision boxes and their index in binpick.grasping.hand.hand_boxes
+# the left hand's finger collision boxes and their index in binpick.hand.hand_boxes
 _FINGER_BOX_NAMES = {"hand_finger_a": LEFT, "hand_finger_b": RIGHT,
                      "hand_finger_a_tip": LEFT_TIP, "hand_finger_b_tip": RIGHT_TIP}
 
@@ -236,7 +236,7 @@ class RobotModel:
         # fingers at the fully open stroke: the envelope of any preshape, used where the opening is
         # not known (reach maps); a grasp's check moves them to its preshape opening
         # (_set_opening: the same boxes at that opening). The boxes are those of the planner's hand
-        # model (binpick.grasping.hand: body + chamfered tip per finger), given in the TCP frame,
+        # model (binpick.hand: body + chamfered tip per finger), given in the TCP frame,
         # which is the palm base moved pz + L along z.
         c, half = hand_boxes(h, h.stroke)
         T_tcp = F @ make_pose(t=np.array([0.0, 0.0, pz + h.finger_length]))
