@@ -35,6 +35,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import statistics
 import sys
 import time
@@ -69,6 +70,11 @@ def _bin_entry(run: Any, sim_s: float) -> dict[str, Any]:
         "predicted_failure_executed": sum(r.outcome is not None and not r.predicted_success for r in recs),
         "plan_s": [round(s, 4) for r in recs for s in r.plan_s], "sim_s": round(sim_s, 3),
         "failures": dict(why),
+        # each executed pick: captures, S, blue cells, revealable blue cells, score, success (the
+        # data of the alpha sweep in docs/piles.md)
+        "picks": [[len(r.views), round(r.executed.S, 4), r.executed.n_b, r.executed.n_r,
+                   round(r.executed.score, 4), r.success] for r in recs if r.executed is not None
+                  and r.attempted],
     }
 
 
@@ -105,6 +111,10 @@ def main() -> None:
     ap.add_argument("--train-trials", type=int, default=None, help="naive trials for the forest (default 40; "
                     "--smoke 0: the naive policy)")
     ap.add_argument("--config", default=None, help="TOML config the rows start from")
+    ap.add_argument("--forests", default=None, help="folder of frozen forests, one per part and row: read "
+                    "when present, else trained and stored there (a sweep over planner settings then "
+                    "keeps its forests while the code or config changes)")
+    ap.add_argument("--seed0", type=int, default=SEED0, help=f"first seed (default {SEED0})")
     ap.add_argument("--out", default=None, help="folder of bins.jsonl (default runs/bench-piles-<mode>)")
     args = ap.parse_args()
     pinned = _pin_one_core()
@@ -150,8 +160,16 @@ def main() -> None:
         for name, row, cfg in plan:
             forest, info = None, {}
             if trials > 0:
-                bar.update(task, description=f"{name}/{row}: training on {trials} naive trials")
-                model, info = demo_model(cfg, name, trials)
+                frozen = Path(args.forests) / f"{name}-{row}-{trials}" if args.forests else None
+                if frozen is not None and (frozen / "info.json").is_file():
+                    model, info = frozen / "model.skops", json.loads((frozen / "info.json").read_text())
+                else:
+                    bar.update(task, description=f"{name}/{row}: training on {trials} naive trials")
+                    model, info = demo_model(cfg, name, trials)
+                    if frozen is not None:
+                        frozen.mkdir(parents=True, exist_ok=True)
+                        shutil.copy2(model, frozen / "model.skops")
+                        (frozen / "info.json").write_text(json.dumps(info, default=str))
                 forest = Discriminator.load(model, FeatureParams.from_config(cfg.grasping, cfg.hand),
                                             get_part(name).name)
             row_out: dict[str, Any] = {"bin": cfg.bin.preset, "count": cfg.scene.count,
@@ -159,7 +177,7 @@ def main() -> None:
                                        "forest_successes": info.get("successes")}
             for k in (args.views, 1):
                 bins = []
-                for s in range(SEED0, SEED0 + seeds):
+                for s in range(args.seed0, args.seed0 + seeds):
                     key = f"{mode}/{name}/{row}/views{k}/seed{s}/train{trials}"
                     if key not in done:
                         bar.update(task, description=f"{name}/{row}/views{k} seed {s}")
@@ -198,7 +216,7 @@ def main() -> None:
                   f"{r['predicted_failure_executed']:7d} {plan_ms:>7} {ratio!s:>5}  {r['failures']}")
         print(f"{key:22s} success_gain_views {res['success_gain_views']:+.1f} points, "
               f"bins cleared {res['bins_cleared_gain_views']:+d}")
-    emit({"benchmark": "piles", "mode": mode, "seeds": list(range(SEED0, SEED0 + seeds)),
+    emit({"benchmark": "piles", "mode": mode, "seeds": list(range(args.seed0, args.seed0 + seeds)),
           "views": args.views, "train_trials": trials, "pinned_one_core": pinned,
           "results": results, "seconds": round(time.perf_counter() - t_all, 1)}, args)
 

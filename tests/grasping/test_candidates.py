@@ -172,6 +172,22 @@ def test_turns_about_the_closing_axis_keep_the_contacts_and_lean_the_approach(re
     assert len(tilted_about_closing_axis(c, 0.0, 10.0)) == 0
 
 
+def test_rolls_about_the_finger_axis_lean_the_closing_axis_and_keep_the_tcp(rect_db):
+    from binpick.grasping.candidates import rolled_about_finger_axis
+
+    rng = np.random.default_rng(4)
+    c = make_candidates(rect_db, _hyps(rng, 2))
+    r = rolled_about_finger_axis(c, 10.0, 5.0)
+    assert len(r) == 4 * len(c)  # +-5, +-10 deg
+    T0 = np.tile(c.T_world_tcp, (4, 1, 1))
+    assert np.allclose(r.T_world_tcp[:, :3, 3], T0[:, :3, 3])  # the TCP stays where it was
+    assert np.allclose(r.T_world_tcp[:, :3, 0], T0[:, :3, 0])  # about the fingers' width axis
+    lean = np.degrees(np.arccos(np.clip(np.einsum("na,na->n", r.T_world_tcp[:, :3, 1], T0[:, :3, 1]), -1, 1)))
+    assert sorted(set(np.round(lean, 6))) == [5.0, 10.0]
+    assert np.array_equal(r.grasp, np.tile(c.grasp, 4))
+    assert len(rolled_about_finger_axis(c, 0.0, 5.0)) == 0
+
+
 def test_symmetric_copies_turn_a_rolled_cylinders_grasps_back_down():
     """A cylinder estimated rolled over its axis (its pose is ambiguous about it) has the database's
     top-down grasps pointing up; the copies by its revolution hold them pointing down again."""

@@ -136,6 +136,38 @@ def test_a_part_against_a_wall_gets_a_turned_grasp_that_lifts_it_in_the_sim_cell
         assert out.success, out.reason  # physics: lifted and held
 
 
+def test_a_block_whose_palm_would_touch_the_deep_bins_wall_gets_a_rolled_grasp_that_lifts_it():
+    """A 30-part deep pile left this block 5 mm from the +y wall, long axis 20 deg off the wall's
+    normal: every grasp, turned or not, had the 110 mm palm 1-3 mm into the wall; rolled 5-10 deg
+    about the fingers' width axis, one clears it, and physics lifts the block."""
+    from scipy.spatial.transform import Rotation
+
+    from binpick.config import Config, replace
+    from binpick.grasping.candidates import robot_feasibility
+    from binpick.grasping.database import load_or_build
+    from binpick.parts import get_part
+    from binpick.robot import shared_robot_model
+    from binpick.sim.world import SimWorld
+    from binpick.types import ObjectHypothesis
+
+    cfg, rect = replace(Config(), **{"bin.preset": "deep"}), get_part("rect")
+    T0 = np.eye(4)
+    T0[:3, :3] = Rotation.from_euler("z", 110, degrees=True).as_matrix()
+    T0[:3, 3] = (0.093, 0.082, 0.012)
+    db = load_or_build(rect, cfg.hand, cfg.grasping)
+    feasible = robot_feasibility(shared_robot_model(cfg), cfg.hand.approach_distance)
+    with SimWorld.from_poses(cfg, rect, T0[None], settle=0.3) as world:
+        state = PlanningState((ObjectHypothesis("rect", world.truth.poses()[0], 1.0, 0.0),), np.zeros((0, 3)))
+        off = NaivePolicy(db, rect, replace(cfg, **{"grasping.wall_roll_max_deg": 0.0}), feasible).plan(state)
+        assert off.best is None and off.counts["tilted"] > 0 and off.counts["tilted_feasible"] == 0
+        plan = NaivePolicy(db, rect, cfg, feasible).plan(state)
+        assert plan.best is not None
+        R = plan.best.candidate.T_world_tcp[:3, :3]
+        assert 4.0 < np.degrees(np.arcsin(abs(R[2, 1]))) < 11.0  # the closing axis leans 5-10 deg
+        out = world.robot.execute(plan.best.command(cfg.hand.approach_distance))
+        assert out.success, out.reason  # physics: lifted and held
+
+
 def test_a_part_in_a_corner_stops_with_its_pose_and_wall():
     from binpick.config import Config
     from binpick.experiments.demo import no_grasp_reason

@@ -159,6 +159,27 @@ def tilted_about_closing_axis(cands: Candidates, max_deg: float, step_deg: float
                       np.tile(cands.grasp, m), np.tile(cands.hypothesis, m))
 
 
+def rolled_about_finger_axis(cands: Candidates, max_deg: float, step_deg: float) -> Candidates:
+    """The candidates turned about their TCP x axis (the fingers' width direction, through the TCP)
+    by ``+-step_deg, +-2 step_deg, ...`` up to ``max_deg``: the closing axis and the approach both
+    lean within the closing plane, so the finger faces meet the part ``step_deg``-ish off its faces
+    and squeeze it into line as they close (a palm or a finger that would just touch a wall along
+    the closing axis clears it). Angle-major, like :func:`tilted_about_closing_axis`; empty when
+    ``max_deg`` or ``step_deg`` is 0."""
+    if max_deg <= 0 or step_deg <= 0 or len(cands) == 0:
+        return cands.take(np.zeros(0, np.int64))
+    k = int(np.floor(max_deg / step_deg + 1e-9))
+    angles = np.radians(np.concatenate([[s * i * step_deg for s in (-1, 1)] for i in range(1, k + 1)]))
+    c, s_ = np.cos(angles), np.sin(angles)
+    R = np.zeros((len(angles), 4, 4))
+    R[:, 1, 1], R[:, 1, 2], R[:, 2, 1], R[:, 2, 2] = c, -s_, s_, c
+    R[:, 0, 0] = R[:, 3, 3] = 1.0  # rotation about x
+    T = np.einsum("nab,kbc->knac", cands.T_world_tcp, R).reshape(-1, 4, 4)
+    m = len(angles)
+    return Candidates(T, np.tile(cands.opening, m), np.tile(cands.width, m), np.tile(cands.stability, m),
+                      np.tile(cands.grasp, m), np.tile(cands.hypothesis, m))
+
+
 def symmetric_copies(cands: Candidates, hypotheses: list[ObjectHypothesis] | tuple[ObjectHypothesis, ...],
                      discrete: FloatArray, axis: FloatArray | None,
                      axis_step_deg: float = 30.0) -> Candidates:

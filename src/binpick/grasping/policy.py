@@ -33,6 +33,7 @@ from binpick.grasping.candidates import (
     make_candidates,
     out_of_walls,
     symmetric_copies,
+    rolled_about_finger_axis,
     tilted_about_closing_axis,
     walk_subsets,
 )
@@ -206,8 +207,11 @@ def wall_fallbacks(cands: Candidates, hypotheses: tuple[ObjectHypothesis, ...] |
     inside, shift = out_of_walls(cands, hypotheses, np.asarray(part.mesh.vertices), cfg.bin)
     moved = [inside] if np.any(shift) else []
     sym = symmetric_copies(inside, hypotheses, part.symmetry.discrete, part.symmetry.axis)
-    tilted = tilted_about_closing_axis(concat(inside, sym), g.wall_tilt_max_deg, g.wall_tilt_step_deg)
-    return [c for c in (*moved, sym, tilted) if len(c)]
+    both = concat(inside, sym)
+    tilted = tilted_about_closing_axis(both, g.wall_tilt_max_deg, g.wall_tilt_step_deg)
+    rolled = rolled_about_finger_axis(both, g.wall_roll_max_deg, g.wall_roll_step_deg)
+    rolled_tilted = tilted_about_closing_axis(rolled, g.wall_tilt_max_deg, g.wall_tilt_step_deg)
+    return [c for c in (*moved, sym, tilted, rolled, rolled_tilted) if len(c)]
 
 
 def walk_with_wall_tilts(cands: Candidates, cfg: Config, walk: Callable[[Candidates], WalkResult],
@@ -216,7 +220,7 @@ def walk_with_wall_tilts(cands: Candidates, cfg: Config, walk: Callable[[Candida
     """``walk(cands)``; when it finds nothing feasible (every grasp of every part would take the
     hand into a wall or the floor, or out of reach), ``walk`` again on :func:`wall_fallbacks`
     (the part's symmetric copies of the grasps, then the grasps turned so the approach leans
-    away from the wall), first that yields a grasp. Returns the candidates the result's indices
+    away from the wall, then rolled about the fingers' width axis), first that yields a grasp. Returns the candidates the result's indices
     refer to and the result; its counts are the first walk's plus ``tilted``, ``tilted_pruned``
     and ``tilted_feasible`` over the fallbacks walked."""
     res = walk(cands)
