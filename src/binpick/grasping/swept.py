@@ -318,7 +318,8 @@ class SweptFeaturizer:
         """Candidate/point pairs that may lie in V, and which of V's three boxes found them.
 
         V is covered by three boxes: 0 = the grasp-phase zone, 1/2 = the +y/-y finger slabs above
-        it (approach phase only). Each box's world x-y bounding rectangle is queried; a point is
+        it (approach phase only). Each box's world x-y bounding rectangle is queried and the hits
+        outside its world z range dropped (in a 30-part pile most of a column); a point is
         later kept only for the box whose zone it lies in, so none is counted twice.
         """
         fp = self.fp
@@ -338,6 +339,10 @@ class SweptFeaturizer:
             centre = T[:, :3, 3] + cy[:, None] * T[:, :3, 1] + cz[:, None] * T[:, :3, 2]
             reach = np.einsum("nij,nj->ni", absR, np.stack([hx, hy, hz], axis=1))
             c, p = self.grid.query_boxes(centre[:, :2] - reach[:, :2], centre[:, :2] + reach[:, :2])
+            # the box's world z range too: in a pile most of an x-y column lies below the fingertips
+            pz = self.points[p, 2]
+            keep = (pz >= centre[c, 2] - reach[c, 2]) & (pz <= centre[c, 2] + reach[c, 2])
+            c, p = c[keep], p[keep]
             cs.append(c)
             ps.append(p)
             zs.append(np.full(len(c), k, dtype=np.int64))
