@@ -19,7 +19,9 @@ planning round, frame to chosen grasp), ``sim_s_median`` (a bin's time outside p
 and settling it, the picks' physics, set-up); per row
 ``success_gain_views`` (K views minus 1 view, points) and ``plan_ratio`` (this row's plan_s median
 over the 9-part tray's, same run, same part, K views). ``failures`` counts why picks failed or
-bins stopped.
+bins stopped. ``pose_by_visible``: at each bin's first round (the whole pile), per visible-fraction
+class (share of a part's image the pile leaves it, ray-cast truth), the parts, how many a posed
+hypothesis matched, and their median position / rotation error.
 
 Every bin is appended to ``--out``/bins.jsonl as it finishes; rerunning the same command skips
 the stored bins (an interrupted run loses only the bin in flight). A progress bar goes to stderr;
@@ -43,9 +45,12 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _bench import emit, parser
 from picking import _pin_one_core  # the same one-core pinning as the picking benchmark
+from pose_timing import VISIBLE_CLASSES, _bin_occluders
 
 SEED0 = 900  # fresh seeds, outside the 0-99 the tests and docs use
 
@@ -78,6 +83,42 @@ def _bin_entry(run: Any, sim_s: float) -> dict[str, Any]:
     }
 
 
+def _pose_by_visible(world: Any, rnd: Any, part: Any, cfg: Any) -> list[list[Any]]:
+    """At a bin's first planning round (the whole pile, evaluation only): per part in the bin,
+    ``[visible fraction, position error mm, rotation error deg]`` of the hypothesis matched to it
+    (within 30 mm; errors None when no posed hypothesis matched it: hidden, unsegmented, or not
+    posed yet because perception poses the top layer first)."""
+    from binpick.perception.evaluate import match_poses, visible_fractions
+
+    truth = list(world.truth.poses())
+    if not truth:
+        return [[]]
+    frame = rnd.frame
+    vis = visible_fractions(part, truth, frame.K, frame.T_world_cam, frame.depth.shape,
+                            _bin_occluders(cfg))
+    by_truth = {m.truth: m for m in match_poses(part, rnd.perception.hypotheses, truth)}
+    out = []
+    for i, v in enumerate(vis):
+        m = by_truth.get(i)
+        ok = m is not None and m.hypothesis >= 0
+        out.append([round(float(v), 3), round(1e3 * m.t_err, 2) if ok else None,
+                    round(float(np.degrees(m.r_err)), 2) if ok else None])
+    return out
+
+
+def _pose_summary(bins: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per visible-fraction class: parts, posed-and-matched, median position / rotation error."""
+    rows = [r for b in bins for r in b.get("pose_by_visible", [[]]) if r]
+    out = {}
+    for label, lo, hi in VISIBLE_CLASSES:
+        sel = [r for r in rows if lo <= r[0] < hi]
+        got = [r for r in sel if r[1] is not None]
+        out[label] = {"parts": len(sel), "posed": len(got),
+                      "median_t_err_mm": round(statistics.median(r[1] for r in got), 2) if got else None,
+                      "median_r_err_deg": round(statistics.median(r[2] for r in got), 2) if got else None}
+    return out
+
+
 def _summarise(bins: list[dict[str, Any]]) -> dict[str, Any]:
     attempts = sum(b["attempts"] for b in bins)
     picked = sum(b["picked"] for b in bins)
@@ -99,6 +140,7 @@ def _summarise(bins: list[dict[str, Any]]) -> dict[str, Any]:
         "plan_s_max": round(max(plan_s), 4) if plan_s else None,
         "sim_s_median": round(statistics.median(b["sim_s"] for b in bins), 3),
         "failures": dict(why.most_common()),
+        "pose_by_visible": _pose_summary(bins),
     }
 
 
@@ -182,9 +224,18 @@ def main() -> None:
                     if key not in done:
                         bar.update(task, description=f"{name}/{row}/views{k} seed {s}")
                         t0 = time.perf_counter()
-                        run = clear_bin(replace(cfg, seed=s), name, forest, views=k, keep_rounds=False)
+                        first: list[list[Any]] = []
+
+                        def at_first_round(w: Any, _picker: Any, rnd: Any, first: list = first,
+                                           part: Any = get_part(name), cfg: Any = cfg) -> None:
+                            if not first:
+                                first.extend(_pose_by_visible(w, rnd, part, cfg))
+
+                        run = clear_bin(replace(cfg, seed=s), name, forest, views=k, keep_rounds=False,
+                                        on_round=at_first_round)
                         total_s = time.perf_counter() - t0
                         entry = _bin_entry(run, total_s - sum(sum(r.plan_s) for r in run.records))
+                        entry["pose_by_visible"] = first or [[]]
                         entry.update(key=key, seconds=round(total_s, 2))
                         fh.write(json.dumps(entry) + "\n")
                         fh.flush()
@@ -214,6 +265,10 @@ def main() -> None:
             print(f"{key:22s} {k:5d} {r['success_rate']:8.1%} {r['bins_cleared']:4d}/{r['bins']:<3d} "
                   f"{r['cleared_fraction']:6.1%} {r['views_per_pick']:6.2f} {r['rescued']:7d} "
                   f"{r['predicted_failure_executed']:7d} {plan_ms:>7} {ratio!s:>5}  {r['failures']}")
+        pv = res[f"views{args.views}"]["pose_by_visible"]
+        print(f"{key:22s} pose by visible fraction: " + "; ".join(
+            f"{label} {v['posed']}/{v['parts']} posed, {v['median_t_err_mm']} mm {v['median_r_err_deg']} deg"
+            for label, v in pv.items()))
         print(f"{key:22s} success_gain_views {res['success_gain_views']:+.1f} points, "
               f"bins cleared {res['bins_cleared_gain_views']:+d}")
     emit({"benchmark": "piles", "mode": mode, "seeds": list(range(args.seed0, args.seed0 + seeds)),

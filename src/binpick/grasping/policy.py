@@ -32,8 +32,8 @@ from binpick.grasping.candidates import (
     concat,
     make_candidates,
     out_of_walls,
-    symmetric_copies,
     rolled_about_finger_axis,
+    symmetric_copies,
     tilted_about_closing_axis,
     walk_subsets,
 )
@@ -220,8 +220,8 @@ def walk_with_wall_tilts(cands: Candidates, cfg: Config, walk: Callable[[Candida
     """``walk(cands)``; when it finds nothing feasible (every grasp of every part would take the
     hand into a wall or the floor, or out of reach), ``walk`` again on :func:`wall_fallbacks`
     (the part's symmetric copies of the grasps, then the grasps turned so the approach leans
-    away from the wall, then rolled about the fingers' width axis), first that yields a grasp. Returns the candidates the result's indices
-    refer to and the result; its counts are the first walk's plus ``tilted``, ``tilted_pruned``
+    away from the wall, then rolled about the fingers' width axis), first that yields a grasp.
+    Returns the candidates the result's indices refer to and the result; its counts are the first walk's plus ``tilted``, ``tilted_pruned``
     and ``tilted_feasible`` over the fallbacks walked."""
     res = walk(cands)
     if res.best is not None or part is None:
