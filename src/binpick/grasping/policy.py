@@ -221,8 +221,8 @@ def walk_with_wall_tilts(cands: Candidates, cfg: Config, walk: Callable[[Candida
     hand into a wall or the floor, or out of reach), ``walk`` again on :func:`wall_fallbacks`
     (the part's symmetric copies of the grasps, then the grasps turned so the approach leans
     away from the wall, then rolled about the fingers' width axis), first that yields a grasp.
-    Returns the candidates the result's indices refer to and the result; its counts are the first walk's plus ``tilted``, ``tilted_pruned``
-    and ``tilted_feasible`` over the fallbacks walked."""
+    Returns the candidates the result's indices refer to and the result; its counts are the first
+    walk's plus ``tilted``, ``tilted_pruned`` and ``tilted_feasible`` over the fallbacks walked."""
     res = walk(cands)
     if res.best is not None or part is None:
         return cands, res
