@@ -582,6 +582,12 @@ class ViewsConfig(_Section):
         "after the last useful view: execute it anyway and record it as a predicted failure (the "
         "paper's confusion tables need those picks), skip it and execute nothing, or stop and "
         "report 'bin needs attention' with the best grasp's figures (ours)")
+    confident_margin: float = Field(
+        0.0, ge=0, le=0.5, description="a pick with views left also looks again when its best grasp is "
+        "a predicted success by less than this (score < success_threshold + margin) and some unused "
+        "pose could reveal blue cells of a candidate that would then clear it (rule 'focus'); the "
+        "last view decides at the plain threshold. 0: the paper's rule, look again only on a "
+        "predicted failure (ours)")
     next_view_rule: Literal["focus", "occluded"] = Field(
         "focus", description="a later view of a pick: 'focus' looks at the blue cells of the best "
         "grasp that some unused sensor pose could reveal (none: looking again cannot change its score, "

@@ -188,3 +188,35 @@ def test_a_part_in_a_corner_stops_with_its_pose_and_wall():
     assert why.startswith(f"of {len(db)} candidates, {len(db)} would take the hand into the bin's wall")
     assert f"of {plan.counts['tilted']} turned to lean away from a wall" in why
     assert "part 0 at (119, 104, 10) mm, rotated (0, 0, 0) deg, 1 mm from the +x wall" in why
+
+
+class _Constant:
+    """A discriminator stand-in: the same S for every candidate."""
+
+    def __init__(self, s: float) -> None:
+        self.s = s
+
+    def success_probability(self, X):
+        return np.full(len(X), self.s)
+
+
+def test_a_success_by_less_than_the_confident_margin_names_cells_to_look_at(small_cfg, rect, rect_db, scene):
+    """Nothing of the grid is known and every cell could be revealed: S 0.9 less the penalty on the
+    blue cells is a predicted success, but by less than a margin of 0.3; with the margin the
+    candidates that revealing would make sure of, and their cells, are named; without it, none."""
+    from binpick.config import replace
+    from binpick.types import UNKNOWN, OccupancyGrid
+
+    grid = scene.grid
+    unknown = OccupancyGrid(np.full(grid.states.shape, UNKNOWN, dtype=np.uint8), grid.origin, grid.cell)
+    state = PlanningState(scene.hypotheses, scene.points, unknown,
+                          revealable=np.ones(grid.states.shape, dtype=bool))
+    cfg = replace(small_cfg, **{"grasping.alpha": 0.002, "grasping.alpha_hidden": 0.002})
+    plain = LearnedPolicy(rect_db, rect, cfg, approach_cone_feasible(60.0), _Constant(0.9)).plan(state)
+    g = plain.best
+    assert g is not None and g.predicted_success and g.n_r == g.n_b > 0 and g.score < 0.8
+    assert plain.rescuable == () and len(plain.focus) == 0
+    cfg_m = replace(cfg, **{"views.confident_margin": 0.3})
+    sure = LearnedPolicy(rect_db, rect, cfg_m, approach_cone_feasible(60.0), _Constant(0.9)).plan(state)
+    assert sure.best is not None and sure.best.score == pytest.approx(g.score)  # the same choice
+    assert len(sure.rescuable) > 0 and len(sure.focus) > 0

@@ -243,3 +243,29 @@ def test_no_part_seen_looks_from_the_other_poses_before_giving_up(scene):
         with _picker(replace(cfg, **kw), part, max_views=2 if kw else 1) as picker:
             rec = picker.pick_once(cell, cell)
         assert len(rec.views) == views and rec.executed is None and rec.stop == "no part seen"
+
+
+def test_a_success_by_a_small_margin_looks_again_while_views_are_left(scene):
+    """With views.confident_margin, a round whose best grasp clears the threshold by less than the
+    margin, with a view that could make sure of a candidate, captures again; the last view (or no
+    such view, or a clear success) executes. Margin 0 is the paper's: execute any success."""
+    from binpick.grasping.candidates import GraspCandidate
+    from binpick.grasping.policy import PlanResult, ScoredGrasp
+    from binpick.picking.records import PlanRound
+    from binpick.views import ViewChoice
+
+    cfg, part, _ = scene
+
+    def rnd(score: float, view: bool) -> PlanRound:
+        c = GraspCandidate(np.eye(4), 0.04, 0.03, 1.0, 0, 0)
+        g = ScoredGrasp(c, score, 2, score, np.zeros(25), score >= 0.5, 2)
+        v = ViewChoice(1, np.eye(4), 3, "focus") if view else None
+        return PlanRound(None, None, PlanResult(g), v, {})  # type: ignore[arg-type]
+
+    with _picker(replace(cfg, **{"views.confident_margin": 0.2}), part, max_views=3) as picker:
+        assert picker.next_action(rnd(0.55, True), 1) == "capture"
+        assert picker.next_action(rnd(0.55, True), 3) == "execute"  # the last view decides
+        assert picker.next_action(rnd(0.55, False), 1) == "execute"  # no view could make sure
+        assert picker.next_action(rnd(0.75, True), 1) == "execute"  # sure enough
+    with _picker(cfg, part, max_views=3) as picker:
+        assert picker.next_action(rnd(0.55, True), 1) == "execute"

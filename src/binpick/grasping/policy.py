@@ -128,7 +128,10 @@ class PlanResult:
     rescuable: the candidates (at most :data:`RESCUABLE`, most hopeful first) that are predicted
     failures only for blue cells another view could reveal: with those cells seen free they would
     be predicted successes (``S - alpha_hidden * hidden >= threshold``). Empty when the best grasp
-    is a predicted success, or when no view can change any candidate's verdict. focus: ``(K, 3)``
+    is a predicted success, or when no view can change any candidate's verdict. With
+    ``views.confident_margin`` m > 0, "predicted success" here means a score of at least
+    threshold + m: the candidates below it that revealing would lift to it, kept while the best
+    grasp is below it. focus: ``(K, 3)``
     centres (world, m) of their revealable blue cells, each once: what the next view should see."""
 
     best: ScoredGrasp | None
@@ -282,12 +285,13 @@ class LearnedPolicy:
         timings: dict[str, float] = {"candidates": time.perf_counter() - t0}
         hopes: list[tuple[float, GraspCandidate]] = []
         g, thr = self.cfg.grasping, self.cfg.discriminator.success_threshold
+        sure = thr + self.cfg.views.confident_margin  # a score a later view need not question
 
         def score(c: Candidates) -> SubsetScores:
             sc = self.scorer.score(feat, pen, c, timings)
             ex = sc.extras
             hope = ex["S"] - g.alpha_hidden * (ex["n_b"] - ex["n_r"])  # every revealable cell seen free
-            for i in np.flatnonzero(~sc.success & (ex["n_r"] > 0) & (hope >= thr)):
+            for i in np.flatnonzero((sc.score < sure) & (ex["n_r"] > 0) & (hope >= sure)):
                 hopes.append((float(hope[i]), c.get(int(i))))
             return sc
 
@@ -300,12 +304,13 @@ class LearnedPolicy:
         timings["total"] = time.perf_counter() - t0
         rescuable: tuple[GraspCandidate, ...] = ()
         focus = np.zeros((0, 3))
-        if not res.success and hopes:
+        best = _scored(cands, res)
+        if hopes and (best is None or best.score < sure):
             hopes.sort(key=lambda h: -h[0])
             rescuable = tuple(c for _, c in hopes[:RESCUABLE])
             focus = pen.revealable_blue(np.array([c.T_world_tcp for c in rescuable]),
                                         np.array([c.opening for c in rescuable]))
-        return PlanResult(_scored(cands, res), res.counts, timings, res.subset, res.funnel, rescuable, focus)
+        return PlanResult(best, res.counts, timings, res.subset, res.funnel, rescuable, focus)
 
     def __call__(self, state: PlanningState) -> ScoredGrasp | None:
         return self.plan(state).best

@@ -154,10 +154,12 @@ class Picker:
         t1 = time.perf_counter()
         next_view = None
         best = result.best
+        focus = result.focus if self.cfg.views.next_view_rule == "focus" else None
         if best is None:
             next_view = self.views.next_view(seen.grid, exclude=self.used_views)
         elif not best.predicted_success:
-            focus = result.focus if self.cfg.views.next_view_rule == "focus" else None
+            next_view = self.views.next_view(seen.grid, exclude=self.used_views, focus=focus)
+        elif focus is not None and len(focus) and not self.confident(best):
             next_view = self.views.next_view(seen.grid, exclude=self.used_views, focus=focus)
         timings = {f"perception.{k}": v for k, v in seen.timings.items()}
         timings.update({f"planning.{k}": v for k, v in result.timings.items()})
@@ -215,13 +217,18 @@ class Picker:
 
     def next_action(self, rnd: PlanRound, captures: int, can_look: bool = True) -> Action:
         """What to do after round ``rnd``, the ``captures``-th of this pick: "execute" a predicted
-        success; "capture" again while a predicted failure could be rescued (some unused pose could
+        success (unless it clears the threshold by less than ``views.confident_margin`` and a view
+        could make sure of a candidate: then "capture"); "capture" again while a predicted failure
+        could be rescued (some unused pose could
         reveal the blue cells of a candidate it would turn into a success, within ``max_views``) or
         while there is no grasp at all (up to ``views.max_search_views`` captures: the parts may be
         hidden from here; with ``max_views`` 1 a pick makes exactly one capture); otherwise "stop"
         with no grasp, and with a predicted failure what
         ``on_failure`` says ("execute", "skip" or "attention"). ``binpick serve`` asks the same."""
         if rnd.predicted_success:
+            unsure = rnd.best is not None and not self.confident(rnd.best)
+            if can_look and unsure and captures < self.max_views and rnd.next_view is not None:
+                return "capture"  # a success by a small margin that a view could make sure of
             return "execute"
         if can_look:
             if rnd.best is not None and captures < self.max_views and rnd.next_view is not None:
@@ -231,6 +238,12 @@ class Picker:
         if rnd.best is None:
             return "stop"
         return self.on_failure
+
+    def confident(self, grasp: ScoredGrasp) -> bool:
+        """``grasp`` is a predicted success by at least ``views.confident_margin``: no later view
+        is spent on it."""
+        thr = self.cfg.discriminator.success_threshold + self.cfg.views.confident_margin
+        return grasp.predicted_success and not grasp.score < thr
 
     def stop_reason(self, rnd: PlanRound, captures: int) -> str:
         """Why a pick ending on ``rnd`` executed nothing (see :meth:`next_action`)."""
