@@ -28,8 +28,8 @@ class PlanRound:
     frame: the frame planned on. perception: what perception made of it (merged cloud, segments,
     hypotheses, grid). plan: the policy's result (best grasp, counts, funnel). next_view: where the
     view planner would look next (only computed when the best grasp is a predicted failure, a
-    success by less than ``views.confident_margin``, or there is none). timings: seconds per stage (perception and planning), ``plan_s`` the whole
-    round from frame to chosen grasp.
+    success by less than ``views.confident_margin``, or there is none). timings: seconds per stage
+    (perception and planning), ``plan_s`` the whole round from frame to chosen grasp.
     """
 
     frame: DepthFrame
