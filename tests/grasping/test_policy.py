@@ -136,6 +136,38 @@ def test_a_part_against_a_wall_gets_a_turned_grasp_that_lifts_it_in_the_sim_cell
         assert out.success, out.reason  # physics: lifted and held
 
 
+def test_a_block_whose_palm_would_touch_the_deep_bins_wall_gets_a_rolled_grasp_that_lifts_it():
+    """A 30-part deep pile left this block 5 mm from the +y wall, long axis 20 deg off the wall's
+    normal: every grasp, turned or not, had the 110 mm palm 1-3 mm into the wall; rolled 5-10 deg
+    about the fingers' width axis, one clears it, and physics lifts the block."""
+    from scipy.spatial.transform import Rotation
+
+    from binpick.config import Config, replace
+    from binpick.grasping.candidates import robot_feasibility
+    from binpick.grasping.database import load_or_build
+    from binpick.parts import get_part
+    from binpick.robot import shared_robot_model
+    from binpick.sim.world import SimWorld
+    from binpick.types import ObjectHypothesis
+
+    cfg, rect = replace(Config(), **{"bin.preset": "deep"}), get_part("rect")
+    T0 = np.eye(4)
+    T0[:3, :3] = Rotation.from_euler("z", 110, degrees=True).as_matrix()
+    T0[:3, 3] = (0.093, 0.082, 0.012)
+    db = load_or_build(rect, cfg.hand, cfg.grasping)
+    feasible = robot_feasibility(shared_robot_model(cfg), cfg.hand.approach_distance)
+    with SimWorld.from_poses(cfg, rect, T0[None], settle=0.3) as world:
+        state = PlanningState((ObjectHypothesis("rect", world.truth.poses()[0], 1.0, 0.0),), np.zeros((0, 3)))
+        off = NaivePolicy(db, rect, replace(cfg, **{"grasping.wall_roll_max_deg": 0.0}), feasible).plan(state)
+        assert off.best is None and off.counts["tilted"] > 0 and off.counts["tilted_feasible"] == 0
+        plan = NaivePolicy(db, rect, cfg, feasible).plan(state)
+        assert plan.best is not None
+        R = plan.best.candidate.T_world_tcp[:3, :3]
+        assert 4.0 < np.degrees(np.arcsin(abs(R[2, 1]))) < 11.0  # the closing axis leans 5-10 deg
+        out = world.robot.execute(plan.best.command(cfg.hand.approach_distance))
+        assert out.success, out.reason  # physics: lifted and held
+
+
 def test_a_part_in_a_corner_stops_with_its_pose_and_wall():
     from binpick.config import Config
     from binpick.experiments.demo import no_grasp_reason
@@ -156,3 +188,35 @@ def test_a_part_in_a_corner_stops_with_its_pose_and_wall():
     assert why.startswith(f"of {len(db)} candidates, {len(db)} would take the hand into the bin's wall")
     assert f"of {plan.counts['tilted']} turned to lean away from a wall" in why
     assert "part 0 at (119, 104, 10) mm, rotated (0, 0, 0) deg, 1 mm from the +x wall" in why
+
+
+class _Constant:
+    """A discriminator stand-in: the same S for every candidate."""
+
+    def __init__(self, s: float) -> None:
+        self.s = s
+
+    def success_probability(self, X):
+        return np.full(len(X), self.s)
+
+
+def test_a_success_by_less_than_the_confident_margin_names_cells_to_look_at(small_cfg, rect, rect_db, scene):
+    """Nothing of the grid is known and every cell could be revealed: S 0.9 less the penalty on the
+    blue cells is a predicted success, but by less than a margin of 0.3; with the margin the
+    candidates that revealing would make sure of, and their cells, are named; without it, none."""
+    from binpick.config import replace
+    from binpick.types import UNKNOWN, OccupancyGrid
+
+    grid = scene.grid
+    unknown = OccupancyGrid(np.full(grid.states.shape, UNKNOWN, dtype=np.uint8), grid.origin, grid.cell)
+    state = PlanningState(scene.hypotheses, scene.points, unknown,
+                          revealable=np.ones(grid.states.shape, dtype=bool))
+    cfg = replace(small_cfg, **{"grasping.alpha": 0.002, "grasping.alpha_hidden": 0.002})
+    plain = LearnedPolicy(rect_db, rect, cfg, approach_cone_feasible(60.0), _Constant(0.9)).plan(state)
+    g = plain.best
+    assert g is not None and g.predicted_success and g.n_r == g.n_b > 0 and g.score < 0.8
+    assert plain.rescuable == () and len(plain.focus) == 0
+    cfg_m = replace(cfg, **{"views.confident_margin": 0.3})
+    sure = LearnedPolicy(rect_db, rect, cfg_m, approach_cone_feasible(60.0), _Constant(0.9)).plan(state)
+    assert sure.best is not None and sure.best.score == pytest.approx(g.score)  # the same choice
+    assert len(sure.rescuable) > 0 and len(sure.focus) > 0

@@ -32,6 +32,7 @@ from binpick.grasping.candidates import (
     concat,
     make_candidates,
     out_of_walls,
+    rolled_about_finger_axis,
     symmetric_copies,
     tilted_about_closing_axis,
     walk_subsets,
@@ -127,7 +128,10 @@ class PlanResult:
     rescuable: the candidates (at most :data:`RESCUABLE`, most hopeful first) that are predicted
     failures only for blue cells another view could reveal: with those cells seen free they would
     be predicted successes (``S - alpha_hidden * hidden >= threshold``). Empty when the best grasp
-    is a predicted success, or when no view can change any candidate's verdict. focus: ``(K, 3)``
+    is a predicted success, or when no view can change any candidate's verdict. With
+    ``views.confident_margin`` m > 0, "predicted success" here means a score of at least
+    threshold + m: the candidates below it that revealing would lift to it, kept while the best
+    grasp is below it. focus: ``(K, 3)``
     centres (world, m) of their revealable blue cells, each once: what the next view should see."""
 
     best: ScoredGrasp | None
@@ -206,8 +210,11 @@ def wall_fallbacks(cands: Candidates, hypotheses: tuple[ObjectHypothesis, ...] |
     inside, shift = out_of_walls(cands, hypotheses, np.asarray(part.mesh.vertices), cfg.bin)
     moved = [inside] if np.any(shift) else []
     sym = symmetric_copies(inside, hypotheses, part.symmetry.discrete, part.symmetry.axis)
-    tilted = tilted_about_closing_axis(concat(inside, sym), g.wall_tilt_max_deg, g.wall_tilt_step_deg)
-    return [c for c in (*moved, sym, tilted) if len(c)]
+    both = concat(inside, sym)
+    tilted = tilted_about_closing_axis(both, g.wall_tilt_max_deg, g.wall_tilt_step_deg)
+    rolled = rolled_about_finger_axis(both, g.wall_roll_max_deg, g.wall_roll_step_deg)
+    rolled_tilted = tilted_about_closing_axis(rolled, g.wall_tilt_max_deg, g.wall_tilt_step_deg)
+    return [c for c in (*moved, sym, tilted, rolled, rolled_tilted) if len(c)]
 
 
 def walk_with_wall_tilts(cands: Candidates, cfg: Config, walk: Callable[[Candidates], WalkResult],
@@ -216,9 +223,9 @@ def walk_with_wall_tilts(cands: Candidates, cfg: Config, walk: Callable[[Candida
     """``walk(cands)``; when it finds nothing feasible (every grasp of every part would take the
     hand into a wall or the floor, or out of reach), ``walk`` again on :func:`wall_fallbacks`
     (the part's symmetric copies of the grasps, then the grasps turned so the approach leans
-    away from the wall), first that yields a grasp. Returns the candidates the result's indices
-    refer to and the result; its counts are the first walk's plus ``tilted``, ``tilted_pruned``
-    and ``tilted_feasible`` over the fallbacks walked."""
+    away from the wall, then rolled about the fingers' width axis), first that yields a grasp.
+    Returns the candidates the result's indices refer to and the result; its counts are the first
+    walk's plus ``tilted``, ``tilted_pruned`` and ``tilted_feasible`` over the fallbacks walked."""
     res = walk(cands)
     if res.best is not None or part is None:
         return cands, res
@@ -278,12 +285,13 @@ class LearnedPolicy:
         timings: dict[str, float] = {"candidates": time.perf_counter() - t0}
         hopes: list[tuple[float, GraspCandidate]] = []
         g, thr = self.cfg.grasping, self.cfg.discriminator.success_threshold
+        sure = thr + self.cfg.views.confident_margin  # a score a later view need not question
 
         def score(c: Candidates) -> SubsetScores:
             sc = self.scorer.score(feat, pen, c, timings)
             ex = sc.extras
             hope = ex["S"] - g.alpha_hidden * (ex["n_b"] - ex["n_r"])  # every revealable cell seen free
-            for i in np.flatnonzero(~sc.success & (ex["n_r"] > 0) & (hope >= thr)):
+            for i in np.flatnonzero((sc.score < sure) & (ex["n_r"] > 0) & (hope >= sure)):
                 hopes.append((float(hope[i]), c.get(int(i))))
             return sc
 
@@ -296,12 +304,13 @@ class LearnedPolicy:
         timings["total"] = time.perf_counter() - t0
         rescuable: tuple[GraspCandidate, ...] = ()
         focus = np.zeros((0, 3))
-        if not res.success and hopes:
+        best = _scored(cands, res)
+        if hopes and (best is None or best.score < sure):
             hopes.sort(key=lambda h: -h[0])
             rescuable = tuple(c for _, c in hopes[:RESCUABLE])
             focus = pen.revealable_blue(np.array([c.T_world_tcp for c in rescuable]),
                                         np.array([c.opening for c in rescuable]))
-        return PlanResult(_scored(cands, res), res.counts, timings, res.subset, res.funnel, rescuable, focus)
+        return PlanResult(best, res.counts, timings, res.subset, res.funnel, rescuable, focus)
 
     def __call__(self, state: PlanningState) -> ScoredGrasp | None:
         return self.plan(state).best
