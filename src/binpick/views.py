@@ -67,7 +67,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -521,3 +521,18 @@ def plot_views(planner: ViewPlanner, grid: OccupancyGrid | None, chosen: Sequenc
     p.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(p)
     plt.close(fig)
+
+
+def fixed_coverage(cfg: Config) -> dict[str, Any]:
+    """The fixed cameras' coverage of the bin floor: the share of the grid's floor cells each
+    camera sees (in its image and range, not hidden by the walls) and all of them together."""
+    from binpick.robot.description import fixed_cameras
+
+    sc = cfg.sensor
+    grid = make_grid(cfg.bin, cfg.perception)
+    intr = Intrinsics.from_fov(sc.width, sc.height, sc.fov_x_deg, sc.fov_y_deg)
+    rim = float(cfg.bin.inner_size[2])
+    seen = np.stack([static_visibility(grid, T, intr, sc.min_range, sc.max_range, rim)[:, :, 0]
+                     for T in fixed_cameras(cfg)])
+    return {"fixed_cameras": len(seen), "fixed_floor_coverage": [round(float(v.mean()), 4) for v in seen],
+            "fixed_floor_coverage_any": round(float(seen.any(axis=0).mean()), 4)}

@@ -131,6 +131,8 @@ def check_cell(robot: RobotModel) -> dict[str, Any]:
     _, _, floor = floor_reach_map(robot)
     out["floor_topdown_reachable"] = float(floor.mean())
     if cfg.sensor.mount == "fixed":
+        from binpick.views import fixed_coverage
+
         out.update(fixed_coverage(cfg))
         views = sensor_candidates(cfg, robot)
         out["view_candidates"] = len(views)
@@ -184,21 +186,3 @@ def view_sides(T_world_cam: FloatArray) -> dict[str, int]:
         else:
             out["-y" if e[1] < 0 else "+y"] += 1
     return out
-
-
-def fixed_coverage(cfg: Config) -> dict[str, Any]:
-    """The fixed cameras' coverage of the bin floor: the share of the grid's floor cells each
-    camera sees (in its image and range, not hidden by the walls) and all of them together."""
-    from binpick.geometry import Intrinsics
-    from binpick.perception.occupancy import make_grid
-    from binpick.robot.description import fixed_cameras
-    from binpick.views import static_visibility
-
-    sc = cfg.sensor
-    grid = make_grid(cfg.bin, cfg.perception)
-    intr = Intrinsics.from_fov(sc.width, sc.height, sc.fov_x_deg, sc.fov_y_deg)
-    rim = float(cfg.bin.inner_size[2])
-    seen = np.stack([static_visibility(grid, T, intr, sc.min_range, sc.max_range, rim)[:, :, 0]
-                     for T in fixed_cameras(cfg)])
-    return {"fixed_cameras": len(seen), "fixed_floor_coverage": [round(float(v.mean()), 4) for v in seen],
-            "fixed_floor_coverage_any": round(float(seen.any(axis=0).mean()), 4)}
