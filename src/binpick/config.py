@@ -676,13 +676,15 @@ class GraspingConfig(_Section):
                                      "(ours: cylinders <= 7 mm from a wall in 9-part piles, true "
                                      "poses: 15 had no feasible grasp, 13 got one, 10 were lifted)")
     wall_tilt_step_deg: float = Field(10.0, gt=0, le=60, description="step of those turns, deg (ours)")
-    wall_roll_max_deg: float = Field(10.0, ge=0, le=20, description="then the candidates rolled about "
+    wall_roll_max_deg: float = Field(15.0, ge=0, le=20, description="then the candidates rolled about "
                                      "the fingers' width axis (TCP x) by up to this, alone and with "
                                      "those turns: the closing axis leans, the finger faces meet the "
                                      "part this far off its faces and squeeze it into line, and a palm "
                                      "that would touch a wall along the closing axis clears it; 0 = off, "
                                      "deg (ours: of 4 parts that stopped 30-part deep bins at a wall, "
-                                     "3 got feasible grasps at 5-10 deg)")
+                                     "3 got feasible grasps at 5-10 deg; of 5 parts 0-11 mm from a wall "
+                                     "near a corner, true poses in MuJoCo, none had one at 10 deg, 3 at "
+                                     "15 deg (1 lifted at the first attempt), 4 at 20 deg (no more lifted))")
     wall_roll_step_deg: float = Field(5.0, gt=0, le=20, description="step of those rolls, deg (ours)")
     naive_target: Literal["stability", "top"] = Field(
         "stability", description="the naive policy (training trials, the naive ablation): 'stability' "

@@ -138,7 +138,7 @@ def test_a_part_against_a_wall_gets_a_turned_grasp_that_lifts_it_in_the_sim_cell
 
 def test_a_block_whose_palm_would_touch_the_deep_bins_wall_gets_a_rolled_grasp_that_lifts_it():
     """A 30-part deep pile left this block 5 mm from the +y wall, long axis 20 deg off the wall's
-    normal: every grasp, turned or not, had the 110 mm palm 1-3 mm into the wall; rolled 5-10 deg
+    normal: every grasp, turned or not, had the 110 mm palm 1-3 mm into the wall; rolled 5-15 deg
     about the fingers' width axis, one clears it, and physics lifts the block."""
     from scipy.spatial.transform import Rotation
 
@@ -163,7 +163,7 @@ def test_a_block_whose_palm_would_touch_the_deep_bins_wall_gets_a_rolled_grasp_t
         plan = NaivePolicy(db, rect, cfg, feasible).plan(state)
         assert plan.best is not None
         R = plan.best.candidate.T_world_tcp[:3, :3]
-        assert 4.0 < np.degrees(np.arcsin(abs(R[2, 1]))) < 11.0  # the closing axis leans 5-10 deg
+        assert 4.0 < np.degrees(np.arcsin(abs(R[2, 1]))) < 16.0  # the closing axis leans 5-15 deg
         out = world.robot.execute(plan.best.command(cfg.hand.approach_distance))
         assert out.success, out.reason  # physics: lifted and held
 

@@ -25,6 +25,9 @@ from binpick.types import FloatArray
 SIDE_FACE_TILT_DEG = 20.0
 #: points whose normals lie within 30 deg of a box axis for its side face to count as seen
 SIDE_FACE_POINTS = 30
+#: how far below the floor a face assignment may put the box before it is the last choice (m; the
+#: floor estimate and the face plane are each good to about a millimetre)
+FLOOR_SLACK = 0.005
 #: the corrected pose is kept unless its fitness is lower than the face pose's by more than this
 SIDE_FACE_FITNESS_LOSS = 0.02
 
@@ -32,10 +35,15 @@ SIDE_FACE_FITNESS_LOSS = 0.02
 class BoxPath(PoseModel):
     """The box part's face-based guess and its side-face correction."""
 
-    def box_guess(self, P: FloatArray, Nrm: FloatArray, camera: FloatArray) -> list[FloatArray]:
+    def box_guess(self, P: FloatArray, Nrm: FloatArray, camera: FloatArray,
+                  floor_z: float | None = None) -> list[FloatArray]:
         """``[T_world_obj]`` from the segment's dominant face (module doc), or ``[]`` when fewer
         than 10 points have normals or the face has fewer than 10 points. ``P``, ``Nrm``: ``(n, 3)``
-        world points and their normals; ``camera``: ``(3,)`` camera position."""
+        world points and their normals; ``camera``: ``(3,)`` camera position; ``floor_z``: the bin
+        floor's height (world z, m), or None. With a floor, a face that faces up is not taken for
+        a face whose box would then reach more than ``FLOOR_SLACK`` below the floor: a partly
+        hidden 60 x 30 mm top showing 30 x 20 mm is not a block standing on its end 40 mm into the
+        floor (the only part a 30-part deep demo left, seed 0)."""
         good = np.linalg.norm(Nrm, axis=1) > 0.5
         if good.sum() < 10:
             return []
@@ -82,6 +90,9 @@ class BoxPath(PoseModel):
             if dims[a] < dims[b]:
                 a, b = b, a
             err = abs(ext_u - dims[a]) + abs(ext_v - dims[b])
+            low = face.mean(0)[2] - dims[k] * n[2]  # the box's far face, for a face that faces up
+            if floor_z is not None and n[2] > 0.5 and low < floor_z - FLOOR_SLACK:
+                err += 1.0  # through the floor: only when every other face is too
             if best is None or err < best[0]:
                 best = (err, a, b, k)
         assert best is not None

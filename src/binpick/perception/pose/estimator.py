@@ -167,7 +167,8 @@ class PoseEstimator(BoxPath, CylinderPath, GeneralPath):
         o3d = self._o3d
         kind = self.part.kind
         if kind == "box" and normals is not None:
-            guesses = self.box_guess(P, np.asarray(normals), cam) or self._pca_guesses(P)
+            floor_z = view.floor_z if view is not None else None
+            guesses = self.box_guess(P, np.asarray(normals), cam, floor_z) or self._pca_guesses(P)
         elif kind == "cylinder":
             guesses = self.cyl_guess(P, cam, normals)
         else:
