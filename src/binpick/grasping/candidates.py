@@ -138,6 +138,30 @@ def make_candidates(
     )
 
 
+def _copies(cands: Candidates, T: FloatArray, m: int) -> Candidates:
+    """``cands`` repeated ``m`` times with the new poses ``T (m * N, 4, 4)`` (copy-major): each copy
+    keeps its source candidate's opening, width, stability, grasp and hypothesis."""
+    return Candidates(T, np.tile(cands.opening, m), np.tile(cands.width, m), np.tile(cands.stability, m),
+                      np.tile(cands.grasp, m), np.tile(cands.hypothesis, m))
+
+
+def _turned_about_tcp_axis(cands: Candidates, axis: int, max_deg: float, step_deg: float) -> Candidates:
+    """The candidates turned about their own TCP axis ``axis`` (0 = x, 1 = y; through the TCP) by
+    ``+-step_deg, +-2 step_deg, ...`` up to ``max_deg``, angle-major; empty when ``max_deg`` or
+    ``step_deg`` is 0."""
+    if max_deg <= 0 or step_deg <= 0 or len(cands) == 0:
+        return cands.take(np.zeros(0, np.int64))
+    k = int(np.floor(max_deg / step_deg + 1e-9))
+    angles = np.radians(np.concatenate([[s * i * step_deg for s in (-1, 1)] for i in range(1, k + 1)]))
+    c, s_ = np.cos(angles), np.sin(angles)
+    j, k2 = (axis + 1) % 3, (axis + 2) % 3  # the plane the turn acts in, right-handed about axis
+    R = np.zeros((len(angles), 4, 4))
+    R[:, j, j], R[:, j, k2], R[:, k2, j], R[:, k2, k2] = c, -s_, s_, c
+    R[:, axis, axis] = R[:, 3, 3] = 1.0
+    T = np.einsum("nab,kbc->knac", cands.T_world_tcp, R).reshape(-1, 4, 4)
+    return _copies(cands, T, len(angles))
+
+
 def tilted_about_closing_axis(cands: Candidates, max_deg: float, step_deg: float) -> Candidates:
     """The candidates turned about their own closing axis (TCP y, through the TCP) by
     ``+-step_deg, +-2 step_deg, ...`` up to ``max_deg``: the finger faces stay in their planes and
@@ -145,18 +169,7 @@ def tilted_about_closing_axis(cands: Candidates, max_deg: float, step_deg: float
     cell's answer to a part against a wall: lean the hand away from it). Angle-major: every
     candidate at the first angle, then at the next; ``grasp``, ``hypothesis`` and ``stability``
     are the source candidate's. Empty when ``max_deg`` or ``step_deg`` is 0."""
-    if max_deg <= 0 or step_deg <= 0 or len(cands) == 0:
-        return cands.take(np.zeros(0, np.int64))
-    k = int(np.floor(max_deg / step_deg + 1e-9))
-    angles = np.radians(np.concatenate([[s * i * step_deg for s in (-1, 1)] for i in range(1, k + 1)]))
-    c, s_ = np.cos(angles), np.sin(angles)
-    R = np.zeros((len(angles), 4, 4))
-    R[:, 0, 0], R[:, 0, 2], R[:, 2, 0], R[:, 2, 2] = c, s_, -s_, c
-    R[:, 1, 1] = R[:, 3, 3] = 1.0  # rotation about y
-    T = np.einsum("nab,kbc->knac", cands.T_world_tcp, R).reshape(-1, 4, 4)
-    m = len(angles)
-    return Candidates(T, np.tile(cands.opening, m), np.tile(cands.width, m), np.tile(cands.stability, m),
-                      np.tile(cands.grasp, m), np.tile(cands.hypothesis, m))
+    return _turned_about_tcp_axis(cands, 1, max_deg, step_deg)
 
 
 def rolled_about_finger_axis(cands: Candidates, max_deg: float, step_deg: float) -> Candidates:
@@ -166,18 +179,7 @@ def rolled_about_finger_axis(cands: Candidates, max_deg: float, step_deg: float)
     and squeeze it into line as they close (a palm or a finger that would just touch a wall along
     the closing axis clears it). Angle-major, like :func:`tilted_about_closing_axis`; empty when
     ``max_deg`` or ``step_deg`` is 0."""
-    if max_deg <= 0 or step_deg <= 0 or len(cands) == 0:
-        return cands.take(np.zeros(0, np.int64))
-    k = int(np.floor(max_deg / step_deg + 1e-9))
-    angles = np.radians(np.concatenate([[s * i * step_deg for s in (-1, 1)] for i in range(1, k + 1)]))
-    c, s_ = np.cos(angles), np.sin(angles)
-    R = np.zeros((len(angles), 4, 4))
-    R[:, 1, 1], R[:, 1, 2], R[:, 2, 1], R[:, 2, 2] = c, -s_, s_, c
-    R[:, 0, 0] = R[:, 3, 3] = 1.0  # rotation about x
-    T = np.einsum("nab,kbc->knac", cands.T_world_tcp, R).reshape(-1, 4, 4)
-    m = len(angles)
-    return Candidates(T, np.tile(cands.opening, m), np.tile(cands.width, m), np.tile(cands.stability, m),
-                      np.tile(cands.grasp, m), np.tile(cands.hypothesis, m))
+    return _turned_about_tcp_axis(cands, 0, max_deg, step_deg)
 
 
 def symmetric_copies(cands: Candidates, hypotheses: list[ObjectHypothesis] | tuple[ObjectHypothesis, ...],
@@ -205,9 +207,7 @@ def symmetric_copies(cands: Candidates, hypotheses: list[ObjectHypothesis] | tup
     T_ow = np.linalg.inv(T_wo)
     # T_world_tcp' = T_wo g T_wo^-1 T_world_tcp, for every g and candidate
     T = np.einsum("nab,kbc,ncd,nde->knae", T_wo, G4, T_ow, cands.T_world_tcp).reshape(-1, 4, 4)
-    m = len(G)
-    return Candidates(T, np.tile(cands.opening, m), np.tile(cands.width, m), np.tile(cands.stability, m),
-                      np.tile(cands.grasp, m), np.tile(cands.hypothesis, m))
+    return _copies(cands, T, len(G))
 
 
 def concat(*sets: Candidates) -> Candidates:

@@ -166,11 +166,10 @@ class Picker:
         next_view = None
         best = result.best
         focus = result.focus if self.cfg.views.next_view_rule == "focus" else None
+        unsure = best is not None and focus is not None and len(focus) > 0 and not self.confident(best)
         if best is None:
             next_view = self.views.next_view(seen.grid, exclude=self.used_views)
-        elif not best.predicted_success:
-            next_view = self.views.next_view(seen.grid, exclude=self.used_views, focus=focus)
-        elif focus is not None and len(focus) and not self.confident(best):
+        elif not best.predicted_success or unsure:  # a failure, or a success a view could make sure of
             next_view = self.views.next_view(seen.grid, exclude=self.used_views, focus=focus)
         timings = {f"perception.{k}": v for k, v in seen.timings.items()}
         timings.update({f"planning.{k}": v for k, v in result.timings.items()})
