@@ -24,6 +24,11 @@ class SceneError(BinPickError):
     """A scene cannot be built as asked (bad count, parts do not fit the bin, ...)."""
 
 
+class SceneSeedError(SceneError):
+    """This seed's scene could not be built (parts left the bin while it settled); another seed of
+    the same config may: a run over many seeds records it and goes on."""
+
+
 class DepthError(BinPickError):
     """A depth image or camera model that perception cannot use."""
 

@@ -48,6 +48,35 @@ def test_same_rows_whatever_the_workers_and_resume(tmp_path):
     assert _rows(a)[:3] == _rows(b)
 
 
+def test_a_seed_whose_pile_spills_is_an_invalid_trial_and_the_run_goes_on(tmp_path, monkeypatch):
+    """A pile at a bin's capacity can throw a part out while it settles (29 rects in the tray, one
+    training seed of the piles benchmark): that seed is stored as an invalid trial saying so, the
+    other seeds run; a scene error of the config itself still stops the run."""
+    from binpick.errors import SceneError, SceneSeedError
+    from binpick.sim.world import SimWorld
+
+    build = SimWorld.build.__func__
+
+    def spill_seed_1(cls, cfg, part, seed=None, *a, **kw):
+        if seed == 1:
+            raise SceneSeedError("1 of 4 parts left the bin while the scene settled")
+        return build(cls, cfg, part, seed, *a, **kw)
+
+    monkeypatch.setattr(SimWorld, "build", classmethod(spill_seed_1))
+    s = collect(_cfg(), "rect", 2, 0, tmp_path, workers=1)
+    rows = _rows(tmp_path)
+    assert s.trials == 2 and [r[0] for r in rows] == [0, 1]
+    assert rows[1][2] == 0 and rows[1][7].startswith("scene: 1 of 4 parts left the bin")
+    assert rows[0][7] and not rows[0][7].startswith("scene:")
+
+    def bad_config(cls, *a, **kw):
+        raise SceneError("30 parts do not fit the bin as a pile")
+
+    monkeypatch.setattr(SimWorld, "build", classmethod(bad_config))
+    with pytest.raises(SceneError, match="do not fit"):
+        run_trial(_cfg(), "rect", 5)
+
+
 def test_interrupted_run_keeps_committed_rows(tmp_path):
     cfg = _cfg()
 

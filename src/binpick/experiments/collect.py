@@ -21,13 +21,13 @@ import functools
 import json
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
 from binpick.config import Config, config_hash, to_toml
-from binpick.errors import DataError
+from binpick.errors import DataError, SceneSeedError
 from binpick.experiments.store import TrialRecord, TrialStore, record_from
 from binpick.parts import Part, get_part
 
@@ -78,8 +78,12 @@ def run_trial(cfg: Config, part_spec: str, seed: int, figures: Path | None = Non
     part = _part(part_spec)
     t0 = time.perf_counter()
     db = _database(part_spec, cfg.model_copy(update={"seed": 0}).model_dump_json())
-    with SimWorld.build(cfg, part, seed) as world, \
-            Picker.from_config(cfg, part, None, max_views=1, db=db) as picker:
+    try:
+        world = SimWorld.build(cfg, part, seed)
+    except SceneSeedError as e:  # this seed's pile spilled: an invalid trial, the run goes on
+        return replace(record_from(seed, part.name, None, None, {"scene": time.perf_counter() - t0},
+                                   config_hash(cfg)), reason=f"scene: {e}")
+    with world, Picker.from_config(cfg, part, None, max_views=1, db=db) as picker:
         t1 = time.perf_counter()
         rec = picker.pick_once(world.sensor, world.robot)
         outcome = world.truth.last_outcome  # evaluation only: the simulator's own outcome

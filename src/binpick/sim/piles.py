@@ -35,7 +35,7 @@ from scipy.spatial import ConvexHull
 from scipy.spatial.transform import Rotation
 
 from binpick.config import Config
-from binpick.errors import SceneError
+from binpick.errors import SceneError, SceneSeedError
 from binpick.geometry import FloatArray
 from binpick.parts import Part
 from binpick.sim.cell import SimCell
@@ -372,12 +372,13 @@ def _drop_layers(cell: SimCell, rel: FloatArray, layers: NDArray[np.int64]) -> f
 
 
 def _check_inside(cell: SimCell) -> None:
-    """Raise SceneError when a present part's centre left the bin's inner volume while settling."""
+    """Raise :class:`~binpick.errors.SceneSeedError` (a SceneError) when a present part's centre left
+    the bin's inner volume while settling."""
     lx, ly, _ = cell.cfg.bin.inner_size
     P = cell.truth_poses()[cell.present()]
     out = (np.abs(P[:, 0, 3]) > lx / 2) | (np.abs(P[:, 1, 3]) > ly / 2) | (P[:, 2, 3] < 0.0)
     if np.any(out):
-        raise SceneError(f"{int(out.sum())} of {len(P)} parts left the bin while the scene settled "
+        raise SceneSeedError(f"{int(out.sum())} of {len(P)} parts left the bin while the scene settled "
                          f"(part {cell.part.name!r}); try another seed or fewer parts")
 
 
