@@ -119,7 +119,10 @@ def _pose_summary(bins: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
-def _summarise(bins: list[dict[str, Any]]) -> dict[str, Any]:
+def _summarise(entries: list[dict[str, Any]]) -> dict[str, Any]:
+    """A row's figures over its bins; a seed whose pile spilled while it settled (no bin to clear,
+    the same in both view modes) is counted in ``bins_spilled`` and left out of the rest."""
+    bins = [b for b in entries if "spilled" not in b]
     attempts = sum(b["attempts"] for b in bins)
     picked = sum(b["picked"] for b in bins)
     views = [v for b in bins for v in b["views"]]
@@ -130,6 +133,7 @@ def _summarise(bins: list[dict[str, Any]]) -> dict[str, Any]:
     return {
         "success_rate": round(picked / attempts, 4) if attempts else 0.0,
         "bins_cleared": sum(b["left"] == 0 for b in bins), "bins": len(bins),
+        "bins_spilled": len(entries) - len(bins),
         "cleared_fraction": round(sum(b["parts"] - b["left"] for b in bins)
                                   / max(sum(b["parts"] for b in bins), 1), 4),
         "views_per_pick": round(statistics.mean(views), 3) if views else 0.0,
@@ -138,7 +142,7 @@ def _summarise(bins: list[dict[str, Any]]) -> dict[str, Any]:
         "picks": len(views),
         "plan_s_median": round(statistics.median(plan_s), 4) if plan_s else None,
         "plan_s_max": round(max(plan_s), 4) if plan_s else None,
-        "sim_s_median": round(statistics.median(b["sim_s"] for b in bins), 3),
+        "sim_s_median": round(statistics.median(b["sim_s"] for b in bins), 3) if bins else None,
         "failures": dict(why.most_common()),
         "pose_by_visible": _pose_summary(bins),
     }
@@ -166,6 +170,7 @@ def main() -> None:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
     from binpick.config import load_config, replace
+    from binpick.errors import SceneSeedError
     from binpick.experiments.demo import clear_bin, demo_model
     from binpick.grasping.discriminator import Discriminator
     from binpick.grasping.swept import FeatureParams
@@ -231,12 +236,16 @@ def main() -> None:
                             if not first:
                                 first.extend(_pose_by_visible(w, rnd, part, cfg))
 
-                        run = clear_bin(replace(cfg, seed=s), name, forest, views=k, keep_rounds=False,
-                                        on_round=at_first_round)
-                        total_s = time.perf_counter() - t0
-                        entry = _bin_entry(run, total_s - sum(sum(r.plan_s) for r in run.records))
-                        entry["pose_by_visible"] = first or [[]]
-                        entry.update(key=key, seconds=round(total_s, 2))
+                        try:
+                            run = clear_bin(replace(cfg, seed=s), name, forest, views=k, keep_rounds=False,
+                                            on_round=at_first_round)
+                        except SceneSeedError as e:  # this seed's pile spilled: no bin, the run goes on
+                            entry = {"key": key, "spilled": str(e)}
+                        else:
+                            total_s = time.perf_counter() - t0
+                            entry = _bin_entry(run, total_s - sum(sum(r.plan_s) for r in run.records))
+                            entry["pose_by_visible"] = first or [[]]
+                            entry.update(key=key, seconds=round(total_s, 2))
                         fh.write(json.dumps(entry) + "\n")
                         fh.flush()
                         done[key] = entry

@@ -41,3 +41,19 @@ def test_benchmark_smoke_form_runs_and_prints_json(script: Path):
     assert lines, f"{script.name} --smoke printed nothing"
     doc = json.loads(lines[-1], parse_constant=_strict)
     assert isinstance(doc, dict) and doc, f"{script.name}: the last line is no JSON object: {lines[-1][:200]}"
+
+
+def test_piles_benchmark_leaves_a_spilled_seed_out_of_its_row(monkeypatch):
+    """A bin whose own seed's pile spilled (no bin to clear) is counted apart, not as a bin."""
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    import piles
+
+    def bin_(picked: int, left: int) -> dict:
+        return {"parts": 3, "left": left, "attempts": 3, "picked": picked, "views": [1, 1, 1],
+                "rescued": 0, "predicted_failure_executed": 0, "plan_s": [0.1], "sim_s": 1.0,
+                "failures": {}}
+
+    row = piles._summarise([bin_(3, 0), {"key": "k", "spilled": "2 of 30 parts left the bin"}, bin_(2, 1)])
+    assert (row["bins"], row["bins_spilled"], row["bins_cleared"]) == (2, 1, 1)
+    assert row["success_rate"] == round(5 / 6, 4)
+    assert piles._summarise([{"key": "k", "spilled": "all"}])["bins"] == 0
