@@ -113,3 +113,27 @@ def test_the_ur5e_is_drawn_in_the_cell_where_its_kinematics_put_it():
     cell.park_hand()
     np.testing.assert_allclose(d.xpos[body], wrist3(robot.q_home), atol=1e-6)
     assert np.linalg.norm(wrist3(robot.q_home)[:2]) > 0.3  # at rest beside the bin, out of the cameras' way
+
+
+def test_the_drawn_ur5e_carries_the_hand_through_a_pick(monkeypatch):
+    """During a pick the drawn arm is posed where its kinematics hold the hand: at the approach,
+    the grasp and the lift (then at rest)."""
+    from binpick.sim.cell import SimCell
+
+    cfg = _ur5e(config="ur5e-fixed.toml")
+    cell = build_cell(cfg, get_part("rect"), make_pose(t=[0.0, 0.0, 0.01])[None])
+    drawn: list[np.ndarray] = []
+    pose_arm = SimCell.pose_arm
+    monkeypatch.setattr(cell, "pose_arm", lambda q=None: (drawn.append(q), pose_arm(cell, q)))
+    R_down = np.diag([1.0, -1.0, -1.0])
+    grasp = GraspCommand(make_pose(R_down @ np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1.0]]).T,
+                                   [0.0, 0.0, 0.005]), opening=0.045)
+    out = execute(cell, grasp)
+    assert out.valid
+    robot = cell.robot
+    carried = [robot.fk("left", q[robot.arm_index["left"]]) for q in drawn if q is not None]
+    T_lift = grasp.T_world_tcp.copy()
+    T_lift[2, 3] += cfg.hand.lift_height
+    assert len(carried) == 3 and drawn[-1] is None  # approach, grasp, lift; then parked at rest
+    for T, want in zip(carried, (grasp.T_world_approach, grasp.T_world_tcp, T_lift), strict=True):
+        np.testing.assert_allclose(T[:3, 3], want[:3, 3], atol=1e-3)

@@ -399,6 +399,7 @@ class SimCell:
         self._contype0 = m.geom_contype.copy()
         self._conaff0 = m.geom_conaffinity.copy()
         self._arm_bodies: dict[str, int] = {}
+        self._q_carry: FloatArray | None = None  # the picking arm's last carried posture (carry)
         if cfg.robot.model != "hironx":  # the drawn arm's links (binpick.sim.arm), by body name
             body_names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b) or "" for b in range(m.nbody)]
             self._arm_bodies = {n: b for b, n in enumerate(body_names)
@@ -454,6 +455,18 @@ class SimCell:
             if b is not None:
                 self.model.body_pos[b] = Tn[:3, 3]
                 self.model.body_quat[b] = mj_quat(Tn[:3, :3])
+
+    def carry(self, T_world_tcp: NDArray[np.floating]) -> None:
+        """Draw the arm (robots other than the HiroNX) where it holds the hand's TCP at
+        ``T_world_tcp (4, 4)``: the picking arm's IK, seeded by the last carried posture (the floating
+        hand stays what physics moves; this only draws the arm carrying it). Left as it is when the
+        IK has no solution."""
+        if not self._arm_bodies:
+            return
+        q = self.robot.ik("left", np.asarray(T_world_tcp, dtype=np.float64), q_seed=self._q_carry)
+        if q is not None:
+            self._q_carry = q
+            self.pose_arm(self.robot.full_q(left=q))
 
     def park_hand(self) -> None:
         """Move the hand out of the sensor's view: above and behind the bin (robot side), open; a drawn

@@ -210,6 +210,7 @@ def _execute(cell: SimCell, grasp: GraspCommand) -> SimOutcome:
     clamped = opening > hc.stroke
     opening = min(opening, hc.stroke)
     cell.set_hand(grasp.T_world_approach, opening)
+    cell.carry(grasp.T_world_approach)
     extras: dict[str, float] = {"opening_clamped": float(clamped)}
     start_hits = _start_collisions(cell)
     if start_hits:
@@ -313,6 +314,7 @@ def _execute(cell: SimCell, grasp: GraspCommand) -> SimOutcome:
         # approach
         run(hc.descend_time, 2, lambda s: q_app + (q_grasp - q_app) * _smooth(s),
             lambda s: half_open, True)
+        cell.carry(T_grasp)
         run(hc.dwell_time, 2, lambda s: q_grasp, lambda s: half_open, True)
         T_now = cell.tcp_pose()
         err = T_grasp[:3, 3] - T_now[:3, 3]
@@ -331,6 +333,9 @@ def _execute(cell: SimCell, grasp: GraspCommand) -> SimOutcome:
         # lift
         q_lift = q_grasp.copy()
         q_lift[2] += hc.lift_height
+        T_lift = T_grasp.copy()
+        T_lift[2, 3] += hc.lift_height
+        cell.carry(T_lift)
         run(hc.lift_time, 5, lambda s: q_grasp + (q_lift - q_grasp) * _smooth(s), lambda s: closed_cmd, False)
         # hold with a shake along world x and y
         w = 2 * np.pi * hc.shake_frequency
