@@ -5,9 +5,11 @@ physics decides the pick with it. For a robot other than the built-in HiroNX, th
 in the scene too, so that the depth camera sees what a real one would: each link's collision shape
 of the description (its mesh, or a sphere, box, cylinder or capsule) as a body of its own with no
 joint, no mass and no contacts (``contype = conaffinity = 0``), posed by the description's forward
-kinematics (:func:`arm_poses`, applied by :meth:`binpick.sim.cell.SimCell.pose_arm`), and a stand
-from the ground up to the robot's base. The hand and the wrist camera's body are not drawn: the
-floating hand is the hand, and the camera sits at the front of its own body.
+kinematics (:func:`arm_poses`, applied by :meth:`binpick.sim.cell.SimCell.pose_arm`: at each capture,
+and during a pick at the IK of the hand's approach, grasp and lift,
+:meth:`~binpick.sim.cell.SimCell.carry`), and a stand from the ground up to the robot's base. The
+hand and the wrist camera's body are not drawn: the floating hand is the hand, and the camera sits
+at the front of its own body.
 """
 
 from __future__ import annotations
