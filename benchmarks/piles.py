@@ -45,6 +45,10 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
+# one BLAS thread: the run is pinned to one core, where more threads only fight over it
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

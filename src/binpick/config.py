@@ -542,6 +542,12 @@ class PerceptionConfig(_Section):
                                  "it) instead of the top face's extent, whose far edge the sensor "
                                  "loses at the depth jump (ours, measured: 42 deg views 1.9-2.1 -> "
                                  "0.4-0.5 mm median)")
+    fast_first: bool = Field(True, description="a box's or cylinder's segment that fails the bounding-box "
+                             "gate (a part partly hidden, tilted or on its end) first takes its fast path, "
+                             "kept when its pose verifies against the frame's depth (visible-surface "
+                             "violation <= 0.03, no slack), else the general path (ours, measured on "
+                             "30-part deep piles: 2 ms instead of 200-500 ms for the 40 % that verify, "
+                             "none of them wrong: benchmarks/piles.py --rounds)")
     pose_from_current: bool = Field(True, description="a segment that is re-estimated (not reused) is "
                                     "registered on its points from the current frame when it has "
                                     "enough: carried-over points of a part that moved are stale (ours)")

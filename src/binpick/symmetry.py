@@ -89,15 +89,13 @@ class Symmetry:
         """``(N,)`` :meth:`rotation_error` of each of ``R_est (N, 3, 3)`` against one ``R_true``."""
         Re = np.asarray(R_est, np.float64).reshape(-1, 3, 3)
         Rt = np.asarray(R_true, np.float64)
-        best = np.full(len(Re), np.pi)
-        for S in self.discrete:
-            R_rel = np.einsum("ji,njk->nik", Rt @ S, Re)
-            if self.axis is None:
-                c = (np.trace(R_rel, axis1=1, axis2=2) - 1.0) / 2.0
-            else:
-                c = np.einsum("i,nij,j->n", self.axis, R_rel, self.axis)
-            best = np.minimum(best, np.arccos(np.clip(c, -1.0, 1.0)))
-        return best
+        M = np.einsum("ji,njk->nik", Rt, Re)  # R_rel of element S is S^T M
+        S = np.asarray(self.discrete, np.float64)
+        if self.axis is None:  # trace(S^T M) = <S, M>, for every element at once
+            c = (M.reshape(-1, 9) @ S.reshape(-1, 9).T - 1.0) / 2.0
+        else:  # a^T S^T M a = (S a) . (M a)
+            c = (M @ self.axis) @ (S @ self.axis).T
+        return np.asarray(np.arccos(np.clip(c.max(axis=1), -1.0, 1.0)), np.float64)
 
     def same_direction(self, u: NDArray[np.floating], v: NDArray[np.floating],
                        tol: float = np.radians(1.0)) -> bool:

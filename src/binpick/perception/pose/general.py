@@ -442,14 +442,22 @@ class GeneralPath(Verification):
         d = self._distance_field(q, cap).reshape(H, -1)
         out = np.minimum(d, cap).mean(1) / cap
         if view is not None:
-            Rt = R.transpose(0, 2, 1)
-            mp = np.matmul(self.model_points[None, ::stride], Rt) + t[:, None]
-            mn = np.matmul(self.model_normals[None, ::stride], Rt)
-            dv = cam - mp
-            facing = (mn * dv).sum(2) > 0.1 * np.linalg.norm(dv, axis=2)
-            out += view.violations(mp, facing, self.pcfg.free_space_margin)
+            pts, nrm = self.model_points[::stride], self.model_normals[::stride]
+            # facing the camera, n . (c - p) > 0.1 |c - p|, from part-frame products (c: the camera
+            # in each pose's part frame), without posing the model's normals
+            c = np.einsum("hi,hij->hj", cam - t, R)
+            dot = c @ nrm.T - (nrm * pts).sum(1)
+            dist2 = (c * c).sum(1)[:, None] - 2.0 * (c @ pts.T) + (pts * pts).sum(1)
+            facing = (dot > 0) & (dot * dot > 0.01 * dist2)
+            # the posed model points straight into the camera frame: p (R^T Rc) + (t - tc) Rc
+            Tc = view.T_world_cam
+            A = np.matmul(R.transpose(0, 2, 1), Tc[:3, :3])
+            qc = np.matmul(pts[None], A) + ((t - Tc[:3, 3]) @ Tc[:3, :3])[:, None]
+            margin = self.pcfg.free_space_margin
+            out += view.violations_cam(qc, facing, margin)
             if view.floor_z is not None:
-                out += (mp[..., 2] < view.floor_z - self.pcfg.free_space_margin).mean(1)
+                z = pts @ R[:, 2, :].T + t[:, 2]  # (m, H) world heights
+                out += (z < view.floor_z - margin).mean(0)
         return np.asarray(out)
 
     def _polish(self, src: object, T: FloatArray, cam: FloatArray) -> FloatArray:

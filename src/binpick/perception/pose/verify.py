@@ -64,22 +64,24 @@ class FreeSpace:
         in front of it (in space the sensor saw through); 0 when none has a measurement (1 for an
         empty set). The cheap free-space term of the general path's pre-scores."""
         T = self.T_world_cam
+        q = (np.asarray(points) - T[:3, 3]) @ T[:3, :3]
+        return self.violations_cam(q, mask, margin)
+
+    def violations_cam(self, q: NDArray[np.floating], mask: NDArray[np.bool_], margin: float) -> FloatArray:
+        """:meth:`violations` of points given in the camera frame, ``q (H, n, 3)``."""
         depth = self.nearest_depth
-        H, n, _ = points.shape
-        q = (np.asarray(points).reshape(-1, 3) - T[:3, 3]) @ T[:3, :3]
-        z = np.maximum(q[:, 2], 1e-6)
-        with np.errstate(invalid="ignore", over="ignore"):
-            uf = self.K[0, 0] * q[:, 0] / z + self.K[0, 2]
-            vf = self.K[1, 1] * q[:, 1] / z + self.K[1, 2]
-        front = (q[:, 2] > 1e-6) & np.isfinite(uf) & np.isfinite(vf) & (np.abs(uf) < 1e7) & (np.abs(vf) < 1e7)
-        u = np.where(front, np.round(uf), -1).astype(np.int64)  # behind the camera or off any image: -1
-        v = np.where(front, np.round(vf), -1).astype(np.int64)
         h, w = depth.shape
-        inside = (u >= 0) & (u < w) & (v >= 0) & (v < h) & front & mask.reshape(-1)
-        d = np.zeros(len(u))
-        d[inside] = depth[v[inside], u[inside]]
-        meas = (d > 0).reshape(H, n)
-        bad = ((z < d - margin) & (d > 0)).reshape(H, n)
+        z = q[..., 2]
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            inv = 1.0 / z
+            u = np.rint(self.K[0, 0] * q[..., 0] * inv + self.K[0, 2])
+            v = np.rint(self.K[1, 1] * q[..., 1] * inv + self.K[1, 2])
+        # behind the camera, off the image (NaN and inf compare False) or not asked: no measurement
+        inside = (z > 1e-6) & mask & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        d = np.zeros(z.shape)
+        d[inside] = depth[v[inside].astype(np.intp), u[inside].astype(np.intp)]
+        meas = d > 0
+        bad = (z < d - margin) & meas
         cnt = meas.sum(1)
         return np.where(cnt > 0, bad.sum(1) / np.maximum(cnt, 1), np.where(mask.any(1), 0.0, 1.0))
 
