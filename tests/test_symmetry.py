@@ -87,6 +87,13 @@ def test_rotation_errors_match_the_scalar_version():
     np.testing.assert_allclose(s.rotation_errors(Rs, R0), [s.rotation_error(R, R0) for R in Rs], atol=1e-9)
 
 
+def test_pairwise_errors_match_the_scalar_version():
+    Rs = Rotation.random(12, random_state=np.random.default_rng(2)).as_matrix()
+    for s in (find_symmetry(example_mesh("triprism")), find_symmetry(example_mesh("ring"))):
+        want = [[s.rotation_error(b, a) for b in Rs] for a in Rs]
+        np.testing.assert_allclose(s.pairwise_errors(Rs), want, atol=1e-7)
+
+
 def test_directions_modulo_the_group():
     box = find_symmetry(_centred(trimesh.creation.box(extents=(0.06, 0.03, 0.02))))  # D2
     z, x = np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0])

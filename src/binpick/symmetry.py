@@ -97,6 +97,18 @@ class Symmetry:
             c = (M @ self.axis) @ (S @ self.axis).T
         return np.asarray(np.arccos(np.clip(c.max(axis=1), -1.0, 1.0)), np.float64)
 
+    def pairwise_errors(self, R: NDArray[np.floating]) -> FloatArray:
+        """``(N, N)`` :meth:`rotation_error` between every two of ``R (N, 3, 3)``."""
+        Rs = np.asarray(R, np.float64).reshape(-1, 3, 3)
+        n = len(Rs)
+        M = np.einsum("aji,bjk->abik", Rs, Rs).reshape(n * n, 3, 3)  # R_a^T R_b
+        S = np.asarray(self.discrete, np.float64)
+        if self.axis is None:
+            c = (M.reshape(-1, 9) @ S.reshape(-1, 9).T - 1.0) / 2.0
+        else:
+            c = (M @ self.axis) @ (S @ self.axis).T
+        return np.asarray(np.arccos(np.clip(c.max(axis=1), -1.0, 1.0)).reshape(n, n), np.float64)
+
     def same_direction(self, u: NDArray[np.floating], v: NDArray[np.floating],
                        tol: float = np.radians(1.0)) -> bool:
         """Whether the part-frame unit directions ``u`` and ``v (3,)`` are one direction modulo the

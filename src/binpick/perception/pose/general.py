@@ -67,6 +67,10 @@ COARSE_MODEL_STRIDE = 20
 #: visible centroid 15 mm off the part's)
 SHIFT_LEVELS = ((-0.016, -0.008, 0.0, 0.008, 0.016), (-0.004, 0.0, 0.004), (-0.002, 0.0, 0.002))
 
+#: general path: the best this many times ``refine_hypotheses`` rotations (by their coarse shift's
+#: cost) try the finer shift levels (ours)
+FINE_SHIFT_FACTOR = 6
+
 #: general path: a hypothesis within this of a resting pose's tilt (modulo symmetry) counts as that
 #: resting pose when each resting pose's best is verified without ICP (``verify_unrefined``), deg (ours)
 REST_CLASS_DEG = 5.0
@@ -88,15 +92,19 @@ class GeneralPath(Verification):
         q = self.model_points[facing] if facing.sum() >= 10 else self.model_points
         return np.asarray(q.mean(0) @ R.T)
 
-    def _dedup(self, poses: list[FloatArray], R: FloatArray, t: FloatArray) -> None:
-        """Append the pose ``(R, t)`` unless one within 3 degrees (modulo symmetry) and 2 mm is there."""
-        if poses:
-            Ts = np.asarray(poses)
-            near = np.linalg.norm(Ts[:, :3, 3] - t, axis=1) < 0.002
-            errs = self.part.symmetry.rotation_errors(Ts[near, :3, :3], R) if near.any() else np.zeros(0)
-            if np.any(errs < np.radians(3.0)):
-                return
-        poses.append(make_pose(R, t))
+    def _distinct(self, poses: list[tuple[FloatArray, FloatArray]]) -> list[FloatArray]:
+        """The poses ``(R, t)`` in order, each left out when one kept before it lies within 3 degrees
+        (modulo symmetry) and 2 mm (all pairs compared in one batch)."""
+        if not poses:
+            return []
+        Rs = np.asarray([R for R, _t in poses])
+        ts = np.asarray([t for _R, t in poses])
+        near = np.linalg.norm(ts[:, None] - ts[None], axis=2) < 0.002
+        same = near & (self.part.symmetry.pairwise_errors(Rs) < np.radians(3.0))
+        keep = np.zeros(len(poses), bool)
+        for i in range(len(poses)):
+            keep[i] = not np.any(same[i, :i] & keep[:i])
+        return [make_pose(Rs[i], ts[i]) for i in np.flatnonzero(keep)]
 
     def _general_guesses(self, P: FloatArray, camera: FloatArray,
                          floor_z: float | None = None) -> list[FloatArray]:
@@ -112,7 +120,7 @@ class GeneralPath(Verification):
         view_dir /= np.linalg.norm(view_dir)
         seg_angle, seg_aniso = top_view_axis(P)
         seg_ext = top_view_extents(P)
-        out: list[FloatArray] = []
+        out: list[tuple[FloatArray, FloatArray]] = []
         for R0, (ang, aniso), ext, h in zip(self.rest_rotations, self.rest_angles, self.rest_extents,
                                             self.rest_heights, strict=True):
             if np.any(ext < 0.75 * seg_ext):
@@ -129,13 +137,13 @@ class GeneralPath(Verification):
                 cz, sz = np.cos(yaw), np.sin(yaw)
                 R = np.array([[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]]) @ R0
                 t = c - self._visible_offset(R, view_dir)
-                self._dedup(out, R, t)
+                out.append((R, t))
                 if floor_z is not None:  # resting on the floor: its height is known
-                    self._dedup(out, R, np.array([t[0], t[1], floor_z + h]))
+                    out.append((R, np.array([t[0], t[1], floor_z + h])))
         rots = self._axis_rotations(P)
         for R, off in zip(rots, self._seen_offsets(rots, camera - c), strict=True):
-            self._dedup(out, R, c - off)
-        return out
+            out.append((R, c - off))
+        return self._distinct(out)
 
     def _axis_rotations(self, P: FloatArray) -> list[FloatArray]:
         """Rotations that put the model's principal axes onto the segment's in every assignment and
@@ -205,7 +213,7 @@ class GeneralPath(Verification):
         # 6 refine_hypotheses rotations then try the finer levels around it, along the view too
         E = rotation_about(cam - P.mean(0))
         shifted, c = self._best_shifts(np.asarray(guesses), shifts(E[:, 1:], SHIFT_LEVELS[0]), coarse_costs)
-        top = np.argsort(c, kind="stable")[: 6 * pc.refine_hypotheses]
+        top = np.argsort(c, kind="stable")[: FINE_SHIFT_FACTOR * pc.refine_hypotheses]
         c[top] = costs(shifted[top])
         for steps in SHIFT_LEVELS[1:]:
             shifted[top], c[top] = self._best_shifts(shifted[top], shifts(E, steps), costs)
