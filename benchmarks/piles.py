@@ -18,10 +18,13 @@ executed a predicted success that succeeded), ``predicted_failure_executed``, ``
 planning round, frame to chosen grasp), ``sim_s_median`` (a bin's time outside planning: building
 and settling it, the picks' physics, set-up); per row
 ``success_gain_views`` (K views minus 1 view, points) and ``plan_ratio`` (this row's plan_s median
-over the 9-part tray's, same run, same part, K views). ``failures`` counts why picks failed or
-bins stopped. ``pose_by_visible``: at each bin's first round (the whole pile), per visible-fraction
-class (share of a part's image the pile leaves it, ray-cast truth), the parts, how many a posed
-hypothesis matched, and their median position / rotation error.
+over the 9-part tray's, same run, same part, K views). ``plan_cpu_s_median`` and
+``plan_cpu_ratio``: the same from the process's CPU time of each round (wall time on a shared
+machine counts the other processes' load too, which changes while a run goes on). ``failures``
+counts why picks failed or bins stopped. ``pose_by_visible``: at each bin's first round (the
+whole pile), per visible-fraction class (share of a part's image the pile leaves it, ray-cast
+truth), the parts, how many a posed hypothesis matched, and their median position / rotation
+error.
 
 Every bin is appended to ``--out``/bins.jsonl as it finishes; rerunning the same command skips
 the stored bins (an interrupted run loses only the bin in flight). A progress bar goes to stderr;
@@ -67,8 +70,9 @@ def _rows(smoke: bool, counts: dict[str, int]) -> list[tuple[str, str, int]]:
     return [("tray-9", "tray", 9), ("tray-cap", "tray", counts["tray"]), ("deep-30", "deep", 30)]
 
 
-def _bin_entry(run: Any, sim_s: float) -> dict[str, Any]:
-    """What one cleared bin contributes to a row (JSON-able)."""
+def _bin_entry(run: Any, sim_s: float, plan_cpu: list[float]) -> dict[str, Any]:
+    """What one cleared bin contributes to a row (JSON-able); ``plan_cpu``: each round's CPU
+    seconds."""
     recs = run.records
     why = Counter(re.sub(r"\d+(\.\d+)?", "#", r.reason.split(" (")[0])  # "stalled # mm short ..."
                   for r in run.rows if r.outcome != "success")
@@ -79,6 +83,7 @@ def _bin_entry(run: Any, sim_s: float) -> dict[str, Any]:
         "views": [len(r.views) for r in recs], "rescued": sum(r.rescued for r in recs),
         "predicted_failure_executed": sum(r.outcome is not None and not r.predicted_success for r in recs),
         "plan_s": [round(s, 4) for r in recs for s in r.plan_s], "sim_s": round(sim_s, 3),
+        "plan_cpu_s": [round(s, 4) for s in plan_cpu],
         "failures": dict(why),
         # each executed pick: captures, S, blue cells, revealable blue cells, score, success (the
         # data of the alpha sweep in docs/piles.md)
@@ -86,6 +91,20 @@ def _bin_entry(run: Any, sim_s: float) -> dict[str, Any]:
                    round(r.executed.score, 4), r.success] for r in recs if r.executed is not None
                   and r.attempted],
     }
+
+
+def _cpu_timed(picker: Any, into: list[float]) -> Any:
+    """``picker`` with each planning round's CPU seconds (this process) appended to ``into``."""
+    plan = picker.plan
+
+    def timed(frame: Any) -> Any:
+        c0 = time.process_time()
+        rnd = plan(frame)
+        into.append(time.process_time() - c0)
+        return rnd
+
+    picker.plan = timed
+    return picker
 
 
 def _pose_by_visible(world: Any, rnd: Any, part: Any, cfg: Any) -> list[list[Any]]:
@@ -132,6 +151,7 @@ def _summarise(entries: list[dict[str, Any]]) -> dict[str, Any]:
     picked = sum(b["picked"] for b in bins)
     views = [v for b in bins for v in b["views"]]
     plan_s = [s for b in bins for s in b["plan_s"]]
+    plan_cpu = [s for b in bins for s in b.get("plan_cpu_s", [])]  # bins stored before it: none
     why: Counter[str] = Counter()
     for b in bins:
         why.update(b["failures"])
@@ -147,6 +167,8 @@ def _summarise(entries: list[dict[str, Any]]) -> dict[str, Any]:
         "picks": len(views),
         "plan_s_median": round(statistics.median(plan_s), 4) if plan_s else None,
         "plan_s_max": round(max(plan_s), 4) if plan_s else None,
+        "plan_cpu_s_median": round(statistics.median(plan_cpu), 4) if plan_cpu else None,
+        "plan_cpu_s_max": round(max(plan_cpu), 4) if plan_cpu else None,
         "sim_s_median": round(statistics.median(b["sim_s"] for b in bins), 3) if bins else None,
         "failures": dict(why.most_common()),
         "pose_by_visible": _pose_summary(bins),
@@ -180,6 +202,7 @@ def main() -> None:
     from binpick.grasping.discriminator import Discriminator
     from binpick.grasping.swept import FeatureParams
     from binpick.parts import get_part
+    from binpick.picking import Picker
     from binpick.sim.piles import pile_capacity
 
     mode = "smoke" if args.smoke else ("quick" if args.quick else "full")
@@ -241,14 +264,18 @@ def main() -> None:
                             if not first:
                                 first.extend(_pose_by_visible(w, rnd, part, cfg))
 
+                        plan_cpu: list[float] = []
                         try:
-                            run = clear_bin(replace(cfg, seed=s), name, forest, views=k, keep_rounds=False,
-                                            on_round=at_first_round)
+                            with _cpu_timed(Picker.from_config(replace(cfg, seed=s), get_part(name), forest,
+                                                               max_views=k), plan_cpu) as picker:
+                                run = clear_bin(replace(cfg, seed=s), name, None, keep_rounds=False,
+                                                on_round=at_first_round, picker=picker)
                         except SceneSeedError as e:  # this seed's pile spilled: no bin, the run goes on
                             entry = {"key": key, "spilled": str(e)}
                         else:
                             total_s = time.perf_counter() - t0
-                            entry = _bin_entry(run, total_s - sum(sum(r.plan_s) for r in run.records))
+                            entry = _bin_entry(run, total_s - sum(sum(r.plan_s) for r in run.records),
+                                               plan_cpu)
                             entry["pose_by_visible"] = first or [[]]
                             entry.update(key=key, seconds=round(total_s, 2))
                         fh.write(json.dumps(entry) + "\n")
@@ -266,19 +293,23 @@ def main() -> None:
                 if f"{name}/{r}" in results}
         baseline = next(iter(rows.values()), None)
         for res in rows.values():
-            b0 = None if baseline is None else baseline[f"views{args.views}"]["plan_s_median"]
-            p = res[f"views{args.views}"]["plan_s_median"]
-            res["plan_ratio"] = round(p / b0, 3) if p and b0 else None
+            for key, fig in (("plan_ratio", "plan_s_median"), ("plan_cpu_ratio", "plan_cpu_s_median")):
+                b0 = None if baseline is None else baseline[f"views{args.views}"][fig]
+                p = res[f"views{args.views}"][fig]
+                res[key] = round(p / b0, 3) if p and b0 else None
     print(f"{'row':22s} {'views':>5} {'success':>8} {'cleared':>8} {'parts':>6} {'v/pick':>6} {'rescued':>7} "
-          f"{'pf exec':>7} {'plan ms':>7} {'ratio':>5}  failures")
+          f"{'pf exec':>7} {'plan ms':>7} {'ratio':>5} {'cpu ms':>6} {'ratio':>5}  failures")
     for key, res in results.items():
         for k in (args.views, 1):
             r = res[f"views{k}"]
             ratio = res["plan_ratio"] if k == args.views and res.get("plan_ratio") is not None else ""
             plan_ms = f"{1e3 * r['plan_s_median']:.0f}" if r["plan_s_median"] else "-"
+            cpu_ms = f"{1e3 * r['plan_cpu_s_median']:.0f}" if r["plan_cpu_s_median"] else "-"
+            cpu_ratio = res.get("plan_cpu_ratio") if k == args.views else ""
             print(f"{key:22s} {k:5d} {r['success_rate']:8.1%} {r['bins_cleared']:4d}/{r['bins']:<3d} "
                   f"{r['cleared_fraction']:6.1%} {r['views_per_pick']:6.2f} {r['rescued']:7d} "
-                  f"{r['predicted_failure_executed']:7d} {plan_ms:>7} {ratio!s:>5}  {r['failures']}")
+                  f"{r['predicted_failure_executed']:7d} {plan_ms:>7} {ratio!s:>5} {cpu_ms:>6} "
+                  f"{cpu_ratio if cpu_ratio is not None else ''!s:>5}  {r['failures']}")
         pv = res[f"views{args.views}"]["pose_by_visible"]
         print(f"{key:22s} pose by visible fraction: " + "; ".join(
             f"{label} {v['posed']}/{v['parts']} posed, {v['median_t_err_mm']} mm {v['median_r_err_deg']} deg"
