@@ -9,6 +9,8 @@ point-to-plane ICP of the downsampled segment against the model cloud with norma
 
 from __future__ import annotations
 
+from functools import cached_property
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -115,8 +117,7 @@ class PoseModel:
         v = self.pcfg.icp_voxel
         src.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * v, max_nn=30))  # type: ignore[attr-defined]
         f_src = reg.compute_fpfh_feature(src, o3d.geometry.KDTreeSearchParamHybrid(radius=6 * v, max_nn=60))
-        f_mod = reg.compute_fpfh_feature(self.model, o3d.geometry.KDTreeSearchParamHybrid(radius=6 * v,
-                                                                                           max_nn=60))
+        f_mod = self._model_fpfh
         o3d.utility.random.seed(0)
         o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
         res = reg.registration_ransac_based_on_feature_matching(
@@ -125,6 +126,14 @@ class PoseModel:
         if res.fitness <= 0:
             return None
         return invert(np.asarray(res.transformation))
+
+    @cached_property
+    def _model_fpfh(self) -> object:
+        """The model cloud's FPFH features (:meth:`fpfh`), computed once per part."""
+        reg = self._o3d.pipelines.registration
+        v = self.pcfg.icp_voxel
+        return reg.compute_fpfh_feature(self.model, self._o3d.geometry.KDTreeSearchParamHybrid(radius=6 * v,
+                                                                                                max_nn=60))
 
     def seen_from(self, c_obj: FloatArray) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
         """Which model points cameras at ``c_obj (K, 3)`` (part frame) see: ``(K, n)`` masks of the
