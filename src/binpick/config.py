@@ -545,9 +545,10 @@ class PerceptionConfig(_Section):
     fast_first: bool = Field(True, description="a box's or cylinder's segment that fails the bounding-box "
                              "gate (a part partly hidden, tilted or on its end) first takes its fast path, "
                              "kept when its pose verifies against the frame's depth (visible-surface "
-                             "violation <= 0.03, no slack), else the general path (ours, measured on "
-                             "30-part deep piles: 2 ms instead of 200-500 ms for the 40 % that verify, "
-                             "none of them wrong: benchmarks/piles.py --rounds)")
+                             "violation <= 0.03, no slack), else the general path (ours, measured on the "
+                             "first frames of seeded 9-part tray and 30-part deep piles, seeds 900-905: "
+                             "of 86 such segments 33 verified, none of them wrong, in 1-65 ms instead "
+                             "of 140-670 ms; docs/piles.md)")
     pose_from_current: bool = Field(True, description="a segment that is re-estimated (not reused) is "
                                     "registered on its points from the current frame when it has "
                                     "enough: carried-over points of a part that moved are stale (ours)")

@@ -357,6 +357,7 @@ class RobotModel:
                              if o.name in _FINGER_BOX_NAMES}
         self._finger_boxes = [_FINGER_BOX_NAMES[n] for n in self._finger_gids]
         self._opening = float(self.cfg.hand.stroke)
+        self._finger_placements: dict[float, list[tuple[int, pin.SE3]]] = {}
         lo, hi = [], []
         for name in _ENV[:-1]:
             P, size = self._boxes[name]
@@ -707,10 +708,14 @@ class RobotModel:
         """Move the finger collision boxes to ``opening`` (m) between the inner finger faces."""
         if opening == self._opening:
             return
-        c, _half = hand_boxes(self.cfg.hand, opening)
-        for name, gid in self._finger_gids.items():
-            placement = self._T_joint_tcp @ make_pose(t=c[0, _FINGER_BOX_NAMES[name]])
-            self.geom_model.geometryObjects[gid].placement = pin.SE3(placement)
+        placements = self._finger_placements.get(opening)
+        if placements is None:  # the boxes' placements of each opening met, computed once
+            c, _half = hand_boxes(self.cfg.hand, opening)
+            placements = [(gid, pin.SE3(self._T_joint_tcp @ make_pose(t=c[0, _FINGER_BOX_NAMES[name]])))
+                          for name, gid in self._finger_gids.items()]
+            self._finger_placements[opening] = placements
+        for gid, placement in placements:
+            self.geom_model.geometryObjects[gid].placement = placement
         self._opening = opening
 
     # --- tasks ------------------------------------------------------------------------------------
