@@ -1,7 +1,8 @@
 """The per-cycle entry point of pose estimation: :class:`PosePool` over :class:`SegmentInput`.
 
 The pool orders a cycle's segments (:meth:`PosePool.candidates`: the top layer first, a box's or
-cylinder's segment that fails the gate but fits inside the part sent to the general path), reuses
+cylinder's segment that fails the gate but fits inside the part sent to the general path, which
+with ``fast_first`` tries its fast path first), reuses
 the previous poses a segment still shows and estimates the others.
 
 Parallelism: ``workers > 1`` runs segments on a persistent pool (``parallel_backend``: processes,
@@ -109,7 +110,8 @@ class PosePool:
         highest points in steps of the part's smallest extent: what lies on top is what a pick can
         reach), then larger segments first. A box's or cylinder's segment that fails the
         bounding-box gate (on all its points and on its current view) but is no larger than the part
-        (a part on its end, a part partly hidden) goes to the general path; a mesh's segment must be
+        (a part on its end, a part partly hidden) goes to the general path (with ``fast_first``
+        after its fast path, :meth:`PoseEstimator.estimate`); a mesh's segment must be
         no larger than the part."""
         est = self.estimator
         # The gate sees the merged segment, or else its current view: points carried over from
