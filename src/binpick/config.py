@@ -542,13 +542,14 @@ class PerceptionConfig(_Section):
                                  "it) instead of the top face's extent, whose far edge the sensor "
                                  "loses at the depth jump (ours, measured: 42 deg views 1.9-2.1 -> "
                                  "0.4-0.5 mm median)")
-    fast_first: bool = Field(True, description="a box's or cylinder's segment that fails the bounding-box "
-                             "gate (a part partly hidden, tilted or on its end) first takes its fast path, "
-                             "kept when its pose verifies against the frame's depth (visible-surface "
+    fast_first: bool = Field(True, description="a box's segment that fails the bounding-box gate (a block "
+                             "partly hidden, tilted or on its end) first takes the box fast path, kept "
+                             "when its pose verifies against the frame's depth (visible-surface "
                              "violation <= 0.03, no slack), else the general path (ours, measured on the "
                              "first frames of seeded 9-part tray and 30-part deep piles, seeds 900-905: "
-                             "of 86 such segments 33 verified, none of them wrong, in 1-65 ms instead "
-                             "of 140-670 ms; docs/piles.md)")
+                             "of 58 such segments 24 verified, none of them wrong, in 1-6 ms instead of "
+                             "140-520 ms; cylinders keep the general path, which snaps a lying one level "
+                             "and cleared 3 of 3 deep bins against 1 of 3; docs/piles.md)")
     pose_from_current: bool = Field(True, description="a segment that is re-estimated (not reused) is "
                                     "registered on its points from the current frame when it has "
                                     "enough: carried-over points of a part that moved are stale (ours)")

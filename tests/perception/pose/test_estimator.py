@@ -16,12 +16,11 @@ from binpick.perception.segment import segment_frame
 CFG = Config()
 
 
-@pytest.fixture(scope="module")
-def standing_block():
-    """A rect block standing on its 30 x 20 mm end in the bin, seen from straight above (its
-    segment, the end face, fails the gate), the segment's points and normals, the frame's depth as
-    a FreeSpace, and the true pose."""
-    part = get_part("rect")
+def _standing(name):
+    """A part of ``name`` standing on its end in the bin, seen from straight above (its segment, the
+    end face, fails the gate), the segment's points and normals, the frame's depth as a FreeSpace,
+    and the true pose."""
+    part = get_part(name)
     T = make_pose(rotation_from_euler("yz", [np.pi / 2, 0.4]), np.array([0.02, -0.01, part.extents[0] / 2]))
     eye = T[:3, 3] + np.array([0.0, 0.0, 0.45])
     f = rs.add_noise(rs.render(CFG, part, [T], T_world_cam=look_at(eye, T[:3, 3])), np.random.default_rng(3))
@@ -31,6 +30,12 @@ def standing_block():
     sel = seg.labels == big
     view = FreeSpace(f.depth, f.K, f.T_world_cam, seg.floor_offset)
     return part, seg.points[sel], seg.normals[sel], f.T_world_cam[:3, 3], view, T
+
+
+@pytest.fixture(scope="module")
+def standing_block():
+    """A rect block standing on its 30 x 20 mm end (see :func:`_standing`)."""
+    return _standing("rect")
 
 
 def _estimate(part, cfg, P, N, cam, view):
@@ -59,3 +64,10 @@ def test_fast_pose_that_overhangs_the_measured_outline_does_not_verify(standing_
     assert est.fast_verified(T, view)
     lying = make_pose(rotation_from_euler("z", [0.4]), np.array([0.02, -0.01, part.extents[2] / 2]))
     assert not est.fast_verified(lying, view)  # lying where the sensor saw the floor
+
+
+def test_gate_failing_cylinder_keeps_the_general_path():
+    # cylinders take the general path (it snaps a lying one level), fast_first or not
+    part, P, N, cam, view, _T = _standing("cyl")
+    _r, general_calls = _estimate(part, CFG, P, N, cam, view)
+    assert general_calls == 1

@@ -16,8 +16,8 @@ For each segment whose bounding box matches the part's (``bbox_tolerance``):
   by ICP keep the guess' position (ICP cannot hold a flat face or a mantle along itself) and take
   ICP's rotation. Other meshes take the general path (:mod:`~binpick.perception.pose.general`), and
   so does a box or cylinder segment that fails its gate but is no larger than the part (a part on
-  its end, partly hidden or tilted): with ``fast_first`` only when its fast-path pose does not
-  verify against the frame's depth (:meth:`PoseEstimator.fast_verified`).
+  its end, partly hidden or tilted): for a box, with ``fast_first``, only when its fast-path pose
+  does not verify against the frame's depth (:meth:`PoseEstimator.fast_verified`).
 """
 
 from __future__ import annotations
@@ -34,10 +34,10 @@ from binpick.perception.pose.geom import principal_extents
 from binpick.perception.pose.verify import FreeSpace
 from binpick.types import FloatArray
 
-#: ``perception.fast_first``: a fast-path pose of a segment that failed the gate stands when its
-#: visible-surface violation (no slack) is at most this (ours, measured on 30-part deep piles and
-#: 9-part tray piles, seeds 900-905, 86 such segments: every fast pose at or under 0.03 was within
-#: 5 mm / 10 deg of the truth, wrong ones had 0.09-0.93, except one cylinder at 0.04)
+#: ``perception.fast_first``: a box's fast-path pose of a segment that failed the gate stands when
+#: its visible-surface violation (no slack) is at most this (ours, measured on 30-part deep piles
+#: and 9-part tray piles, seeds 900-905, 86 box and cylinder segments: every fast pose at or under
+#: 0.03 was within 5 mm / 10 deg of the truth, wrong ones had 0.09-0.93, but one cylinder at 0.04)
 FAST_FIRST_VIOLATION = 0.03
 
 
@@ -163,7 +163,7 @@ class PoseEstimator(BoxPath, CylinderPath, GeneralPath):
         if self.part.kind == "mesh":
             return self.estimate_general(P, cam, view)
         if general:
-            if self.pcfg.fast_first and view is not None:
+            if self.pcfg.fast_first and view is not None and self.part.kind == "box":
                 fast = self.estimate_fast(P, normals, cam, view)
                 if fast is not None and self.fast_verified(fast[0], view):
                     return fast
