@@ -21,7 +21,9 @@ and settling it, the picks' physics, set-up); per row
 over the 9-part tray's, same run, same part, K views). ``plan_cpu_s_median`` and
 ``plan_cpu_ratio``: the same from the process's CPU time of each round (wall time on a shared
 machine counts the other processes' load too, which changes while a run goes on). ``failures``
-counts why picks failed or bins stopped. ``pose_by_visible``: at each bin's first round (the
+counts why picks failed or bins stopped; ``failed_picks_truth`` how many failed picks had, in
+truth before they ran, other parts' points inside the fingers' swept volume or a part resting on
+the target (``binpick.sim.diagnose``). ``pose_by_visible``: at each bin's first round (the
 whole pile), per visible-fraction class (share of a part's image the pile leaves it, ray-cast
 truth), the parts, how many a posed hypothesis matched, and their median position / rotation
 error.
@@ -70,10 +72,23 @@ def _rows(smoke: bool, counts: dict[str, int]) -> list[tuple[str, str, int]]:
     return [("tray-9", "tray", 9), ("tray-cap", "tray", counts["tray"]), ("deep-30", "deep", 30)]
 
 
-def _bin_entry(run: Any, sim_s: float, plan_cpu: list[float]) -> dict[str, Any]:
+def _grasp_key(T: Any) -> bytes:
+    """A planned grasp's TCP pose as a dictionary key (the executed grasp is a round's best)."""
+    return np.round(np.asarray(T, dtype=np.float64), 7).tobytes()
+
+
+def _bin_entry(run: Any, sim_s: float, plan_cpu: list[float],
+               around: dict[bytes, Any] | None = None) -> dict[str, Any]:
     """What one cleared bin contributes to a row (JSON-able); ``plan_cpu``: each round's CPU
-    seconds."""
+    seconds; ``around``: each round's best grasp's :class:`~binpick.sim.diagnose.GraspSurroundings`
+    (evaluation only) by :func:`_grasp_key`."""
     recs = run.records
+    around = around or {}
+
+    def truth(r: Any) -> list[Any]:
+        s = around.get(_grasp_key(r.executed.candidate.T_world_tcp))
+        return [None, None] if s is None else [s.in_volume[0], len(s.resting_on)]
+
     why = Counter(re.sub(r"\d+(\.\d+)?", "#", r.reason.split(" (")[0])  # "stalled # mm short ..."
                   for r in run.rows if r.outcome != "success")
     return {
@@ -86,10 +101,12 @@ def _bin_entry(run: Any, sim_s: float, plan_cpu: list[float]) -> dict[str, Any]:
         "plan_cpu_s": [round(s, 4) for s in plan_cpu],
         "failures": dict(why),
         # each executed pick: captures, S, blue cells, revealable blue cells, score, success (the
-        # data of the alpha sweep in docs/piles.md)
+        # data of the alpha sweep in docs/piles.md), then from the truth before it ran: other parts'
+        # surface points inside the fingers' swept volume (2 mm margin, of 2000 per part) and parts
+        # resting on the target (the failure table of docs/piles.md)
         "picks": [[len(r.views), round(r.executed.S, 4), r.executed.n_b, r.executed.n_r,
-                   round(r.executed.score, 4), r.success] for r in recs if r.executed is not None
-                  and r.attempted],
+                   round(r.executed.score, 4), r.success, *truth(r)] for r in recs
+                  if r.executed is not None and r.attempted],
     }
 
 
@@ -143,6 +160,15 @@ def _pose_summary(bins: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def _failed_truth(bins: list[dict[str, Any]]) -> dict[str, int]:
+    """Of the failed executed picks (evaluation only): how many had other parts' points inside the
+    fingers' swept volume, how many a part resting on the target (bins stored before this log
+    carry neither and are not counted)."""
+    failed = [p for b in bins for p in b["picks"] if not p[5] and len(p) > 7 and p[6] is not None]
+    return {"failed": len(failed), "neighbour_in_path": sum(p[6] > 0 for p in failed),
+            "resting_on_target": sum(p[7] > 0 for p in failed)}
+
+
 def _summarise(entries: list[dict[str, Any]]) -> dict[str, Any]:
     """A row's figures over its bins; a seed whose pile spilled while it settled (no bin to clear,
     the same in both view modes) is counted in ``bins_spilled`` and left out of the rest."""
@@ -171,6 +197,7 @@ def _summarise(entries: list[dict[str, Any]]) -> dict[str, Any]:
         "plan_cpu_s_max": round(max(plan_cpu), 4) if plan_cpu else None,
         "sim_s_median": round(statistics.median(b["sim_s"] for b in bins), 3) if bins else None,
         "failures": dict(why.most_common()),
+        "failed_picks_truth": _failed_truth(bins),
         "pose_by_visible": _pose_summary(bins),
     }
 
@@ -203,6 +230,7 @@ def main() -> None:
     from binpick.grasping.swept import FeatureParams
     from binpick.parts import get_part
     from binpick.picking import Picker
+    from binpick.sim.diagnose import grasp_surroundings
     from binpick.sim.piles import pile_capacity
 
     mode = "smoke" if args.smoke else ("quick" if args.quick else "full")
@@ -258,11 +286,17 @@ def main() -> None:
                         bar.update(task, description=f"{name}/{row}/views{k} seed {s}")
                         t0 = time.perf_counter()
                         first: list[list[Any]] = []
+                        around: dict[bytes, Any] = {}
 
                         def at_first_round(w: Any, _picker: Any, rnd: Any, first: list = first,
-                                           part: Any = get_part(name), cfg: Any = cfg) -> None:
+                                           part: Any = get_part(name), cfg: Any = cfg,
+                                           around: dict = around) -> None:
                             if not first:
                                 first.extend(_pose_by_visible(w, rnd, part, cfg))
+                            if rnd.best is not None:  # the truth around it, before it may run
+                                around[_grasp_key(rnd.best.candidate.T_world_tcp)] = grasp_surroundings(
+                                    w.cell, rnd.best.command(cfg.hand.approach_distance),
+                                    FeatureParams.from_config(cfg.grasping, cfg.hand))
 
                         plan_cpu: list[float] = []
                         try:
@@ -275,7 +309,7 @@ def main() -> None:
                         else:
                             total_s = time.perf_counter() - t0
                             entry = _bin_entry(run, total_s - sum(sum(r.plan_s) for r in run.records),
-                                               plan_cpu)
+                                               plan_cpu, around)
                             entry["pose_by_visible"] = first or [[]]
                             entry.update(key=key, seconds=round(total_s, 2))
                         fh.write(json.dumps(entry) + "\n")
