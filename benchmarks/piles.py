@@ -164,7 +164,7 @@ def _failed_truth(bins: list[dict[str, Any]]) -> dict[str, int]:
     """Of the failed executed picks (evaluation only): how many had other parts' points inside the
     fingers' swept volume, how many a part resting on the target (bins stored before this log
     carry neither and are not counted)."""
-    failed = [p for b in bins for p in b["picks"] if not p[5] and len(p) > 7 and p[6] is not None]
+    failed = [p for b in bins for p in b.get("picks", []) if not p[5] and len(p) > 7 and p[6] is not None]
     return {"failed": len(failed), "neighbour_in_path": sum(p[6] > 0 for p in failed),
             "resting_on_target": sum(p[7] > 0 for p in failed)}
 
