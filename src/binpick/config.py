@@ -143,8 +143,30 @@ class BinConfig(_Section):
         return v
 
 
+class PartCount(_Section):
+    """One kind of part in a mixed bin (``scene.parts``): a built-in name or a mesh path, and how many."""
+
+    part: str = Field(..., min_length=1, description="built-in part (rect, cyl) or a mesh path (.stl, "
+                      ".obj, .ply, metres) (ours)")
+    count: int = Field(..., ge=1, le=500, description="parts of this kind in the bin (ours)")
+
+    @field_validator("part")
+    @classmethod
+    def _known_part(cls, v: str) -> str:
+        from binpick.parts import BUILTIN_PARTS, MESH_SUFFIXES
+
+        if v not in BUILTIN_PARTS and Path(v).suffix.lower() not in MESH_SUFFIXES:
+            raise ValueError(f"unknown part {v!r}: use a built-in ({', '.join(BUILTIN_PARTS)}) or a mesh "
+                             f"path ({', '.join(MESH_SUFFIXES)})")
+        return v
+
+
 class SceneConfig(_Section):
-    """Seeded scene generation."""
+    """Seeded scene generation.
+
+    ``parts`` makes a mixed bin: several kinds of part, each with its count (``count`` is then their
+    sum, given or not); empty (the default), the bin holds ``count`` of the one part a command is
+    given (``--part``)."""
 
     layout: Literal["flat", "pile", "tight"] = Field(
         "flat", description="flat: parts laid close on the floor (paper); pile: dropped; "
@@ -169,6 +191,41 @@ class SceneConfig(_Section):
         "roll at capture: in 9-part tray piles they still rolled at up to 9 rad/s after settle_time and "
         "came to rest up to 45 mm away. A pile's lower layers always settle until at rest before the "
         "next is dropped (ours, measured)")
+
+    parts: tuple[PartCount, ...] = Field(
+        (), description="a mixed bin: [{part = \"rect\", count = 4}, {part = \"cyl\", count = 5}]; the "
+        "planner is told which kinds may be in the bin, never which segment is which: it poses each "
+        "segment with every kind's model and keeps the one that verifies best (perception."
+        "identify_margin); each kind grasped with its own grasp database and discriminator. Empty: "
+        "one kind, the command's --part (ours)")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _count_is_the_mix(cls, data: Any) -> Any:
+        """With ``parts``, ``count`` is their sum: filled in when absent, refused when it differs."""
+        if not isinstance(data, dict) or not data.get("parts"):
+            return data
+        try:
+            total = sum(int(p["count"]) for p in data["parts"])
+        except (TypeError, KeyError, ValueError):
+            return data  # the field's own validation names the problem
+        data = dict(data)
+        if data.get("count") is None:
+            data["count"] = total
+        elif int(data["count"]) != total:
+            raise ValueError(f"count ({data['count']}) contradicts parts (their counts sum to {total}): "
+                             "give only parts, or a count equal to their sum")
+        return data
+
+    @field_validator("parts")
+    @classmethod
+    def _parts_distinct(cls, v: tuple[PartCount, ...]) -> tuple[PartCount, ...]:
+        names = [p.part for p in v]
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            raise ValueError(f"parts name {', '.join(map(repr, twice))} more than once: give each kind once, "
+                             "with its total count")
+        return v
 
     @field_validator("gap_range")
     @classmethod

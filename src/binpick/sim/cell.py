@@ -65,7 +65,7 @@ gravity-compensated, moved far outside the cell and pinned there at zero velocit
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 
@@ -159,10 +159,26 @@ def convex_pieces(part: Part, max_pieces: int = 16) -> list[tuple[FloatArray, ND
     return pieces
 
 
-def _part_geoms(part: Part, i: int, cfg: Config) -> tuple[str, str]:
+#: the colour of each kind of part in a mixed bin, in the config's order (pictures only; the depth
+#: sensor sees no colour); a single kind keeps the first
+KIND_RGBA = ("0.75 0.75 0.8 1", "0.85 0.65 0.35 1", "0.45 0.7 0.5 1", "0.6 0.5 0.8 1")
+
+
+def instance_parts(part: Part | Sequence[Part], count: int) -> tuple[Part, ...]:
+    """The part of each of ``count`` instances: ``part`` repeated, or a per-instance sequence of
+    ``count`` parts (a mixed bin). SceneError when the lengths differ."""
+    if isinstance(part, Part):
+        return (part,) * int(count)
+    parts = tuple(part)
+    if len(parts) != int(count):
+        raise SceneError(f"expected {count} parts, one per instance, got {len(parts)}")
+    return parts
+
+
+def _part_geoms(part: Part, i: int, cfg: Config, rgba: str = KIND_RGBA[0]) -> tuple[str, str]:
     """(asset xml, geom xml) for part ``i``."""
     ph = cfg.physics
-    common = (f'class="part" density="{_f(ph.part_density)}" rgba="0.75 0.75 0.8 1"')
+    common = (f'class="part" density="{_f(ph.part_density)}" rgba="{rgba}"')
     if part.kind == "box":
         hx, hy, hz = (d / 2.0 for d in part.dims)
         return "", f'<geom name="part{i}_g0" type="box" size="{_vec([hx, hy, hz])}" {common}/>'
@@ -178,10 +194,13 @@ def _part_geoms(part: Part, i: int, cfg: Config) -> tuple[str, str]:
     return "\n".join(assets), "\n".join(geoms)
 
 
-def build_mjcf(cfg: Config, part: Part, count: int) -> str:
-    """The whole cell as an MJCF string (see the module docstring for frames and settings)."""
+def build_mjcf(cfg: Config, part: Part | Sequence[Part], count: int) -> str:
+    """The whole cell as an MJCF string (see the module docstring for frames and settings);
+    ``part``: the one part of every instance, or one per instance (a mixed bin)."""
     if count < 1:
         raise SceneError(f"part count must be at least 1 (got {count})")
+    parts = instance_parts(part, count)
+    kinds = list(dict.fromkeys(p.name for p in parts))
     ph, hand, b = cfg.physics, cfg.hand, cfg.bin
     lx, ly, lz = b.inner_size
     w = b.wall_thickness
@@ -201,7 +220,7 @@ def build_mjcf(cfg: Config, part: Part, count: int) -> str:
                         for n, p, s in bin_geoms)
     assets, bodies = [], []
     for i in range(count):
-        a, g = _part_geoms(part, i, cfg)
+        a, g = _part_geoms(parts[i], i, cfg, KIND_RGBA[kinds.index(parts[i].name) % len(KIND_RGBA)])
         if a:
             assets.append(a)
         pos = PARK_BASE + np.array([0.0, 0.2 * i, 0.0])
@@ -344,16 +363,19 @@ class SimCell:
     :class:`binpick.faces.Robot` made of both. Build one with :func:`binpick.sim.piles.build_scene`
     (seeded layouts) or :func:`build_cell` (explicit poses).
 
-    model, data: the MuJoCo model and state. cfg: the config. part: the part in the bin.
+    model, data: the MuJoCo model and state. cfg: the config. parts: EVALUATION ONLY, the part of
+    each instance (a mixed bin holds several kinds); part: the first instance's (a single-kind
+    bin's one part).
     """
 
-    def __init__(self, cfg: Config, part: Part, count: int) -> None:
+    def __init__(self, cfg: Config, part: Part | Sequence[Part], count: int) -> None:
         import mujoco
 
         self.cfg = cfg
-        self.part = part
         self.count = int(count)
-        xml = build_mjcf(cfg, part, self.count)
+        self.parts = instance_parts(part, self.count)
+        self.part = self.parts[0]
+        xml = build_mjcf(cfg, self.parts, self.count)
         try:
             self.model = mujoco.MjModel.from_xml_string(xml)
         except ValueError as exc:
@@ -595,9 +617,10 @@ def shared_robot(cfg: Config) -> RobotModel:
     return shared_robot_model(cfg)
 
 
-def build_cell(cfg: Config, part: Part, poses: NDArray[np.floating], settle: float = 0.0) -> SimCell:
-    """A hand-made scene: the parts at ``poses (N, 4, 4)`` (world frame, part frames), then
-    ``settle`` seconds of physics (0 = none)."""
+def build_cell(cfg: Config, part: Part | Sequence[Part], poses: NDArray[np.floating],
+               settle: float = 0.0) -> SimCell:
+    """A hand-made scene: the parts (``part``, or one per pose) at ``poses (N, 4, 4)`` (world frame,
+    part frames), then ``settle`` seconds of physics (0 = none)."""
     P = np.asarray(poses, dtype=np.float64)
     if P.ndim != 3 or P.shape[1:] != (4, 4) or P.shape[0] < 1:
         raise SceneError(f"poses must have shape (N, 4, 4) with N >= 1, got {P.shape}")

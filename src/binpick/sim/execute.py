@@ -115,9 +115,9 @@ def nearest_part(cell: SimCell, p_world: NDArray[np.floating]) -> int:
     if not present:
         return -1
     poses = cell.truth_poses()
-    lo, hi = np.asarray(cell.part.mesh.bounds, dtype=np.float64)
     best, best_d = -1, np.inf
     for i in present:
+        lo, hi = np.asarray(cell.parts[i].mesh.bounds, dtype=np.float64)
         p = (invert(poses[i]) @ np.append(p_world, 1.0))[:3]
         d = float(np.linalg.norm(p - np.clip(p, lo, hi))) + 1e-6 * float(np.linalg.norm(p))
         if d < best_d:

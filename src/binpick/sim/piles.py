@@ -37,6 +37,7 @@ from scipy.spatial.transform import Rotation
 from binpick.config import Config
 from binpick.errors import SceneError, SceneSeedError
 from binpick.geometry import FloatArray
+from binpick.mix import BinMix
 from binpick.parts import Part
 from binpick.sim.cell import SimCell
 
@@ -187,8 +188,10 @@ def pile_capacity(cfg: Config, part: Part) -> int:
     return max(1, int(PILE_VOLUME_SHARE * lx * ly * lz / float(np.prod(part.extents))))
 
 
-def _flat_layout(cfg: Config, part: Part, rng: np.random.Generator, count: int,
+def _flat_layout(cfg: Config, parts: tuple[Part, ...], rng: np.random.Generator, count: int,
                  gaps: tuple[float, float], tries: int = 8) -> list[FloatArray] | None:
+    """Flat poses ``[(4, 4)] * count`` of the instances ``parts`` (one per part, in order), or None
+    when one could not be placed (see the module doc)."""
     lx, ly = cfg.bin.inner_size[0] / 2 - WALL_MARGIN, cfg.bin.inner_size[1] / 2 - WALL_MARGIN
     placed: list[FloatArray] = []  # world footprints
     centres: list[FloatArray] = []
@@ -196,6 +199,7 @@ def _flat_layout(cfg: Config, part: Part, rng: np.random.Generator, count: int,
     radii: list[float] = []
     radii_arr = np.zeros(0)
     for k in range(count):
+        part = parts[k]
         best: tuple[float, FloatArray, FloatArray, FloatArray] | None = None
         R0 = _draw_rest(cfg, part, rng)
         for _ in range(tries if k else 1):
@@ -245,29 +249,34 @@ def _flat_layout(cfg: Config, part: Part, rng: np.random.Generator, count: int,
     return poses
 
 
-def _pile_layers(cfg: Config, part: Part, rng: np.random.Generator,
+def _bounding_radius(part: Part) -> float:
+    """Radius (m) of the part's bounding sphere about its frame's origin."""
+    return float(np.max(np.linalg.norm(part.mesh.vertices, axis=1)))
+
+
+def _pile_layers(cfg: Config, parts: tuple[Part, ...], rng: np.random.Generator,
                  count: int) -> tuple[FloatArray, NDArray[np.int64]]:
-    """Drop poses ``(N, 4, 4)``, each relative to its layer's floor (z = 0 there), and the layer
-    of each part ``(N,)`` (0, 1, ...; see the module doc)."""
-    radius = float(np.max(np.linalg.norm(part.mesh.vertices, axis=1)))
+    """Drop poses ``(N, 4, 4)`` of the instances ``parts``, each relative to its layer's floor
+    (z = 0 there), and the layer of each part ``(N,)`` (0, 1, ...; see the module doc)."""
     lx, ly = cfg.bin.inner_size[0] / 2, cfg.bin.inner_size[1] / 2
-    mx, my = max(lx - radius, 0.0), max(ly - radius, 0.0)
-    spheres: list[FloatArray] = []  # of the current layer
+    spheres: list[tuple[FloatArray, float]] = []  # of the current layer: centre, radius
     poses, layers = [], []
     layer = 0
-    for _ in range(count):
+    for k in range(count):
+        radius = _bounding_radius(parts[k])
+        mx, my = max(lx - radius, 0.0), max(ly - radius, 0.0)
         xy = rng.uniform([-mx, -my], [mx, my])
         for _again in range(2):
             z = radius + 0.001
-            for c in sorted(spheres, key=lambda s: s[2]):
+            for c, rc in sorted(spheres, key=lambda s: s[0][2]):
                 dxy = float(np.linalg.norm(c[:2] - xy))
-                if dxy < 2 * radius + 0.001:
-                    z = max(z, c[2] + np.sqrt((2 * radius + 0.001) ** 2 - dxy ** 2))
+                if dxy < radius + rc + 0.001:
+                    z = max(z, c[2] + np.sqrt((radius + rc + 0.001) ** 2 - dxy ** 2))
             if z <= LAYER_HEIGHT or not spheres:
                 break
             spheres, layer = [], layer + 1  # too high: this part opens the next layer
         centre = np.array([xy[0], xy[1], z])
-        spheres.append(centre)
+        spheres.append((centre, radius))
         T = np.eye(4)
         T[:3, :3] = Rotation.random(random_state=rng).as_matrix()
         T[:3, 3] = centre
@@ -276,34 +285,74 @@ def _pile_layers(cfg: Config, part: Part, rng: np.random.Generator,
     return np.stack(poses), np.asarray(layers, dtype=np.int64)
 
 
-def _initial(cfg: Config, part: Part, rng: np.random.Generator, layout: str | None,
-             count: int | None) -> tuple[str, FloatArray, NDArray[np.int64]]:
-    """The layout's name, initial poses ``(N, 4, 4)`` and layer of each part ``(N,)`` (flat
-    layouts: all 0; ``pile``: poses relative to their layer's floor). Raises SceneError."""
+def _as_mix(part: Part | BinMix, count: int) -> BinMix:
+    return BinMix((part,), (count,)) if isinstance(part, Part) else part
+
+
+def _check_mix_fits(cfg: Config, mix: BinMix, layout: str, min_gap: float) -> None:
+    """SceneError naming each kind's share when a mixed bin's parts do not fit: their bounding boxes
+    over a pile's share of the bin's volume, or their shares of each kind's flat capacity over 1."""
+    if layout == "pile":
+        lx, ly, lz = cfg.bin.inner_size
+        shares = [n * float(np.prod(p.extents)) / (PILE_VOLUME_SHARE * lx * ly * lz)
+                  for p, n in zip(mix.parts, mix.counts, strict=True)]
+        what = f"a pile fills at most {PILE_VOLUME_SHARE:.0%} of the bin's volume"
+    else:
+        shares = [n / max(flat_capacity(cfg, p, min_gap), 1) for p, n in zip(mix.parts, mix.counts, strict=True)]
+        what = "each kind's share of the floor is its count over the most of it that fit alone"
+    if sum(shares) > 1.0 + 1e-9:
+        each = ", ".join(f"{n} x {p.name} {s:.0%}" for p, n, s in zip(mix.parts, mix.counts, shares, strict=True))
+        raise SceneError(f"scene.parts ({mix.describe()}) do not fit the bin as layout {layout!r}: they "
+                         f"need {sum(shares):.0%} of it ({each}; bin.preset {cfg.bin.preset!r}, inner "
+                         f"{cfg.bin.inner_size} m; {what}): use fewer parts")
+
+
+def lay_out(cfg: Config, part: Part | BinMix, rng: np.random.Generator, layout: str | None,
+            count: int | None) -> tuple[str, tuple[Part, ...], FloatArray, NDArray[np.int64]]:
+    """The layout's name, the part of each instance ``(N,)`` (a mix's kinds in an order drawn from
+    ``rng``; one kind: no draw), initial poses ``(N, 4, 4)`` and layer of each part ``(N,)`` (flat
+    layouts: all 0; ``pile``: poses relative to their layer's floor). ``part``: one part
+    (``count`` of it, default ``cfg.scene.count``) or a :class:`~binpick.mix.BinMix`. Raises
+    SceneError."""
     layout = cfg.scene.layout if layout is None else layout
-    count = cfg.scene.count if count is None else int(count)
+    count = (cfg.scene.count if count is None else int(count)) if isinstance(part, Part) else part.total
     if layout not in LAYOUTS:
         raise SceneError(f"unknown layout {layout!r}: use one of {', '.join(LAYOUTS)}")
     if count < 1:
         raise SceneError(f"part count must be at least 1 (got {count})")
-    if layout == "pile":
-        check_pile_count(cfg, part, count)
-        poses, layers = _pile_layers(cfg, part, rng, count)
-        return layout, poses, layers
+    mix = _as_mix(part, count)
+    kinds = [p for p, n in zip(mix.parts, mix.counts, strict=True) for _ in range(n)]
+    parts = tuple(kinds[i] for i in rng.permutation(count)) if mix.mixed else tuple(kinds)
     gaps: tuple[float, float] = TIGHT_GAPS if layout == "tight" else cfg.scene.gap_range
-    cap = flat_capacity(cfg, part, gaps[0])
+    if mix.mixed:
+        _check_mix_fits(cfg, mix, layout, gaps[0])
+    if layout == "pile":
+        if not mix.mixed:
+            check_pile_count(cfg, parts[0], count)
+        poses, layers = _pile_layers(cfg, parts, rng, count)
+        return layout, parts, poses, layers
+    name = mix.describe() if mix.mixed else repr(parts[0].name)
+    cap = count if mix.mixed else flat_capacity(cfg, parts[0], gaps[0])
     if count > cap:
         raise SceneError(f"{count} parts do not fit the bin floor: at most {cap} fit "
-                         f"(bin {cfg.bin.inner_size} m, part {part.name!r}, layout {layout!r})")
+                         f"(bin {cfg.bin.inner_size} m, part {name}, layout {layout!r})")
     for _attempt in range(4):
-        flat = _flat_layout(cfg, part, rng, count, gaps)
+        flat = _flat_layout(cfg, parts, rng, count, gaps)
         if flat is not None:
-            return layout, np.stack(flat), np.zeros(count, dtype=np.int64)
-    raise SceneError(f"could not lay {count} parts {part.name!r} on the bin floor with gaps {gaps} m "
-                     f"(layout {layout!r}); use fewer parts (a grid would hold at most {cap})")
+            return layout, parts, np.stack(flat), np.zeros(count, dtype=np.int64)
+    raise SceneError(f"could not lay {count} parts {name} on the bin floor with gaps {gaps} m "
+                     f"(layout {layout!r}); use fewer parts" + ("" if mix.mixed else f" (a grid would hold "
+                                                                 f"at most {cap})"))
 
 
-def scene_poses(cfg: Config, part: Part, rng: np.random.Generator, layout: str | None = None,
+def _initial(cfg: Config, part: Part | BinMix, rng: np.random.Generator, layout: str | None,
+             count: int | None) -> tuple[str, FloatArray, NDArray[np.int64]]:
+    """:func:`lay_out` without the instances' parts."""
+    layout, _, poses, layers = lay_out(cfg, part, rng, layout, count)
+    return layout, poses, layers
+
+
+def scene_poses(cfg: Config, part: Part | BinMix, rng: np.random.Generator, layout: str | None = None,
                 count: int | None = None) -> FloatArray:
     """Initial (unsettled) part poses ``(N, 4, 4)`` of a seeded layout (a pile's layer k nominally
     ``k * LAYER_HEIGHT`` up; :func:`build_scene` drops it onto the settled pile). Raises SceneError."""
@@ -350,7 +399,7 @@ def settle_until_rest(cell: SimCell, duration: float, until_rest: bool = True) -
 def _drop_layers(cell: SimCell, rel: FloatArray, layers: NDArray[np.int64]) -> float:
     """Drop each layer of poses ``rel (N, 4, 4)`` (relative to the layer's floor) onto the settled
     pile, lowest layer first; returns the simulated seconds spent."""
-    radius = float(np.max(np.linalg.norm(cell.part.mesh.vertices, axis=1)))
+    radius = max(_bounding_radius(p) for p in cell.parts)
     for i in range(cell.count):
         cell.remove_part(i)
     spent = 0.0
@@ -379,16 +428,19 @@ def _check_inside(cell: SimCell) -> None:
     out = (np.abs(P[:, 0, 3]) > lx / 2) | (np.abs(P[:, 1, 3]) > ly / 2) | (P[:, 2, 3] < 0.0)
     if np.any(out):
         raise SceneSeedError(f"{int(out.sum())} of {len(P)} parts left the bin while the scene settled "
-                         f"(part {cell.part.name!r}); try another seed or fewer parts")
+                         f"(part {', '.join(dict.fromkeys(p.name for p in cell.parts))}); try another seed "
+                         "or fewer parts")
 
 
-def build_scene(cfg: Config, part: Part, rng: np.random.Generator, layout: str | None = None,
+def build_scene(cfg: Config, part: Part | BinMix, rng: np.random.Generator, layout: str | None = None,
                 count: int | None = None) -> SimCell:
-    """A seeded scene: ``count`` parts (default ``cfg.scene.count``) in ``layout`` (default
-    ``cfg.scene.layout``), settled by physics (a pile layer by layer; see the module doc); the hand
-    parked out of view. ``cell.settle_time_used`` holds the simulated settling seconds."""
-    layout, poses, layers = _initial(cfg, part, rng, layout, count)
-    cell = SimCell(cfg, part, poses.shape[0])
+    """A seeded scene: ``count`` parts (default ``cfg.scene.count``) or a mix of kinds
+    (:class:`~binpick.mix.BinMix`) in ``layout`` (default ``cfg.scene.layout``), settled by physics
+    (a pile layer by layer; see the module doc); the hand parked out of view.
+    ``cell.settle_time_used`` holds the simulated settling seconds; ``cell.parts`` each instance's
+    part (evaluation only)."""
+    layout, parts, poses, layers = lay_out(cfg, part, rng, layout, count)
+    cell = SimCell(cfg, parts, poses.shape[0])
     if layout == "pile":
         cell.settle_time_used = _drop_layers(cell, poses, layers)
     else:

@@ -193,11 +193,12 @@ def write_scene(world: SimWorld, frame: DepthFrame, out: str | Path, *, with_clo
     scene = {
         "evaluation_only": True,
         "note": "ground truth for scoring; a planner must never read this file",
-        "part": world.part.name,
+        "part": "+".join(world.mix.names),
         "seed": world.seed,
         "layout": world.layout,
         "count": len(present),
-        "parts": [{"index": int(i), "T_world_part": poses[k].tolist()} for k, i in enumerate(present)],
+        "parts": [{"index": int(i), "part": kind, "T_world_part": poses[k].tolist()}
+                  for k, (i, kind) in enumerate(zip(present, world.truth.kinds(), strict=True))],
         "bin": {k: (np.asarray(v).tolist() if isinstance(v, np.ndarray) else v) for k, v in bin_info.items()},
     }
     (out / "scene.json").write_text(json.dumps(scene, indent=1) + "\n")
@@ -206,7 +207,7 @@ def write_scene(world: SimWorld, frame: DepthFrame, out: str | Path, *, with_clo
         cloud_picture(frame, cfg, out / "cloud.png")
     return {
         "out": str(out),
-        "part": world.part.name,
+        "part": "+".join(world.mix.names),
         "seed": world.seed,
         "layout": world.layout,
         "parts": len(present),

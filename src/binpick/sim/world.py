@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 from binpick.config import Config
 from binpick.errors import SceneError
 from binpick.geometry import FloatArray
+from binpick.mix import BinMix, bin_mix
 from binpick.parts import Part, get_part
 from binpick.sim.cell import SimCell, build_cell
 from binpick.sim.execute import SimOutcome, execute
@@ -55,6 +56,14 @@ class Truth:
         """True poses ``(P, 4, 4)`` (world frame) of the parts still in the bin, in ``present()`` order."""
         idx = self._cell.present()
         return self._cell.truth_poses()[idx] if idx else np.zeros((0, 4, 4))
+
+    def kinds(self) -> list[str]:
+        """The part name of each part still in the bin, in ``present()`` order (a mixed bin's kinds)."""
+        return [self._cell.parts[i].name for i in self._cell.present()]
+
+    def kind_of(self, index: int) -> str | None:
+        """The part name of part ``index`` (e.g. a pick's true target), None for -1."""
+        return None if index < 0 else self._cell.parts[index].name
 
     @property
     def last_outcome(self) -> SimOutcome | None:
@@ -91,10 +100,11 @@ class SimWorld:
     for pictures and physics tests; planner code gets only ``sensor`` and ``robot``.
     """
 
-    def __init__(self, cfg: Config, part: Part, cell: SimCell, seed: int, layout: str,
+    def __init__(self, cfg: Config, part: Part | BinMix, cell: SimCell, seed: int, layout: str,
                  sensor_rng: np.random.Generator) -> None:
         self.cfg = cfg
-        self.part = part
+        self.mix = part if isinstance(part, BinMix) else BinMix((part,), (cell.count,))
+        self.part = self.mix.parts[0]  # a single-kind bin's part (a mix: its first kind)
         self.cell = cell
         self.seed = int(seed)
         self.layout = layout
@@ -103,13 +113,15 @@ class SimWorld:
         self.sensor = SimDepthSensor(cell.model, cell.data, cfg, sensor_rng)
 
     @classmethod
-    def build(cls, cfg: Config, part: str | Part, seed: int | None = None, layout: str | None = None,
-              count: int | None = None) -> SimWorld:
+    def build(cls, cfg: Config, part: str | Part | BinMix | None, seed: int | None = None,
+              layout: str | None = None, count: int | None = None) -> SimWorld:
         """The seeded scene of ``seed`` (default ``cfg.seed``): ``count`` parts (default
-        ``cfg.scene.count``) in ``layout`` (default ``cfg.scene.layout``), settled, hand parked."""
+        ``cfg.scene.count``) of ``part``, or the config's mix (``scene.parts``, ``part`` None; or a
+        :class:`~binpick.mix.BinMix`), in ``layout`` (default ``cfg.scene.layout``), settled, hand
+        parked."""
         from binpick.sim.piles import build_scene
 
-        p = get_part(part) if isinstance(part, str) else part
+        p = part if isinstance(part, BinMix) else bin_mix(cfg, part, count)
         seed = cfg.seed if seed is None else int(seed)
         if seed < 0:
             raise SceneError(f"seed must be >= 0 (got {seed})")
