@@ -585,6 +585,10 @@ class PerceptionConfig(_Section):
                                   "extents (ours, measured)")
     rest_snap_deg: float = Field(6.0, ge=0, description="general path: a pose on the floor tilted less than "
                                  "this from a stable resting pose is tilted onto it, deg (ours; 0 = off)")
+    identify_margin: float = Field(0.05, ge=0, le=1, description="mixed bins (scene.parts): a segment "
+                                   "is the kind whose posed model verifies best (fitness less the "
+                                   "visible-surface violation); when the runner-up kind is within this, the "
+                                   "pose of lower RMS error wins instead (ours)")
     min_fitness: float = Field(0.5, ge=0, le=1, description="poses with lower fitness are discarded "
                                "(FPFH+RANSAC is tried first) (ours)")
     box_refine: Literal["face", "icp"] = Field(

@@ -46,6 +46,9 @@ class ObjectHypothesis:
     rmse: inlier RMS distance (metres).
     segment: label of the segment it was estimated from (``-1`` if none).
     reused: True when the pose was carried over from the previous pick (no re-estimation).
+    part: the kind of part it is a pose of (a mixed bin: the kind perception identified it as).
+    identity_margin: a mixed bin's identification: the lead of this kind's verification score over
+    the runner-up kind's (:mod:`binpick.perception.identify`); None when one kind was posed.
     """
 
     part: str
@@ -54,6 +57,7 @@ class ObjectHypothesis:
     rmse: float
     segment: int = -1
     reused: bool = False
+    identity_margin: float | None = None
 
 
 @dataclass(frozen=True)

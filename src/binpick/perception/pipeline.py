@@ -27,6 +27,7 @@ Between picks nothing has to be reset: Algorithm 1 drops what moved. :meth:`rese
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from dataclasses import replace as dc_replace
 
@@ -37,6 +38,7 @@ from scipy.spatial import cKDTree
 from binpick.config import Config
 from binpick.parts import Part
 from binpick.perception.cloud import voxel_downsample_labeled
+from binpick.perception.identify import IdentifyingPool
 from binpick.perception.merge import MergeResult, merge_clouds
 from binpick.perception.occupancy import make_grid, update_grid
 from binpick.perception.pose import FreeSpace, PosePool, SegmentInput
@@ -74,13 +76,20 @@ class PerceptionResult:
 
 
 class Perceiver:
-    """Stateful perception across captures and picks (see the module doc)."""
+    """Stateful perception across captures and picks (see the module doc). ``part``: the bin's one
+    kind of part, or a mixed bin's kinds (a sequence of two or more): each segment is then posed as
+    the kind it verifies best as (:class:`~binpick.perception.identify.IdentifyingPool`)."""
 
-    def __init__(self, cfg: Config, part: Part, pool: PosePool | None = None) -> None:
+    def __init__(self, cfg: Config, part: Part | Sequence[Part],
+                 pool: PosePool | IdentifyingPool | None = None) -> None:
         self.cfg = cfg
-        self.part = part
+        self.parts = (part,) if isinstance(part, Part) else tuple(part)
+        self.part = self.parts[0]
         self._own_pool = pool is None
-        self.pool = PosePool(part, cfg.perception) if pool is None else pool
+        if pool is None:
+            pool = (PosePool(self.part, cfg.perception) if len(self.parts) == 1
+                    else IdentifyingPool(self.parts, cfg.perception))
+        self.pool = pool
         self.reset()
 
     def reset(self) -> None:
@@ -109,7 +118,7 @@ class Perceiver:
         pc = self.cfg.perception
         tim: dict[str, float] = {}
         t0 = time.perf_counter()
-        seg = segment_frame(frame, self.cfg.bin, pc, self.part)
+        seg = segment_frame(frame, self.cfg.bin, pc, self.parts)
         t1 = time.perf_counter()
         tim["segment"] = t1 - t0
         # Occupancy grid: rays to every grid_ray_stride-th pixel inside the bin's volume.

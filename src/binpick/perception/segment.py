@@ -26,6 +26,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -145,8 +146,11 @@ def object_mask(frame: DepthFrame, bin_cfg: BinConfig, pcfg: PerceptionConfig,
 
 
 def segment_frame(frame: DepthFrame, bin_cfg: BinConfig, pcfg: PerceptionConfig,
-                  part: Part | None = None) -> Segmentation:
-    """Segment one frame (see the module docstring). With ``part``, oversized segments are split."""
+                  part: Part | Sequence[Part] | None = None) -> Segmentation:
+    """Segment one frame (see the module docstring). With ``part``, oversized segments are split.
+    A mixed bin's kinds (a sequence): fragments and segments are judged by the smallest kind, and
+    segments split by the kind of the largest footprint (a segment larger than it holds several)."""
+    kinds = (part,) if isinstance(part, Part) else tuple(part or ())
     pw, obj, roi, offset = object_mask(frame, bin_cfg, pcfg)
     st = pcfg.grid_ray_stride
     gp = pw[::st, ::st].reshape(-1, 3)
@@ -217,11 +221,11 @@ def segment_frame(frame: DepthFrame, bin_cfg: BinConfig, pcfg: PerceptionConfig,
     # Fragments much smaller than a part face: unlabel them and let the neighbours grow into them.
     px_area = (k * float(np.median(depth[m])) / frame.K[0, 0]) ** 2
     min_px = pcfg.min_segment_points  # fragments below this are absorbed by their neighbours
-    if part is not None:
+    if kinds:
         # a mesh's part on its end shows its smallest resting top view: fragments are judged by that
-        least = footprint_area(part) if part.kind != "mesh" else part.smallest_view_area
+        least = min(footprint_area(p) if p.kind != "mesh" else p.smallest_view_area for p in kinds)
         min_px = max(min_px, int(pcfg.fragment_fraction * least / px_area))
-    keep_px = min_segment_cells(part, pcfg, px_area)  # segments below this are dropped
+    keep_px = min(min_segment_cells(p, pcfg, px_area) for p in kinds or (None,))  # smaller are dropped
     sizes = np.bincount(lab.ravel(), minlength=n + 1)
     small = sizes < min_px
     small[0] = False
@@ -277,8 +281,8 @@ def segment_frame(frame: DepthFrame, bin_cfg: BinConfig, pcfg: PerceptionConfig,
     normals = np.where(okn[rs, cs][:, None], np.stack([n[rs, cs] for n in N], axis=1), 0.0)
     normals = normals.astype(np.float64)
     pixels = np.c_[rr + r0 + roi[0], cc + c0 + roi[2]].astype(np.int64)
-    if part is not None:
-        labels = split_oversized(points, labels, part, pcfg)
+    if kinds:
+        labels = split_oversized(points, labels, max(kinds, key=footprint_area), pcfg)
     return Segmentation(points, normals, labels, pixels, offset, gp)
 
 
