@@ -47,6 +47,9 @@ app.add_typer(config_app, name="config")
 ConfigOpt = Annotated[Path | None, typer.Option("--config", "-c", help="TOML config file.")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object as the last line.")]
 PartOpt = Annotated[str, typer.Option("--part", "-p", help="Built-in part (rect, cyl) or mesh path.")]
+MixPartOpt = Annotated[str | None, typer.Option("--part", "-p", help="Built-in part (rect, cyl) or mesh path "
+                                                "(default rect; a config's scene.parts gives a mixed bin "
+                                                "instead).")]
 SeedOpt = Annotated[int | None, typer.Option("--seed", "-s", help="Seed (overrides config).")]
 
 
@@ -158,9 +161,14 @@ def export_bop_cmd(
                      f"fraction {s['mean_visib_fract']} -> {s['out']} ({s['seconds']:.1f} s)")
 
 
+def _part_or_mix(cfg: Config, part: str | None) -> str | None:
+    """The command's ``--part`` (default rect), or None for the config's mixed bin (``scene.parts``)."""
+    return part if part is not None or cfg.scene.parts else "rect"
+
+
 @app.command("demo")
 def demo_cmd(
-    part: PartOpt = "rect",
+    part: MixPartOpt = None,
     seed: SeedOpt = None,
     layout: LayoutOpt = None,
     out: Annotated[Path | None, typer.Option("--out", "-o", help="Run folder (default: "
@@ -184,9 +192,13 @@ def demo_cmd(
     import time as _time
 
     from binpick.errors import DataError
-    from binpick.experiments.demo import DemoPick, demo_model, run_demo
+    from binpick.experiments.demo import DemoPick, demo_model, demo_models, run_demo
 
     cfg = get_config(config, seed, **_layout(layout), **({"views.max_views": views} if views else {}))
+    from binpick.mix import bin_mix
+
+    spec = _part_or_mix(cfg, part)
+    mix = bin_mix(cfg, spec)  # an unknown part, a broken mesh or --part with scene.parts stops here
     if views is not None and views < 1:
         raise BinPickError(f"--views must be >= 1 (got {views})")
     if model is not None and not model.is_file():
@@ -195,17 +207,35 @@ def demo_cmd(
         raise BinPickError(f"--train-trials must be >= 0 and --workers >= 1 (got {train_trials}, {workers})")
     if out is not None and out.exists() and not out.is_dir():
         raise BinPickError(f"--out {out} exists and is not a folder")
-    forest = None
+    if mix.mixed and model is not None:
+        raise BinPickError(f"--model is one discriminator; a mixed bin ({mix.describe()}) is grasped with one "
+                           "per kind: leave --model out and the demo trains them (or --train-trials 0)")
+    forest: Any = None
     if model is not None:  # a foreign or incompatible file is refused before any work
-        forest = _load_model(cfg, model, part)
+        forest = _load_model(cfg, model, mix.parts[0].name)
     note = f"learned, discriminator {model}" if model is not None else "naive (highest stability index)"
-    if model is None and train_trials > 0:
+    if model is None and train_trials > 0 and mix.mixed:
+        typer.echo(f"demo: a mixed bin: one discriminator per kind ({', '.join(mix.names)}), each learns from "
+                   f"{train_trials} naive pick trials in other seeded bins of that kind alone (once; cached)")
+        try:
+            with trial_progress("training trials", train_trials * len(mix.parts)) as on_trial:
+                files, infos = demo_models(cfg, train_trials, workers, on_trial)
+            forest = {k: _load_model(cfg, f, k) for k, f in files.items()}
+            note = "learned, one random forest per kind: " + "; ".join(
+                f"{k} on {i['samples']} naive trials ({i['successes']} successes), {i['folds']}-fold accuracy "
+                f"{i['cv_accuracy']:.2f}" for k, i in infos.items())
+        except DataError as exc:
+            note = f"naive for every kind ({exc})"
+        except KeyboardInterrupt:
+            _fail("interrupted: the training trials finished so far are kept; rerun to resume", 130)
+        typer.echo(f"demo: policy {note}")
+    elif model is None and train_trials > 0:
         typer.echo(f"demo: the discriminator learns from {train_trials} naive pick trials in other seeded "
                    "bins (once; cached)")
         try:
             with trial_progress("training trials", train_trials) as on_trial:
-                trained, info = demo_model(cfg, part, train_trials, workers, on_trial)
-            forest = _load_model(cfg, trained, part)
+                trained, info = demo_model(cfg, spec or "rect", train_trials, workers, on_trial)
+            forest = _load_model(cfg, trained, mix.parts[0].name)
             note = (f"learned: random forest on {info['samples']} naive trials ({info['successes']} "
                     f"successes), {info['folds']}-fold accuracy {info['cv_accuracy']:.2f}")
             if "paper_rule" in info:
@@ -226,7 +256,8 @@ def demo_cmd(
         while out.exists():
             k += 1
             out = runs / f"demo-{stamp}-{k}"
-    typer.echo(f"demo: clearing {cfg.scene.count} x {part} ({cfg.scene.layout}, seed {cfg.seed}), up to "
+    what = mix.describe() if mix.mixed else f"{cfg.scene.count} x {spec}"
+    typer.echo(f"demo: clearing {what} ({cfg.scene.layout}, seed {cfg.seed}), up to "
                f"{cfg.views.max_views} view(s) per pick -> {out}")
     typer.echo(f"{'pick':>4}  {'views':>5}  {'seen':>4}  {'S first':>7}  {'S last':>6}  {'n_b':>3}  "
                f"{'outcome':8}  {'secs':>5}  why")
@@ -241,13 +272,19 @@ def demo_cmd(
                    f"{r.reason}{rescued}")
 
     try:
-        s = run_demo(cfg, part, out, picks, forest, show, note)
+        s = run_demo(cfg, spec, out, picks, forest, show, note)
     except KeyboardInterrupt:
         _fail(f"interrupted: the picks finished so far are in {out}/picks.json", 130)
+    ident = ""
+    if "identification" in s:
+        i = s["identification"]
+        ident = (f"; kind identified right in {i['right']} of {i['right'] + i['wrong']} executed picks ("
+                 + ", ".join(f"{k} {n}/{s['parts_by_kind'][k]} picked" for k, n in s["picked_by_kind"].items())
+                 + ")")
     human = (f"{s['picked']} of {s['parts']} parts picked in {s['attempts']} attempts, "
              f"{s['left_in_bin']} left "
              f"({s['stopped']}); {s['views_per_pick_mean']:.2f} views per pick, "
-             f"{s['predicted_failure_rescued']} rescued by more views [{s['seconds']:.1f} s]\n"
+             f"{s['predicted_failure_rescued']} rescued by more views{ident} [{s['seconds']:.1f} s]\n"
              f"wrote {s['out']}/: report.md (read this), scene/view.png, figures/*.png, picks.json")
     emit(s, as_json, human)
 
@@ -258,11 +295,11 @@ def _layout(layout: str | None) -> dict[str, Any]:
 
 
 def _load_model(cfg: Config, model: Path, part: str) -> Any:
+    """The discriminator in ``model`` for the part called ``part`` (its name, not a path)."""
     from binpick.grasping.discriminator import Discriminator
     from binpick.grasping.swept import FeatureParams
-    from binpick.parts import get_part
 
-    return Discriminator.load(model, FeatureParams.from_config(cfg.grasping, cfg.hand), get_part(part).name)
+    return Discriminator.load(model, FeatureParams.from_config(cfg.grasping, cfg.hand), part)
 
 
 # --- robot commands --------------------------------------------------------------------------

@@ -27,6 +27,7 @@ import numpy as np
 from binpick.cache import cache_dir, locked, replacing
 from binpick.config import Config, to_toml
 from binpick.errors import BinPickError
+from binpick.mix import BinMix, bin_mix
 from binpick.parts import Part, get_part
 
 TRAIN_SEED = 100_000  # the demo's training scenes start here, away from the demo seeds (ours)
@@ -44,6 +45,9 @@ class DemoPick:
     S_first / S_last: best S of the first and of the last view (None: no grasp, or naive policy).
     outcome: "success", "failure", "invalid" or "skipped"/"none" when nothing was executed.
     touched: other parts a finger touched (simulator's evaluation-only record).
+    part: the kind of part the executed grasp took, as perception identified it (None: nothing
+    executed); true_part: EVALUATION ONLY, the kind of the part the simulator says the hand went
+    for (None: nothing executed, or no part under the hand).
     """
 
     pick: int
@@ -60,6 +64,8 @@ class DemoPick:
     reason: str
     plan_s: float
     seconds: float
+    part: str | None = None
+    true_part: str | None = None
 
 
 #: the demo collects up to this many times the asked training trials while the set cannot teach
@@ -156,6 +162,26 @@ def demo_model(cfg: Config, part_spec: str, trials: int, workers: int = 1,
     return model, res
 
 
+def demo_models(cfg: Config, trials: int, workers: int = 1,
+                on_trial: Callable[[Any, int, int], None] | None = None,
+                ) -> tuple[dict[str, Path], dict[str, dict[str, Any]]]:
+    """A mixed bin's discriminators (``cfg.scene.parts``), one per kind (see
+    :mod:`binpick.grasping.mixed` for why not one pooled forest): each kind's is :func:`demo_model`'s
+    for a single-kind bin of that part, in the mix's layout with as many parts as the mix (the same
+    cached forest a single-kind demo of the part trains). Part name -> model file, and -> its
+    training summary. Raises DataError when a kind's trials cannot teach (the mixed bin is then
+    picked by the naive policy, for every kind alike)."""
+    from binpick.config import replace
+
+    single = replace(cfg, **{"scene.parts": []})
+    files: dict[str, Path] = {}
+    infos: dict[str, dict[str, Any]] = {}
+    for spec in cfg.scene.parts:
+        name = get_part(spec.part).name
+        files[name], infos[name] = demo_model(single, spec.part, trials, workers, on_trial)
+    return files, infos
+
+
 def _collect_y(cfg: Config, part_spec: str, n: int, run: Path, workers: int,
                on_trial: Callable[[Any, int, int], None] | None) -> Any:
     """Collect (resume) ``n`` naive trials into ``run``; the outcomes ``(m,)`` of its valid trials."""
@@ -167,13 +193,15 @@ def _collect_y(cfg: Config, part_spec: str, n: int, run: Path, workers: int,
         return store.training_data()[1]
 
 
-def run_demo(cfg: Config, part_spec: str, out: Path, max_picks: int | None = None, model: Any = None,
+def run_demo(cfg: Config, part_spec: str | None, out: Path, max_picks: int | None = None, model: Any = None,
              on_pick: Callable[[DemoPick], None] | None = None, note: str = "",
              views: int | None = None) -> dict[str, Any]:
-    """Clear the bin of ``cfg.seed`` (``cfg.scene.count`` parts in ``cfg.scene.layout``) with the
+    """Clear the bin of ``cfg.seed`` (``cfg.scene.count`` parts of ``part_spec``, or the config's
+    mix ``scene.parts`` with ``part_spec`` None, in ``cfg.scene.layout``) with the
     Picker and write to ``out``: ``scene/`` (the first capture), ``picks.json``, ``summary.json``,
     ``report.md``, ``config.toml`` and ``figures/``. ``model``: a discriminator or its file (None:
-    the naive policy); ``views``: captures per pick at most (default ``cfg.views.max_views``);
+    the naive policy; a mixed bin: part name -> discriminator or file, one per kind); ``views``:
+    captures per pick at most (default ``cfg.views.max_views``);
     ``max_picks``: attempts at most (default :func:`default_picks` of ``cfg.scene.count``);
     ``note`` says where the model came from. Returns the summary."""
     from binpick.grasping.discriminator import Discriminator
@@ -189,9 +217,15 @@ def run_demo(cfg: Config, part_spec: str, out: Path, max_picks: int | None = Non
     if views is not None and views < 1:
         raise BinPickError(f"--views must be >= 1 (got {views})")
     t0 = time.perf_counter()
-    part = get_part(part_spec)
-    forest = model if isinstance(model, Discriminator) or model is None else \
-        Discriminator.load(model, FeatureParams.from_config(cfg.grasping, cfg.hand), part.name)
+    mix = bin_mix(cfg, part_spec)
+    part = mix.parts[0]
+    fp = FeatureParams.from_config(cfg.grasping, cfg.hand)
+
+    def loaded(m: Any, name: str) -> Any:
+        return m if isinstance(m, Discriminator) or m is None else Discriminator.load(m, fp, name)
+
+    forest = ({k: loaded(m, k) for k, m in model.items()} if isinstance(model, dict)
+              else loaded(model, part.name))
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.toml").write_text(to_toml(cfg))
     figures = out / "figures"
@@ -200,7 +234,7 @@ def run_demo(cfg: Config, part_spec: str, out: Path, max_picks: int | None = Non
     def first_capture(world: SimWorld, picker: Picker, rnd: PlanRound) -> None:
         if picker.captures == 1:  # the bin as the planner first saw it
             write_scene(world, rnd.frame, out / "scene", with_cloud=True)
-            plot_segments(rnd.perception, part, figures / "segments.png")
+            plot_segments(rnd.perception, mix.parts, figures / "segments.png")
 
     bases: list[Any] = []
 
@@ -213,7 +247,7 @@ def run_demo(cfg: Config, part_spec: str, out: Path, max_picks: int | None = Non
         if on_pick is not None:
             on_pick(row)
 
-    run = clear_bin(cfg, part, forest, views=views, max_picks=max_picks, on_pick=each_pick,
+    run = clear_bin(cfg, mix, forest, views=views, max_picks=max_picks, on_pick=each_pick,
                     on_round=first_capture)
     parts, left, stop, rows, records = run.parts, run.left, run.stop, run.rows, run.records
     if records:
@@ -221,8 +255,9 @@ def run_demo(cfg: Config, part_spec: str, out: Path, max_picks: int | None = Non
         plot_sensor_poses(run.views, records, figures / "sensor_poses.png")
         first = next((r for r in records if r.executed is not None), None)
         if first is not None:
-            plot_chosen_grasp(cfg, part, first.rounds[-1], figures, "pick-01")
-    summary = _summary(cfg, part.name, parts, left, rows, records, forest is not None, note, stop,
+            plot_chosen_grasp(cfg, mix.part(first.part) if first.part else part, first.rounds[-1], figures,
+                              "pick-01")
+    summary = _summary(cfg, mix, parts, left, rows, records, bool(forest), note, stop,
                        time.perf_counter() - t0, out, run.max_views)
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     (out / "report.md").write_text(_report(summary, rows))
@@ -241,17 +276,20 @@ class BinRun:
     records: list[Any]
     max_views: int
     views: Any  # the view planner (binpick.views.ViewPlanner), for figures
+    kinds: tuple[str, ...] = ()  # EVALUATION ONLY: the kind of each part at the start (a mixed bin)
 
 
 PickHook = Callable[[DemoPick, list[Any], list[DemoPick]], None]
 
 
-def clear_bin(cfg: Config, part: str | Part, forest: Any, *, seed: int | None = None,
+def clear_bin(cfg: Config, part: str | Part | BinMix | None, forest: Any, *, seed: int | None = None,
               views: int | None = None, max_picks: int | None = None, on_pick: PickHook | None = None,
               on_round: Callable[[Any, Any, Any], None] | None = None, keep_rounds: bool = True,
               picker: Any = None) -> BinRun:
-    """Clear the seeded bin of ``seed`` (default ``cfg.seed``) with a Picker (``forest``: a
-    discriminator, or None for the naive policy; ``views``: captures per pick at most) until it is
+    """Clear the seeded bin of ``seed`` (default ``cfg.seed``; ``part``: its one kind, or None for
+    the config's mix ``scene.parts``, or a :class:`~binpick.mix.BinMix`) with a Picker (``forest``: a
+    discriminator, a mixed bin's part name -> discriminator, or None for the naive policy;
+    ``views``: captures per pick at most) until it is
     empty, ``max_picks`` attempts were made (default :func:`default_picks` of the bin's parts), or
     nothing more can be executed.
 
@@ -265,16 +303,17 @@ def clear_bin(cfg: Config, part: str | Part, forest: Any, *, seed: int | None = 
     from binpick.picking import Picker
     from binpick.sim.world import SimWorld
 
-    part = get_part(part) if isinstance(part, str) else part
+    mix = part if isinstance(part, BinMix) else bin_mix(cfg, part)
     rows: list[DemoPick] = []
     records: list[Any] = []
     stop = "pick limit reached"
     if picker is not None:
         picker.reset()
-    with SimWorld.build(cfg, part, seed) as world, \
-            (Picker.from_config(cfg, part, forest, max_views=views) if picker is None
+    with SimWorld.build(cfg, mix, seed) as world, \
+            (Picker.from_config(cfg, mix.parts, forest, max_views=views) if picker is None
              else contextlib.nullcontext(picker)) as picker:
         parts = len(world.truth.present())
+        kinds = tuple(world.truth.kinds())
         max_picks = default_picks(parts) if max_picks is None else max_picks
         hook = None if on_round is None else (lambda rnd: on_round(world, picker, rnd))
         for k in range(1, max_picks + 1):
@@ -284,7 +323,7 @@ def clear_bin(cfg: Config, part: str | Part, forest: Any, *, seed: int | None = 
             rec = picker.pick_once(world.sensor, world.robot, on_round=hook)
             sim = world.truth.last_outcome if rec.outcome is not None else None
             rows.append(_row(k, rec, sim.touched if sim is not None else (), time.perf_counter() - tp,
-                             part, cfg))
+                             mix, cfg, world.truth.kind_of(sim.target) if sim is not None else None))
             records.append(rec if keep_rounds else dc_replace(rec, rounds=()))
             if on_pick is not None:
                 on_pick(rows[-1], records, rows)
@@ -293,7 +332,7 @@ def clear_bin(cfg: Config, part: str | Part, forest: Any, *, seed: int | None = 
                 break
         left = len(world.truth.present())
     return BinRun(parts, left, "bin cleared" if left == 0 else stop, rows, records, picker.max_views,
-                  picker.views)
+                  picker.views, kinds)
 
 
 def _write_picks(out: Path, rows: list[DemoPick], records: list[Any], bases: list[Any]) -> None:
@@ -308,7 +347,7 @@ def _write_picks(out: Path, rows: list[DemoPick], records: list[Any], bases: lis
         tmp.write_text(json.dumps(picks, indent=1) + "\n")
 
 
-def no_grasp_reason(counts: dict[str, int], hypotheses: Any = (), part: Part | None = None,
+def no_grasp_reason(counts: dict[str, int], hypotheses: Any = (), part: Part | BinMix | None = None,
                     cfg: Config | None = None) -> str:
     """Why a round found no feasible grasp: where the candidates went (``counts`` of the plan,
     with the turned ones of :func:`~binpick.grasping.policy.walk_with_wall_tilts`), then each
@@ -332,15 +371,17 @@ def no_grasp_reason(counts: dict[str, int], hypotheses: Any = (), part: Part | N
         a, b, g = Rotation.from_matrix(T[:3, :3]).as_euler("xyz", degrees=True).round().astype(int)
         pose = f"part {i} at ({x}, {y}, {z}) mm, rotated ({a}, {b}, {g}) deg"
         if part is not None and cfg is not None:
-            V = np.asarray(part.mesh.vertices, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
+            kind = part if isinstance(part, Part) else (part.part(h.part) if h.part in part.names
+                                                        else part.parts[0])
+            V = np.asarray(kind.mesh.vertices, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
             wall, gap = nearest_wall(V, cfg.bin)
             pose += f", {gap * 1e3:.0f} mm from the {wall} wall"
         poses.append(pose)
     return text + ("; " + "; ".join(poses) if poses else "")
 
 
-def _row(k: int, rec: Any, touched: tuple[int, ...], seconds: float, part: Part | None = None,
-         cfg: Config | None = None) -> DemoPick:
+def _row(k: int, rec: Any, touched: tuple[int, ...], seconds: float, part: Part | BinMix | None = None,
+         cfg: Config | None = None, true_part: str | None = None) -> DemoPick:
     first, last = rec.views[0], rec.views[-1]
     if rec.outcome is None:
         outcome = "skipped" if rec.stop.startswith("predicted failure") else "none"
@@ -355,17 +396,34 @@ def _row(k: int, rec: Any, touched: tuple[int, ...], seconds: float, part: Part 
                     None if first.S is None else round(first.S, 3),
                     None if last.S is None else round(last.S, 3),
                     last.n_b, rec.predicted_success, rec.rescued, outcome, tuple(touched), reason,
-                    round(sum(rec.plan_s), 4), round(seconds, 3))
+                    round(sum(rec.plan_s), 4), round(seconds, 3), rec.part,
+                    true_part if rec.outcome is not None else None)
 
 
-def _summary(cfg: Config, part: str, parts: int, left: int, rows: list[DemoPick], records: list[Any],
+def mix_summary(mix: BinMix, rows: list[DemoPick]) -> dict[str, Any]:
+    """A mixed bin's figures per kind (EVALUATION ONLY, from the rows' true kinds): ``parts_by_kind``
+    (at the start), ``picked_by_kind`` and ``identification`` of the executed picks whose target
+    the simulator knows (:func:`~binpick.perception.identify.identification_counts`)."""
+    from binpick.perception.identify import identification_counts
+
+    done = [r for r in rows if r.true_part is not None and r.part is not None]
+    return {"parts_by_kind": dict(zip(mix.names, mix.counts, strict=True)),
+            "picked_by_kind": {k: sum(r.outcome == "success" and r.true_part == k for r in rows)
+                               for k in mix.names},
+            "identification": identification_counts([r.part or "" for r in done],
+                                                    [r.true_part or "" for r in done])}
+
+
+def _summary(cfg: Config, mix: BinMix, parts: int, left: int, rows: list[DemoPick], records: list[Any],
              learned: bool, note: str, stop: str, seconds: float, out: Path,
              max_views: int) -> dict[str, Any]:
     attempts = [r for r in records if r.attempted]
     picked = sum(r.success for r in records)
     plan_s = [s for r in records for s in r.plan_s]
     return {
-        "part": part, "seed": cfg.seed, "layout": cfg.scene.layout, "parts": parts, "picked": picked,
+        "part": mix.describe() if mix.mixed else mix.parts[0].name, "seed": cfg.seed,
+        **(mix_summary(mix, rows) if mix.mixed else {}),
+        "layout": cfg.scene.layout, "parts": parts, "picked": picked,
         "attempts": len(attempts), "cleared_fraction": round((parts - left) / parts, 4) if parts else 0.0,
         "left_in_bin": left,
         "success_rate": round(picked / len(attempts), 4) if attempts else 0.0,
@@ -380,8 +438,10 @@ def _summary(cfg: Config, part: str, parts: int, left: int, rows: list[DemoPick]
 
 def _report(summary: dict[str, Any], rows: list[DemoPick]) -> str:
     s = summary
+    mixed = "identification" in s
+    what = s["part"] if mixed else f"{s['parts']} x {s['part']}"
     lines = [
-        f"# binpick demo: {s['parts']} x {s['part']} ({s['layout']}), seed {s['seed']}",
+        f"# binpick demo: {what} ({s['layout']}), seed {s['seed']}",
         "",
         f"{s['picked']} of {s['parts']} parts picked in {s['attempts']} attempts "
         f"(success rate {s['success_rate']:.0%}); {s['left_in_bin']} left in the bin ({s['stopped']}). "
@@ -393,9 +453,18 @@ def _report(summary: dict[str, Any], rows: list[DemoPick]) -> str:
         "Every outcome was decided by MuJoCo physics; the planner saw only noisy depth images. "
         "'Fingers touched' comes from the simulator (evaluation only).",
         "",
+    ]
+    if mixed:
+        ident = s["identification"]
+        acc = "-" if ident["accuracy"] is None else f"{ident['accuracy']:.0%}"
+        picked = ", ".join(f"{k} {n} of {s['parts_by_kind'][k]}" for k, n in s["picked_by_kind"].items())
+        lines += [f"Mixed bin: picked {picked}. The kind perception identified for each executed pick "
+                  f"was right {ident['right']} times, wrong {ident['wrong']} ({acc}), against the "
+                  "simulator's target (evaluation only).", ""]
+    lines += [
         "| pick | views | detected | reused | S first view | S last view | n_b | predicted | outcome | "
-        "fingers touched | why | plan s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "fingers touched | why | plan s |" + (" part (identified / true) |" if mixed else ""),
+        "|---|---|---|---|---|---|---|---|---|---|---|---|" + ("---|" if mixed else ""),
     ]
 
     def f(x: float | None) -> str:
@@ -405,7 +474,8 @@ def _report(summary: dict[str, Any], rows: list[DemoPick]) -> str:
         pred = "success" + (" (rescued)" if r.rescued else "") if r.predicted_success else "failure"
         lines.append(f"| {r.pick} | {r.views} | {r.detected} | {r.reused} | {f(r.S_first)} | {f(r.S_last)} | "
                      f"{'-' if r.n_b is None else r.n_b} | {pred} | {r.outcome} | "
-                     f"{', '.join(map(str, r.touched)) or '-'} | {r.reason} | {r.plan_s:.3f} |")
+                     f"{', '.join(map(str, r.touched)) or '-'} | {r.reason} | {r.plan_s:.3f} |"
+                     + (f" {r.part or '-'} / {r.true_part or '-'} |" if mixed else ""))
     lines += ["", "Pictures:", "",
               "- `scene/view.png`: the bin at the first capture (colour, 3/4 view, noisy depth);",
               "- `figures/segments.png`: segmentation and estimated poses of the first capture;",

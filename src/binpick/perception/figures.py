@@ -21,14 +21,17 @@ def hypothesis_json(h: ObjectHypothesis, m: Any) -> dict[str, Any]:
     d: dict[str, Any] = {"part": h.part, "T_world_obj": np.round(h.T_world_obj, 6).tolist(),
                          "fitness": round(h.fitness, 4), "rmse_mm": round(h.rmse * 1e3, 3),
                          "segment": h.segment, "reused": h.reused}
+    if h.identity_margin is not None:  # a mixed bin: the lead of its kind over the runner-up
+        d["identity_margin"] = h.identity_margin
     if m is not None:  # evaluation against the simulator's ground truth
         d.update({"truth_index": m.truth, "t_err_mm": round(m.t_err * 1e3, 3),
                   "r_err_deg": round(float(np.degrees(m.r_err)), 3)})
     return d
 
 
-def plot_segments(res: PerceptionResult, part: Part, path: Path) -> None:
-    """Top view: the merged cloud coloured by segment, and the estimated poses overlaid."""
+def plot_segments(res: PerceptionResult, part: Part | Sequence[Part], path: Path) -> None:
+    """Top view: the merged cloud coloured by segment, and the estimated poses overlaid (a mixed
+    bin's kinds: each pose drawn with its identified kind's outline and labelled with its name)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -44,8 +47,10 @@ def plot_segments(res: PerceptionResult, part: Part, path: Path) -> None:
         ax.set_title(title)
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
-    hull = np.asarray(part.mesh.convex_hull.vertices)
+    kinds = (part,) if isinstance(part, Part) else tuple(part)
+    hulls = {p.name: np.asarray(p.mesh.convex_hull.vertices) for p in kinds}
     for h in res.hypotheses:
+        hull = hulls.get(h.part, hulls[kinds[0].name])
         V = hull @ h.T_world_obj[:3, :3].T + h.T_world_obj[:3, 3]
         from scipy.spatial import ConvexHull
 
@@ -53,7 +58,8 @@ def plot_segments(res: PerceptionResult, part: Part, path: Path) -> None:
         loop = np.r_[ch.vertices, ch.vertices[:1]]
         axs[1].plot(V[loop, 0], V[loop, 1], "k-", lw=1.0)
         c = h.T_world_obj[:3, 3]
-        axs[1].annotate(f"{h.fitness:.2f}{' R' if h.reused else ''}", c[:2], fontsize=7, ha="center")
+        kind = f"{h.part} " if len(kinds) > 1 else ""
+        axs[1].annotate(f"{kind}{h.fitness:.2f}{' R' if h.reused else ''}", c[:2], fontsize=7, ha="center")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -99,7 +99,8 @@ class IdentifyingPool:
             if h is None:
                 continue
             if h.reused:  # a previous pose is carried over once
-                prev = [p for p in prev if not (p.part == h.part and np.array_equal(p.T_world_obj, h.T_world_obj))]
+                prev = [p for p in prev
+                        if not (p.part == h.part and np.array_equal(p.T_world_obj, h.T_world_obj))]
             out.append(h)
         return out
 

@@ -37,7 +37,7 @@ from __future__ import annotations
 import functools
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from typing import Literal, Protocol
 
 import numpy as np
@@ -80,9 +80,12 @@ class Picker:
     :meth:`close` at the end (or use it as a context manager).
     """
 
-    def __init__(self, cfg: Config, part: Part, policy: Policy, perceiver: Perceiver, views: ViewPlanner,
-                 *, max_views: int | None = None, on_failure: OnFailure | None = None) -> None:
-        self.cfg, self.part, self.policy, self.perceiver, self.views = cfg, part, policy, perceiver, views
+    def __init__(self, cfg: Config, part: Part | Sequence[Part], policy: Policy, perceiver: Perceiver,
+                 views: ViewPlanner, *, max_views: int | None = None,
+                 on_failure: OnFailure | None = None) -> None:
+        self.parts = (part,) if isinstance(part, Part) else tuple(part)
+        self.cfg, self.policy, self.perceiver, self.views = cfg, policy, perceiver, views
+        self.part = self.parts[0]
         self.max_views = int(cfg.views.max_views if max_views is None else max_views)
         if self.max_views < 1:
             raise BinPickError(f"max_views must be >= 1 (got {self.max_views})")
@@ -96,23 +99,40 @@ class Picker:
         self.reset()
 
     @classmethod
-    def from_config(cls, cfg: Config, part: Part, model: Discriminator | None = None, *,
+    def from_config(cls, cfg: Config, part: Part | Sequence[Part],
+                    model: Discriminator | Mapping[str, Discriminator] | None = None, *,
                     use_penalty: bool = True, max_views: int | None = None,
                     on_failure: OnFailure | None = None, robot_model: RobotModel | None = None,
                     db: GraspDatabase | None = None) -> Picker:
         """The paper's Picker for ``part``: the learned policy with ``model`` (the naive policy,
         highest stability index, when None), the grasp database (cached on disk), the robot model
-        of ``cfg`` and its view planner."""
+        of ``cfg`` and its view planner. A mixed bin's kinds (a sequence of parts): each segment is
+        identified as one of them (:mod:`binpick.perception.identify`) and grasped with its kind's
+        grasp database and discriminator (``model``: part name -> discriminator, one per kind;
+        :class:`~binpick.grasping.mixed.MixedPolicy`)."""
+        parts = (part,) if isinstance(part, Part) else tuple(part)
         views = shared_view_planner(cfg) if robot_model is None else ViewPlanner(cfg, robot_model)
         robot_model = shared_robot_model(cfg) if robot_model is None else robot_model
-        db = load_or_build(part, cfg.hand, cfg.grasping) if db is None else db
         feasible = robot_feasibility(robot_model, cfg.hand.approach_distance)
+        models = _models_per_kind(parts, model)
+
+        def kind_policy(p: Part, db_p: GraspDatabase | None) -> Policy:
+            db_p = load_or_build(p, cfg.hand, cfg.grasping) if db_p is None else db_p
+            m = models.get(p.name)
+            if m is None:
+                return NaivePolicy(db_p, p, cfg, feasible)
+            return LearnedPolicy(db_p, p, cfg, feasible, m, use_penalty=use_penalty)
+
         policy: Policy
-        if model is None:
-            policy = NaivePolicy(db, part, cfg, feasible)
+        if len(parts) == 1:
+            policy = kind_policy(parts[0], db)
         else:
-            policy = LearnedPolicy(db, part, cfg, feasible, model, use_penalty=use_penalty)
-        return cls(cfg, part, policy, Perceiver(cfg, part), views, max_views=max_views, on_failure=on_failure)
+            from binpick.grasping.mixed import MixedPolicy
+
+            policy = MixedPolicy({p.name: kind_policy(p, None) for p in parts}, {p.name: p for p in parts},
+                                 cfg, learned=bool(models))
+        return cls(cfg, parts, policy, Perceiver(cfg, parts), views, max_views=max_views,
+                   on_failure=on_failure)
 
     # ---------------------------------------------------------------------------------- state
     def reset(self) -> None:
@@ -212,6 +232,7 @@ class Picker:
         if action == "capture":  # it wanted to look again but no pose was left
             action = self.next_action(rnd, len(views), can_look=False)
         best = rnd.best
+        kind = self.kind_of(rnd, best)
         first_failed = not views[0].predicted_success
         timings = {"plan_s": sum(v.plan_s for v in views), "capture_s": sum(v.capture_s for v in views)}
         if best is None or action != "execute":
@@ -223,7 +244,17 @@ class Picker:
         timings["execute_s"] = time.perf_counter() - te
         timings["total_s"] = time.perf_counter() - t0
         return PickRecord(tuple(views), best, outcome, best.predicted_success, first_failed, "",
-                          tuple(rounds), timings)
+                          tuple(rounds), timings, *kind)
+
+    @staticmethod
+    def kind_of(rnd: PlanRound, grasp: ScoredGrasp | None) -> tuple[str | None, float | None]:
+        """The kind of part ``grasp`` (of round ``rnd``) grasps, as perception identified it, and the
+        identification's margin (None: one kind was posed); (None, None) without a grasp."""
+        hyps = rnd.perception.hypotheses
+        if grasp is None or not 0 <= grasp.candidate.hypothesis < len(hyps):
+            return None, None
+        h = hyps[grasp.candidate.hypothesis]
+        return h.part, h.identity_margin
 
     def next_action(self, rnd: PlanRound, captures: int, can_look: bool = True) -> Action:
         """What to do after round ``rnd``, the ``captures``-th of this pick: "execute" a predicted
@@ -277,7 +308,7 @@ class Picker:
         :attr:`learner` (online learning) the outcome is its next training row."""
         T = grasp.candidate.T_world_tcp if isinstance(grasp, ScoredGrasp) else np.asarray(grasp)
         hyps = self.perceiver.hypotheses
-        j = grasp.candidate.hypothesis if isinstance(grasp, ScoredGrasp) else _nearest(hyps, T, self.part)
+        j = grasp.candidate.hypothesis if isinstance(grasp, ScoredGrasp) else _nearest(hyps, T, self.parts)
         if valid and success and 0 <= j < len(hyps):
             self.perceiver.forget(hyps[j])  # its points must not come back as a ghost
         self.perceiver.mark_executed()
@@ -341,14 +372,33 @@ class Picker:
         return None
 
 
-def _nearest(hyps: tuple[ObjectHypothesis, ...], T_world_tcp: FloatArray, part: Part) -> int:
+def _nearest(hyps: tuple[ObjectHypothesis, ...], T_world_tcp: FloatArray, parts: tuple[Part, ...]) -> int:
     """Index of the hypothesis whose part the TCP at ``T_world_tcp (4, 4)`` lies in (nearest
-    origin within half the part's largest extent), -1 for none."""
+    origin within half its kind's largest extent), -1 for none."""
     if not hyps:
         return -1
     d = [float(np.linalg.norm(h.T_world_obj[:3, 3] - np.asarray(T_world_tcp)[:3, 3])) for h in hyps]
     j = int(np.argmin(d))
-    return j if d[j] <= 0.5 * float(np.max(part.extents)) else -1
+    reach = {p.name: 0.5 * float(np.max(p.extents)) for p in parts}
+    return j if d[j] <= reach.get(hyps[j].part, max(reach.values())) else -1
+
+
+def _models_per_kind(parts: tuple[Part, ...],
+                     model: Discriminator | Mapping[str, Discriminator] | None) -> dict[str, Discriminator]:
+    """Part name -> discriminator: ``model`` for a single kind, a mapping with every kind (or none)
+    for a mixed bin; BinPickError naming what is missing."""
+    if model is None:
+        return {}
+    if not isinstance(model, Mapping):
+        if len(parts) > 1:
+            raise BinPickError(f"a mixed bin ({', '.join(p.name for p in parts)}) needs one discriminator "
+                               "per kind: give them by part name")
+        return {parts[0].name: model}
+    missing = [p.name for p in parts if p.name not in model]
+    if missing:
+        raise BinPickError(f"no discriminator for {', '.join(missing)}: a mixed bin needs one per kind "
+                           "(or none, the naive policy)")
+    return {p.name: model[p.name] for p in parts}
 
 
 @functools.lru_cache(maxsize=4)

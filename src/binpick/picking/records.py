@@ -119,7 +119,9 @@ class PickRecord:
     nothing was executed. predicted_success: the executed (or best) grasp's label;
     initially_predicted_failure: the first view's best grasp was a predicted failure (or there was
     none). rounds: the planning round of each view (frames, perception, plans); the last one's
-    perception is what the next pick builds on.
+    perception is what the next pick builds on. part: the kind of part the executed grasp takes, as
+    perception identified it (a mixed bin; a single kind: its name), None when nothing was executed;
+    identity_margin: that identification's lead over the runner-up kind (None: one kind was posed).
     """
 
     views: tuple[ViewRecord, ...]
@@ -130,6 +132,8 @@ class PickRecord:
     stop: str = ""
     rounds: tuple[PlanRound, ...] = ()
     timings: dict[str, float] = field(default_factory=dict)
+    part: str | None = None
+    identity_margin: float | None = None
 
     @property
     def last_round(self) -> PlanRound | None:
@@ -163,7 +167,8 @@ class PickRecord:
                 "opening": round(ex.candidate.opening, 5), "stability": round(ex.stability, 4),
                 "S": None if np.isnan(ex.S) else round(ex.S, 4), "n_b": ex.n_b,
                 "score": round(ex.score, 4), "grasp": ex.candidate.grasp,
-                "hypothesis": ex.candidate.hypothesis},
+                "hypothesis": ex.candidate.hypothesis, "part": self.part,
+                "identity_margin": self.identity_margin},
             "outcome": None if out is None else {
                 "success": out.success, "valid": out.valid, "finger_contact": out.finger_contact,
                 "reason": out.reason, "sim_time": round(out.sim_time, 3),

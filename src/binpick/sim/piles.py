@@ -298,10 +298,12 @@ def _check_mix_fits(cfg: Config, mix: BinMix, layout: str, min_gap: float) -> No
                   for p, n in zip(mix.parts, mix.counts, strict=True)]
         what = f"a pile fills at most {PILE_VOLUME_SHARE:.0%} of the bin's volume"
     else:
-        shares = [n / max(flat_capacity(cfg, p, min_gap), 1) for p, n in zip(mix.parts, mix.counts, strict=True)]
+        shares = [n / max(flat_capacity(cfg, p, min_gap), 1)
+                  for p, n in zip(mix.parts, mix.counts, strict=True)]
         what = "each kind's share of the floor is its count over the most of it that fit alone"
     if sum(shares) > 1.0 + 1e-9:
-        each = ", ".join(f"{n} x {p.name} {s:.0%}" for p, n, s in zip(mix.parts, mix.counts, shares, strict=True))
+        each = ", ".join(f"{n} x {p.name} {s:.0%}"
+                         for p, n, s in zip(mix.parts, mix.counts, shares, strict=True))
         raise SceneError(f"scene.parts ({mix.describe()}) do not fit the bin as layout {layout!r}: they "
                          f"need {sum(shares):.0%} of it ({each}; bin.preset {cfg.bin.preset!r}, inner "
                          f"{cfg.bin.inner_size} m; {what}): use fewer parts")
