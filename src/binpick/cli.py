@@ -97,7 +97,7 @@ def scene_cmd(
     bag: Annotated[Path | None, typer.Option("--bag", help="Also (or only) write the capture as a ROS 2 "
                                              "bag folder: 16UC1 depth, CameraInfo and /tf.")] = None,
     bag_storage: Annotated[str, typer.Option("--bag-storage", help="mcap or sqlite3.")] = "mcap",
-    part: PartOpt = "rect",
+    part: MixPartOpt = None,
     seed: SeedOpt = None,
     layout: LayoutOpt = None,
     count: CountOpt = None,
@@ -122,7 +122,8 @@ def scene_cmd(
         require_extra("rosbags", "ros")
     cfg = get_config(config, seed, **_layout(layout))
     with tempfile.TemporaryDirectory() as tmp:
-        res = capture_scene(cfg, part, out if out is not None else Path(tmp) / "scene", count=count)
+        res = capture_scene(cfg, _part_or_mix(cfg, part), out if out is not None else Path(tmp) / "scene",
+                            count=count)
         s = dict(res.summary)
         if out is None:
             s.pop("out")
@@ -208,22 +209,24 @@ def demo_cmd(
     if out is not None and out.exists() and not out.is_dir():
         raise BinPickError(f"--out {out} exists and is not a folder")
     if mix.mixed and model is not None:
-        raise BinPickError(f"--model is one discriminator; a mixed bin ({mix.describe()}) is grasped with one "
-                           "per kind: leave --model out and the demo trains them (or --train-trials 0)")
+        raise BinPickError(f"--model is one discriminator; a mixed bin ({mix.describe()}) is grasped "
+                           "with one per kind: leave --model out and the demo trains them (or "
+                           "--train-trials 0)")
     forest: Any = None
     if model is not None:  # a foreign or incompatible file is refused before any work
         forest = _load_model(cfg, model, mix.parts[0].name)
     note = f"learned, discriminator {model}" if model is not None else "naive (highest stability index)"
     if model is None and train_trials > 0 and mix.mixed:
-        typer.echo(f"demo: a mixed bin: one discriminator per kind ({', '.join(mix.names)}), each learns from "
-                   f"{train_trials} naive pick trials in other seeded bins of that kind alone (once; cached)")
+        typer.echo(f"demo: a mixed bin: one discriminator per kind ({', '.join(mix.names)}), each learns "
+                   f"from {train_trials} naive pick trials in other seeded bins of that kind alone "
+                   "(once; cached)")
         try:
             with trial_progress("training trials", train_trials * len(mix.parts)) as on_trial:
                 files, infos = demo_models(cfg, train_trials, workers, on_trial)
             forest = {k: _load_model(cfg, f, k) for k, f in files.items()}
             note = "learned, one random forest per kind: " + "; ".join(
-                f"{k} on {i['samples']} naive trials ({i['successes']} successes), {i['folds']}-fold accuracy "
-                f"{i['cv_accuracy']:.2f}" for k, i in infos.items())
+                f"{k} on {i['samples']} naive trials ({i['successes']} successes), {i['folds']}-fold "
+                f"accuracy {i['cv_accuracy']:.2f}" for k, i in infos.items())
         except DataError as exc:
             note = f"naive for every kind ({exc})"
         except KeyboardInterrupt:
@@ -279,7 +282,8 @@ def demo_cmd(
     if "identification" in s:
         i = s["identification"]
         ident = (f"; kind identified right in {i['right']} of {i['right'] + i['wrong']} executed picks ("
-                 + ", ".join(f"{k} {n}/{s['parts_by_kind'][k]} picked" for k, n in s["picked_by_kind"].items())
+                 + ", ".join(f"{k} {n}/{s['parts_by_kind'][k]} picked"
+                             for k, n in s["picked_by_kind"].items())
                  + ")")
     human = (f"{s['picked']} of {s['parts']} parts picked in {s['attempts']} attempts, "
              f"{s['left_in_bin']} left "
@@ -408,7 +412,7 @@ def part_check(
 
 @app.command("perceive")
 def perceive_cmd(
-    part: PartOpt = "rect",
+    part: MixPartOpt = None,
     seed: SeedOpt = None,
     views: Annotated[int, typer.Option("--views", "-k", help="Views captured in turn (planned as the "
                                        "Picker plans them) and merged.")] = 1,
@@ -425,14 +429,14 @@ def perceive_cmd(
     against ground truth where there is one."""
     from binpick.experiments.perceive import perceive_recorded, perceive_scene
     from binpick.io.paths import check_out_dir
-    from binpick.parts import get_part
+    from binpick.mix import bin_mix
 
     if out is not None:
         out = check_out_dir(out)  # created once the inputs are valid: a refusal leaves no folder
     if views < 1:
         raise BinPickError(f"--views must be >= 1 (got {views})")
     cfg = get_config(config, seed, **_layout(layout))
-    the_part = get_part(part)
+    the_part = bin_mix(cfg, _part_or_mix(cfg, part))
     if recorded is not None:
         res = perceive_recorded(cfg, the_part, recorded, out)
         if out is not None:
@@ -442,9 +446,12 @@ def perceive_cmd(
     err = ("no ground truth to score against" if res["parts"] is None else
            "none matched the ground truth" if res["median_t_err_mm"] is None else
            f"median error {res['median_t_err_mm']:.2f} mm / {res['median_r_err_deg']:.2f} deg")
+    ident = res.get("identification")
+    kinds = ("" if ident is None else
+             f"; kind right for {ident['right']} of {ident['right'] + ident['wrong']} matched parts")
     human = (f"{res['detected']}/{res['parts'] or '?'} parts detected ({res['posed']} poses of "
              f"{res['segments']} segments; perception.max_objects = {res['max_objects']} first, the rest "
-             f"posed after), {err}, {res['seconds'] * 1e3:.0f} ms"
+             f"posed after), {err}{kinds}, {res['seconds'] * 1e3:.0f} ms"
              + (f"; wrote {res['out']}" if "out" in res else ""))
     res.pop("out", None)
     emit(res, as_json, human)

@@ -43,13 +43,19 @@ def pose_error(part: Part, T_est: NDArray[np.floating], T_true: NDArray[np.float
     return t, r
 
 
-def match_poses(part: Part, hypotheses: list[ObjectHypothesis] | tuple[ObjectHypothesis, ...],
+def match_poses(part: Part | Sequence[Part],
+                hypotheses: list[ObjectHypothesis] | tuple[ObjectHypothesis, ...],
                 truths: list[FloatArray], max_t: float = 0.03) -> list[PoseMatch]:
-    """Greedy one-to-one matching of true poses to hypotheses by translation error below ``max_t``."""
+    """Greedy one-to-one matching of true poses to hypotheses by translation error below ``max_t``.
+    ``part``: the part, or (a mixed bin) each true pose's own part: a hypothesis of another kind is
+    matched by translation but has no rotation error to speak of (``r_err`` inf: not detected)."""
+    kinds = [part] * len(truths) if isinstance(part, Part) else list(part)
     pairs = []
     for i, T in enumerate(truths):
         for j, h in enumerate(hypotheses):
-            t, r = pose_error(part, h.T_world_obj, T)
+            t, r = pose_error(kinds[i], h.T_world_obj, T)
+            if not isinstance(part, Part) and h.part != kinds[i].name:
+                r = np.inf
             if t < max_t:
                 pairs.append((t, r, i, j))
     pairs.sort()

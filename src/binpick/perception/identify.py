@@ -117,8 +117,10 @@ class IdentifyingPool:
             if not got:
                 continue
             h = got[0]
-            if h.reused:
-                return h
+            if h.reused:  # the kind and margin it was identified with
+                was = [p for p in previous
+                       if p.part == h.part and np.array_equal(p.T_world_obj, h.T_world_obj)]
+                return replace(h, identity_margin=was[0].identity_margin) if was else h
             est = self.pools[k].estimator
             score = h.fitness - est.visible_surface_violation(h.T_world_obj, view, self.pcfg.verify_slack_px)
             posed.append((score, h.rmse, h))

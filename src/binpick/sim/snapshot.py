@@ -147,9 +147,10 @@ class SceneCapture:
     summary: dict[str, Any]
 
 
-def capture_scene(cfg: Config, part_spec: str, out: str | Path, *, layout: str | None = None,
+def capture_scene(cfg: Config, part_spec: str | None, out: str | Path, *, layout: str | None = None,
                   count: int | None = None, with_cloud: bool = False) -> SceneCapture:
-    """Build the seeded scene (``cfg.seed``; ``layout`` and ``count`` default to ``cfg.scene``),
+    """Build the seeded scene (``cfg.seed``; ``layout`` and ``count`` default to ``cfg.scene``;
+    ``part_spec`` None: the config's mixed bin, ``scene.parts``),
     park the hand, capture from the default sensor pose and write the files listed in the module
     docstring to ``out``. Raises BinPickError children for bad inputs (unknown part, bad count or
     layout, unwritable folder)."""
