@@ -967,13 +967,14 @@ def config_from_dict(data: dict[str, Any], source: str = "dict") -> Config:
 
 
 # an override of one of these keys drops the keys derived from it unless they are overridden too:
-# the preset sets the inner size and the robot's placement (BIN_PRESET_ROBOT), and an inner size
-# alone names its own preset ("custom" or the one it equals)
+# the preset sets the inner size and the robot's placement (BIN_PRESET_ROBOT), an inner size
+# alone names its own preset ("custom" or the one it equals), and a mix sets the part count
 _DERIVED = {"bin.preset": ("bin.inner_size", "robot.base_xyz", "robot.hand_mount_length"),
             "robot.model": ("robot.base_xyz",),
             "bin.pose_in_base": ("robot.base_xyz", "robot.base_yaw"),
             "sensor.T_flange_cam": ("robot.sensor_mount_xyz", "robot.sensor_mount_rpy"),
-            "bin.inner_size": ("bin.preset",)}
+            "bin.inner_size": ("bin.preset",),
+            "scene.parts": ("scene.count",)}  # a mix's count is its counts' sum
 
 
 def _check_keys(data: dict[str, Any], overrides: dict[str, Any]) -> None:

@@ -173,7 +173,7 @@ def demo_models(cfg: Config, trials: int, workers: int = 1,
     picked by the naive policy, for every kind alike)."""
     from binpick.config import replace
 
-    single = replace(cfg, **{"scene.parts": []})
+    single = replace(cfg, **{"scene.parts": [], "scene.count": cfg.scene.count})
     files: dict[str, Path] = {}
     infos: dict[str, dict[str, Any]] = {}
     for spec in cfg.scene.parts:
