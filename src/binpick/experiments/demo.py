@@ -396,7 +396,7 @@ def _row(k: int, rec: Any, touched: tuple[int, ...], seconds: float, part: Part 
                     None if first.S is None else round(first.S, 3),
                     None if last.S is None else round(last.S, 3),
                     last.n_b, rec.predicted_success, rec.rescued, outcome, tuple(touched), reason,
-                    round(sum(rec.plan_s), 4), round(seconds, 3), rec.part,
+                    round(sum(rec.plan_s), 4), round(seconds, 3), getattr(rec, "part", None),
                     true_part if rec.outcome is not None else None)
 
 
