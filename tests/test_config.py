@@ -120,3 +120,49 @@ def test_example_deep_pile_config_loads_and_fits_its_parts():
     for name in ("rect", "cyl"):
         assert pile_capacity(cfg, get_part(name)) >= 30
         assert scene_poses(cfg, get_part(name), np.random.default_rng(0)).shape == (30, 4, 4)
+
+
+# --- mixed bins (scene.parts) ------------------------------------------------------------------
+
+MIX = [{"part": "rect", "count": 4}, {"part": "cyl", "count": 5}]
+
+
+def test_a_mix_sets_the_count_and_a_single_part_config_is_unchanged():
+    cfg = load_config(None, **{"scene.parts": MIX})
+    assert cfg.scene.count == 9 and [(p.part, p.count) for p in cfg.scene.parts] == [("rect", 4), ("cyl", 5)]
+    assert Config().scene.parts == () and Config().scene.count == 9  # no mix: --part, scene.count
+    assert load_config(None, **{"scene.count": 4}).scene.parts == ()
+    again = replace(cfg, **{"scene.parts": [{"part": "rect", "count": 2}]})
+    assert again.scene.count == 2  # a new mix sets its own count
+    assert load_config(to_toml_file(cfg)).scene == cfg.scene  # round trip
+
+
+def to_toml_file(cfg, name="mix.toml"):
+    import tempfile
+    from pathlib import Path
+
+    p = Path(tempfile.mkdtemp()) / name
+    p.write_text(to_toml(cfg))
+    return p
+
+
+def test_the_example_mixed_config_loads():
+    from pathlib import Path
+
+    cfg = load_config(Path(__file__).resolve().parents[1] / "configs" / "mixed.toml")
+    assert len(cfg.scene.parts) == 2 and cfg.scene.count == sum(p.count for p in cfg.scene.parts)
+
+
+@pytest.mark.parametrize(("parts", "extra", "says"), [
+    ([{"part": "gear", "count": 2}], {}, "unknown part 'gear'"),
+    ([{"part": "rect", "count": 2}, {"part": "rect", "count": 3}], {}, "more than once"),
+    ([{"part": "rect", "count": 0}], {}, "scene.parts.0.count"),
+    ([{"part": "rect"}], {}, "scene.parts.0.count"),
+    ([{"part": "rect", "count": 2, "colour": 1}], {}, "unknown key"),
+    (MIX, {"count": 4}, "contradicts parts"),
+])
+def test_a_bad_mix_is_a_config_error(parts, extra, says):
+    with pytest.raises(ConfigError, match=says):
+        from binpick.config import config_from_dict
+
+        config_from_dict({"scene": {"parts": parts, **extra}})

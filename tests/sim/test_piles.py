@@ -205,3 +205,56 @@ def test_a_mesh_lies_in_its_most_probable_pose_not_on_its_largest_facet(tmp_path
     drawn = scene_poses(replace(Config(), **{"scene.rest_pose": "drawn", "scene.count": 9}), part,
                         np.random.default_rng(0), "flat")
     assert drawn.shape == (9, 4, 4)
+
+
+# --- mixed bins ---------------------------------------------------------------------------------
+
+def _mixed(preset: str = "tray", layout: str = "flat", rect: int = 4, cyl: int = 5) -> Config:
+    mix = [{"part": "rect", "count": rect}, {"part": "cyl", "count": cyl}]
+    return replace(Config(), **{"bin.preset": preset, "scene.layout": layout, "scene.parts": mix})
+
+
+@pytest.mark.parametrize("preset", ["tray", "deep"])
+@pytest.mark.parametrize("layout", ["flat", "tight", "pile"])
+def test_a_mixed_layout_holds_each_kind_its_count_inside_the_bin(preset, layout):
+    from binpick.mix import bin_mix
+    from binpick.sim.piles import lay_out
+
+    cfg = _mixed(preset, layout)
+    mix = bin_mix(cfg)
+    name, parts, poses, _ = lay_out(cfg, mix, np.random.default_rng(3), None, None)
+    kinds = [p.name for p in parts]
+    assert name == layout and poses.shape == (9, 4, 4)
+    assert kinds.count("rect") == 4 and kinds.count("cyl") == 5
+    assert kinds != sorted(kinds, reverse=True)  # the kinds are mixed, not laid one block after the other
+    _, again, _, _ = lay_out(cfg, mix, np.random.default_rng(3), None, None)
+    assert [p.name for p in again] == kinds  # seeded
+    if layout != "pile":
+        assert _inside_bin(cfg, poses, 0.0)
+        for part, T in zip(parts, poses, strict=True):  # each on the floor at its own kind's height
+            assert T[2, 3] == pytest.approx(REST_HEIGHT[part.name], abs=0.001)
+
+
+def test_a_settled_mixed_scene_records_each_parts_kind():
+    from binpick.sim.world import SimWorld
+
+    with SimWorld.build(_mixed(), None, seed=7) as world:
+        kinds = world.truth.kinds()
+        assert sorted(kinds) == ["cyl"] * 5 + ["rect"] * 4
+        assert [world.cell.parts[i].name for i in world.truth.present()] == kinds
+        z = world.truth.poses()[:, 2, 3]
+        for kind, h in zip(kinds, z, strict=True):  # the simulator built each kind's own geometry
+            assert h == pytest.approx(REST_HEIGHT[kind], abs=0.002)
+
+
+def test_a_mix_too_large_for_the_bin_says_each_kinds_share():
+    with pytest.raises(SceneError, match=r"scene.parts \(20 x rect \+ 20 x cyl\) do not fit .*pile"):
+        scene_poses(_mixed(layout="pile", rect=20, cyl=20), _mixed_mix(20, 20), np.random.default_rng(0))
+    with pytest.raises(SceneError, match="do not fit the bin as layout 'flat'"):
+        scene_poses(_mixed(rect=30, cyl=30), _mixed_mix(30, 30), np.random.default_rng(0))
+
+
+def _mixed_mix(rect: int, cyl: int):
+    from binpick.mix import bin_mix
+
+    return bin_mix(_mixed(rect=rect, cyl=cyl))
