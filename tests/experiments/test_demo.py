@@ -99,3 +99,47 @@ def test_cli_demo_runs_the_example_deep_pile(run_cli, monkeypatch, tmp_path):
     assert 'preset = "deep"' in (run / "config.toml").read_text()
     scene = json.loads((run / "scene" / "scene.json").read_text())
     assert scene["bin"]["inner_size"] == [0.30, 0.24, 0.15]  # the world was built with the deep bin
+
+
+MIXED_TOML = """[scene]
+layout = "flat"
+parts = [{ part = "rect", count = 2 }, { part = "cyl", count = 2 }]
+"""
+
+
+def test_cli_demo_clears_a_small_mixed_bin_and_records_each_picks_kind(run_cli, tmp_path):
+    cfg = tmp_path / "mixed.toml"
+    cfg.write_text(MIXED_TOML)
+    out = tmp_path / "run"
+    r = run_cli("demo", "--config", str(cfg), "--seed", "3", "--train-trials", "0", "--views", "1",
+                "--out", str(out), "--json")
+    assert r.returncode == 0, r.stderr
+    assert "clearing 2 x rect + 2 x cyl" in r.stdout
+    s = json.loads(r.stdout.strip().splitlines()[-1])
+    assert s["parts"] == 4 and s["left_in_bin"] == 0 and s["stopped"] == "bin cleared"
+    assert s["part"] == "2 x rect + 2 x cyl" and s["parts_by_kind"] == {"rect": 2, "cyl": 2}
+    assert s["picked_by_kind"] == {"rect": 2, "cyl": 2}
+    ident = s["identification"]
+    assert ident["wrong"] == 0 and ident["right"] == s["attempts"] and ident["accuracy"] == 1.0
+    picks = json.loads((out / "picks.json").read_text())
+    executed = [p for p in picks if p["record"]["executed"] is not None]
+    assert executed and all(p["part"] == p["record"]["executed"]["part"] == p["true_part"] for p in executed)
+    assert {p["part"] for p in executed} == {"rect", "cyl"}
+    scene = json.loads((out / "scene" / "scene.json").read_text())
+    assert sorted(p["part"] for p in scene["parts"]) == ["cyl", "cyl", "rect", "rect"]
+    assert "part (identified / true)" in (out / "report.md").read_text()
+
+
+def test_cli_a_mixed_bin_refuses_one_part_or_one_model(run_cli, tmp_path):
+    cfg = tmp_path / "mixed.toml"
+    cfg.write_text(MIXED_TOML)
+    r = run_cli("demo", "--config", str(cfg), "--part", "rect", "--train-trials", "0")
+    assert r.returncode == 2 and "error: --part rect and the config's scene.parts" in r.stderr
+    fake = tmp_path / "m.skops"
+    fake.write_bytes(b"x")
+    r = run_cli("demo", "--config", str(cfg), "--model", str(fake))
+    assert r.returncode == 2 and "one per kind" in r.stderr
+    r = run_cli("perceive", "--config", str(cfg), "--seed", "3", "--json")
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    assert res["parts"] == 4 and res["identification"]["wrong"] == 0 and res["identification"]["right"] >= 3
