@@ -176,9 +176,13 @@ def demo_models(cfg: Config, trials: int, workers: int = 1,
     single = replace(cfg, **{"scene.parts": [], "scene.count": cfg.scene.count})
     files: dict[str, Path] = {}
     infos: dict[str, dict[str, Any]] = {}
+    offset = 0  # trials of the kinds before: one progress count over all kinds
     for spec in cfg.scene.parts:
         name = get_part(spec.part).name
-        files[name], infos[name] = demo_model(single, spec.part, trials, workers, on_trial)
+        tick = None if on_trial is None else (
+            lambda rec, done, total, o=offset: on_trial(rec, o + done, total))
+        files[name], infos[name] = demo_model(single, spec.part, trials, workers, tick)
+        offset += int(infos[name].get("trials_collected", trials))
     return files, infos
 
 
