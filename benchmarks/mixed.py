@@ -4,10 +4,10 @@ Identification: seeded bins of ``--mix`` (default rect + cyl + the T-bracket of
 ``binpick.shapes``, 3 each, the mesh generated in code) in each layout, one capture from the
 first-trial view, every segment posed (:func:`binpick.experiments.perceive.perceive_scene`). Per
 layout: the share of the hypotheses matched to a true part whose kind is right (verification:
-fitness less the visible-surface violation, ``perception.identify_margin``), against the baseline
-measured on the same frames: the kind whose pose has the lower RMS error alone
-(``identify_margin = 1``: every comparison goes to the RMS error); parts detected (pose within
-1 cm and 10 deg, the right kind), median errors and the perception time.
+fitness less the visible-surface violation, :mod:`binpick.perception.identify`), against the
+baseline measured on the same seeds: the kind whose pose has the higher fitness alone
+(``IdentifyingPool.use_violation = False``); parts detected (pose within 1 cm and 10 deg, the
+right kind), median errors and the perception time.
 
 Demo (``--demo-seeds`` > 0): bins of ``--demo-mix`` (default 4 rect + 5 cyl, flat) cleared with
 the demo's policy: one forest per kind (``binpick.experiments.demo.demo_models``, cached) or the
@@ -51,18 +51,20 @@ def _identify(cfg: Any, seeds: list[int], layouts: list[str]) -> dict[str, Any]:
     from binpick.config import replace
     from binpick.experiments.perceive import perceive_scene
     from binpick.mix import bin_mix
+    from binpick.perception.identify import IdentifyingPool
 
     mix = bin_mix(cfg)
     results: dict[str, Any] = {}
     for layout in layouts:
         row: dict[str, Any] = {}
-        for name, margin in (("verified", cfg.perception.identify_margin), ("rmse_only", 1.0)):
+        for name, violation in (("verified", True), ("fitness_only", False)):
+            IdentifyingPool.use_violation = violation
             right = wrong = detected = parts = 0
             t_err: list[float] = []
             r_err: list[float] = []
             secs: list[float] = []
             for s in seeds:
-                c = replace(cfg, seed=s, **{"scene.layout": layout, "perception.identify_margin": margin})
+                c = replace(cfg, seed=s, **{"scene.layout": layout})
                 res = perceive_scene(c, mix, views=1)
                 ident = res["identification"]
                 right, wrong = right + ident["right"], wrong + ident["wrong"]
@@ -77,11 +79,12 @@ def _identify(cfg: Any, seeds: list[int], layouts: list[str]) -> dict[str, Any]:
                          "median_t_err_mm": round(statistics.median(t_err), 3) if t_err else None,
                          "median_r_err_deg": round(statistics.median(r_err), 3) if r_err else None,
                          "perception_s_median": round(statistics.median(secs), 3)}
-        v, b = row["verified"], row["rmse_only"]
-        row["errors_rmse_only_over_verified"] = (round(b["wrong"] / v["wrong"], 3) if v["wrong"] else None)
+        IdentifyingPool.use_violation = True
+        v, b = row["verified"], row["fitness_only"]
+        row["errors_fitness_only_over_verified"] = (round(b["wrong"] / v["wrong"], 3) if v["wrong"] else None)
         results[layout] = row
         print(f"identify {layout:5s} ({mix.describe()}, {len(seeds)} seeds): kind right {v['right']} / "
-              f"{v['right'] + v['wrong']} ({v['accuracy']}), rmse only {b['right']} / "
+              f"{v['right'] + v['wrong']} ({v['accuracy']}), fitness only {b['right']} / "
               f"{b['right'] + b['wrong']} "
               f"({b['accuracy']}); detected {v['detected']} / {v['parts']}, median {v['median_t_err_mm']} mm "
               f"{v['median_r_err_deg']} deg, perception {v['perception_s_median'] * 1e3:.0f} ms", flush=True)

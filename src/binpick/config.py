@@ -196,7 +196,7 @@ class SceneConfig(_Section):
         (), description="a mixed bin: [{part = \"rect\", count = 4}, {part = \"cyl\", count = 5}]; the "
         "planner is told which kinds may be in the bin, never which segment is which: it poses each "
         "segment with every kind's model and keeps the one that verifies best (perception."
-        "identify_margin); each kind grasped with its own grasp database and discriminator. Empty: "
+        "identify_accept); each kind grasped with its own grasp database and discriminator. Empty: "
         "one kind, the command's --part (ours)")
 
     @model_validator(mode="before")
@@ -585,10 +585,11 @@ class PerceptionConfig(_Section):
                                   "extents (ours, measured)")
     rest_snap_deg: float = Field(6.0, ge=0, description="general path: a pose on the floor tilted less than "
                                  "this from a stable resting pose is tilted onto it, deg (ours; 0 = off)")
-    identify_margin: float = Field(0.05, ge=0, le=1, description="mixed bins (scene.parts): a segment "
-                                   "is the kind whose posed model verifies best (fitness less the "
-                                   "visible-surface violation); when the runner-up kind is within this, the "
-                                   "pose of lower RMS error wins instead (ours)")
+    identify_accept: float = Field(0.9, ge=0, le=2, description="mixed bins: once a segment's pose of "
+                                   "some kind verifies this well (fast paths first, then meshes), the kinds "
+                                   "only the general path could still pose are not tried on it (ours: right "
+                                   "poses scored 0.9-1.0; the built-ins' general path took 1.3-1.4 s on a "
+                                   "T-bracket's segment)")
     min_fitness: float = Field(0.5, ge=0, le=1, description="poses with lower fitness are discarded "
                                "(FPFH+RANSAC is tried first) (ours)")
     box_refine: Literal["face", "icp"] = Field(

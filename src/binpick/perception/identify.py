@@ -9,15 +9,22 @@
 2. **Reuse first**: the kind of the previous pose nearest the segment is tried first, and a
    previous pose the segment still lies on is carried over with its kind (the reuse test is the
    kind's own, :meth:`PoseEstimator.reuse_check`).
-3. **Pose every candidate kind** with its existing estimator and keep the one that verifies best:
+3. **Pose every candidate kind** with its existing estimator and keep the one that verifies best
+   (the kinds a fast path poses first: a box's or cylinder's segment that matches its bounding box;
+   then meshes, then built-ins on the general path, a part on its end; once a pose scores
+   ``perception.identify_accept``, the kinds only the general path could pose are not tried: a
+   60 x 30 mm block's segment fits inside a T-bracket too, and the built-ins' general path took
+   1.3-1.4 s on a T-bracket's segment):
    ``score = fitness - visible-surface violation`` (:meth:`PoseEstimator.visible_surface_violation`
    on the frame's measured depth, ``verify_slack_px``). Fitness says how many of the segment's
    points lie on the posed model; the violation how much of the posed model the sensor saw
    through, or lies below the floor: a box posed on a cylinder's mantle overhangs it where the
    mantle falls away, a cylinder posed on a box's flat top sinks its lower half into the floor.
-4. The lead over the runner-up kind is the hypothesis' ``identity_margin`` (None: one kind could
-   be posed). With a lead below ``perception.identify_margin`` the pose with the lower RMS error
-   wins instead (the pose that fits its inliers more closely), and the margin says how close it was.
+4. The lead over the runner-up kind is the hypothesis' ``identity_margin`` (None: one kind was
+   posed), reported in the records. The RMS error decides only between equal scores: as the
+   decider it chose worse (3-kind piles, ``benchmarks/mixed.py --quick``: the RMS error alone
+   right 23 of 27 times, the score with the RMS error deciding leads under 0.05 24, and one of
+   its 3 errors was such a lead, a cylinder taken for a block).
 
 The planner never sees which kind a part truly is; experiments score the identification against
 the simulator's truth (:func:`identification_counts`).
@@ -40,6 +47,10 @@ from binpick.types import ObjectHypothesis
 class IdentifyingPool:
     """Pose estimation of one cycle's segments in a mixed bin (see the module doc): one
     :class:`PosePool` per kind of ``parts``. Use as a context manager (or call :meth:`close`)."""
+
+    #: the score subtracts the visible-surface violation; False scores by fitness alone (the
+    #: baseline benchmarks/mixed.py measures against)
+    use_violation = True
 
     def __init__(self, parts: Sequence[Part], pcfg: PerceptionConfig, workers: int | None = None,
                  backend: str | None = None) -> None:
@@ -110,9 +121,13 @@ class IdentifyingPool:
         kinds = self._kinds.get(s.label, ())
         centre = s.current_view()[0].mean(axis=0)
         near = {h.part: float(np.linalg.norm(h.T_world_obj[:3, 3] - centre)) for h in previous}
-        kinds = tuple(sorted(kinds, key=lambda k: near.get(self.parts[k].name, np.inf)))
+        general = {k: bool(self.pools[k].general_path(s.label)) for k in kinds}
+        kinds = tuple(sorted(kinds, key=lambda k: (general[k], self.parts[k].kind != "mesh",
+                                                   near.get(self.parts[k].name, np.inf))))
         posed: list[tuple[float, float, ObjectHypothesis]] = []
         for k in kinds:
+            if general[k] and posed and posed[0][0] >= self.pcfg.identify_accept:
+                continue  # a pose verified well already: no (further) general-path search
             got = self.pools[k].estimate([s], cam, previous, view, limit=1, ordered=True)
             if not got:
                 continue
@@ -122,16 +137,16 @@ class IdentifyingPool:
                        if p.part == h.part and np.array_equal(p.T_world_obj, h.T_world_obj)]
                 return replace(h, identity_margin=was[0].identity_margin) if was else h
             est = self.pools[k].estimator
-            score = h.fitness - est.visible_surface_violation(h.T_world_obj, view, self.pcfg.verify_slack_px)
+            score = h.fitness - (est.visible_surface_violation(h.T_world_obj, view, self.pcfg.verify_slack_px)
+                                 if self.use_violation else 0.0)
             posed.append((score, h.rmse, h))
+            posed.sort(key=lambda t: (-t[0], t[1]))
         if not posed:
             return None
         posed.sort(key=lambda t: (-t[0], t[1]))
         if len(posed) == 1:
             return posed[0][2]
-        margin = posed[0][0] - posed[1][0]
-        best = posed[0] if margin >= self.pcfg.identify_margin else min(posed[:2], key=lambda t: t[1])
-        return replace(best[2], identity_margin=round(float(margin), 4))
+        return replace(posed[0][2], identity_margin=round(float(posed[0][0] - posed[1][0]), 4))
 
 
 def identification_counts(identified: Sequence[str], truth: Sequence[str]) -> dict[str, object]:

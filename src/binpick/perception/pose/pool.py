@@ -104,6 +104,11 @@ class PosePool:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    def general_path(self, label: int) -> bool | None:
+        """Whether segment ``label`` goes to the general path (True) or its kind's fast path (False),
+        as the last :meth:`candidates` decided; None when its gate refused it."""
+        return self._general.get(label)
+
     def candidates(self, segments: list[SegmentInput]) -> list[SegmentInput]:
         """The ``segments`` that may be one part, best candidates first: segments of at least
         ``min_segment_points`` cells before smaller ones, then the top layer first (the segment's
