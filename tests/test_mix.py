@@ -4,7 +4,7 @@ import pytest
 
 from binpick.config import Config, load_config
 from binpick.errors import ConfigError, PartError
-from binpick.mix import bin_mix
+from binpick.mix import bin_mix, require_one_kind
 
 MIX = {"scene.parts": [{"part": "rect", "count": 4}, {"part": "cyl", "count": 5}]}
 
@@ -46,3 +46,9 @@ def test_two_meshes_of_one_name_are_refused(tmp_path):
     cfg = load_config(None, **{"scene.parts": [{"part": str(pa), "count": 1}, {"part": str(pb), "count": 1}]})
     with pytest.raises(ConfigError, match="both called 'tee'"):
         bin_mix(cfg)
+
+
+def test_a_one_kind_command_refuses_a_mixed_config():
+    require_one_kind(Config(), "binpick plan")  # one kind: fine
+    with pytest.raises(ConfigError, match="binpick plan works on one kind of part"):
+        require_one_kind(load_config(None, **MIX), "binpick plan")

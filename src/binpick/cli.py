@@ -62,6 +62,16 @@ def get_config(path: Path | None, seed: int | None = None, **overrides: Any) -> 
     return load_config(path, **overrides)
 
 
+def one_kind_config(command: str, path: Path | None, seed: int | None = None, **overrides: Any) -> Config:
+    """:func:`get_config` for a ``command`` that works on one kind of part: a mixed bin's config
+    (``scene.parts``) is refused, naming the commands that take it."""
+    from binpick.mix import require_one_kind
+
+    cfg = get_config(path, seed, **overrides)
+    require_one_kind(cfg, command)
+    return cfg
+
+
 def emit(result: dict[str, Any], as_json: bool, human: str | None = None) -> None:
     """Print a result: a human summary, and with ``--json`` one strict JSON object (``null`` for
     NaN) as the last line."""
@@ -156,7 +166,7 @@ def export_bop_cmd(
     check_out_dir(out)
     if scenes < 1:
         raise BinPickError(f"--scenes must be >= 1 (got {scenes})")
-    cfg = get_config(config, seed, **_layout(layout))
+    cfg = one_kind_config("binpick export-bop", config, seed, **_layout(layout))
     s = export_bop(cfg, part, scenes, out, count=count)
     emit(s, as_json, f"{s['scenes']} scenes, {s['instances']} x {s['part']} ({s['layout']}), mean visible "
                      f"fraction {s['mean_visib_fract']} -> {s['out']} ({s['seconds']:.1f} s)")
@@ -373,7 +383,7 @@ def part_check(
 
     if scenes < 1:
         raise BinPickError(f"--scenes must be >= 1 (got {scenes})")
-    cfg = get_config(config, seed)
+    cfg = one_kind_config("binpick part check", config, seed)
     try:
         res = check_part(cfg, mesh, out, scenes)
     except PartError as exc:
@@ -518,7 +528,7 @@ def plan_cmd(
         check_out_dir(out)
     if state is not None and state.exists() and not state.is_file():
         raise BinPickError(f"--state {state} is not a file")
-    cfg = get_config(config)
+    cfg = one_kind_config("binpick plan", config)
     p = get_part(part)
     pose = None
     if camera_pose is not None:
@@ -601,7 +611,7 @@ def outcome_cmd(
         from binpick.learning import OnlineLearner
         from binpick.parts import get_part
 
-        cfg, p = get_config(config), get_part(part)
+        cfg, p = one_kind_config("binpick outcome", config), get_part(part)
         check_state(state, cfg, p)
         learner = OnlineLearner(cfg, p, learn, None, None, background=False)
     doc = record_outcome(state, result == "success")
@@ -678,7 +688,7 @@ def serve_cmd(
         if tls is not None and not tls.is_file():
             raise BinPickError(f"TLS file not found: {tls}")
     token = read_token_file(token_file if token_file is not None else state_dir / "token")
-    cfg = get_config(config)
+    cfg = one_kind_config("binpick serve", config)
     import uvicorn
 
     from binpick.serve.app import ServeSettings, create_app
@@ -753,7 +763,7 @@ def train_cmd(runs: Annotated[list[Path], typer.Argument(help="Run folders holdi
         raise BinPickError(f"--classifier must be rf, gbdt or svm (got {classifier!r})")
     if folds < 2:
         raise BinPickError(f"--folds must be >= 2 (got {folds})")
-    cfg = get_config(config, seed)
+    cfg = one_kind_config("binpick train", config, seed)
     res = train_from_runs(list(runs), out, cfg, classifier, folds, allow_degenerate=allow_degenerate)
     if "warning" in res:
         typer.echo(f"warning: {res['warning']}", err=True)
@@ -776,7 +786,7 @@ def collect_cmd(part: PartOpt = "rect",
     from binpick.parts import get_part
 
     check_out_dir(out)
-    cfg = get_config(config, seed, **_layout(layout))
+    cfg = one_kind_config("binpick collect", config, seed, **_layout(layout))
     get_part(part)  # fail early on an unknown part or a broken mesh
     with trial_progress("collect", trials) as on_trial:
         try:
@@ -829,7 +839,7 @@ def shift_cmd(
             from None
     overrides = {**_layout(layout),
                  **({} if initial_trials is None else {"learning.initial_trials": initial_trials})}
-    cfg = get_config(config, seed, **overrides)
+    cfg = one_kind_config("binpick shift", config, seed, **overrides)
     get_part(part)  # fail early on an unknown part or a broken mesh
     if out is None:
         out = runs / f"shift-{_time.strftime('%Y%m%d-%H%M%S', _time.gmtime())}"
@@ -899,7 +909,7 @@ def reproduce_cmd(
     from binpick.experiments.reproduce import RunOptions, parse_parts, regime_config, reproduce
     from binpick.experiments.runner import check_backend, default_workers
 
-    cfg = regime_config(get_config(config, seed), regime)
+    cfg = regime_config(one_kind_config("binpick reproduce", config, seed), regime)
     if workers is not None and workers < 1:
         raise BinPickError(f"--workers must be >= 1 (got {workers})")
     check_backend(backend, workers or default_workers(), ray_address)

@@ -80,6 +80,16 @@ def bin_mix(cfg: Config, part: str | Part | None = None, count: int | None = Non
     return BinMix(parts, tuple(int(p.count) for p in mix))
 
 
+def require_one_kind(cfg: Config, what: str) -> None:
+    """ConfigError when ``cfg`` is a mixed bin (``scene.parts``) and ``what`` (a command, a service)
+    works on one kind of part: the mix would not take effect there."""
+    if cfg.scene.parts:
+        kinds = ", ".join(p.part for p in cfg.scene.parts)
+        raise ConfigError(f"{what} works on one kind of part (--part); the config's scene.parts is a mixed "
+                          f"bin ({kinds}): use binpick scene, perceive or demo, or a config without "
+                          "scene.parts")
+
+
 def largest_extent(parts: Sequence[Part]) -> float:
     """The largest extent (m) of any of ``parts``."""
     return max(float(max(p.extents)) for p in parts)

@@ -139,6 +139,8 @@ def test_cli_a_mixed_bin_refuses_one_part_or_one_model(run_cli, tmp_path):
     fake.write_bytes(b"x")
     r = run_cli("demo", "--config", str(cfg), "--model", str(fake))
     assert r.returncode == 2 and "one per kind" in r.stderr
+    r = run_cli("collect", "--config", str(cfg), "--trials", "1", "--out", str(tmp_path / "c"))
+    assert r.returncode == 2 and "binpick collect works on one kind of part" in r.stderr
     r = run_cli("perceive", "--config", str(cfg), "--seed", "3", "--json")
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout.strip().splitlines()[-1])

@@ -72,8 +72,8 @@ class DemoPick:
 #: (:func:`~binpick.experiments.training.teachability`) (ours)
 DEMO_EXTEND = 3
 #: the packages a naive trial runs through: their source is part of the demo forest's cache key
-TRIAL_SOURCES = ("grasping", "perception", "picking", "robot", "sim", "config.py", "parts.py", "views.py",
-                 "geometry.py", "shapes.py", "symmetry.py", "types.py", "experiments/collect.py",
+TRIAL_SOURCES = ("grasping", "perception", "picking", "robot", "sim", "config.py", "parts.py", "mix.py",
+                 "views.py", "geometry.py", "shapes.py", "symmetry.py", "types.py", "experiments/collect.py",
                  "experiments/store.py")
 
 

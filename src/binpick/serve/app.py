@@ -40,6 +40,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from binpick.config import Config
 from binpick.errors import BinPickError, ConfigError
+from binpick.mix import require_one_kind
 from binpick.serve.cells import (
     CELL_FORMAT,
     HISTORY_SHOWN,
@@ -322,6 +323,7 @@ class Service:
         from binpick.robot import RobotModel
 
         cfg = self.cell_config(overrides)
+        require_one_kind(cfg, "a binpick serve cell")
         part = get_part(part_name)
         check_part(part, cfg.bin)
         policy = self.resolve_policy(policy)
