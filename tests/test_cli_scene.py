@@ -134,3 +134,15 @@ def test_demo_clears_a_bin_and_writes_a_report(run_cli, tmp_path):
     r = run_cli("demo", "--runs", str(tmp_path), "--model", str(foreign))
     assert r.returncode == 2 and "not a skops model file" in r.stderr and "Traceback" not in r.stderr
     assert "clearing" not in r.stdout  # refused before any work
+
+
+def test_scene_part_repeated_is_a_mixed_bin_with_the_count_split(run_cli, tmp_path):
+    out = tmp_path / "mix"
+    r = run_cli("scene", "--part", "rect", "--part", "cyl", "--count", "5", "--layout", "pile",
+                "--out", str(out), "--json")
+    assert r.returncode == 0, r.stderr
+    assert _last_json(r.stdout)["part"] == "rect+cyl"
+    kinds = [p["part"] for p in json.loads((out / "scene.json").read_text())["parts"]]
+    assert sorted(kinds) == ["cyl", "cyl", "rect", "rect", "rect"]  # 5 split 3 + 2
+    r = run_cli("scene", "--part", "rect", "--part", "cyl", "--count", "1", "--out", str(tmp_path / "x"))
+    assert r.returncode == 2 and "1 parts cannot hold 2 kinds" in r.stderr

@@ -47,9 +47,9 @@ app.add_typer(config_app, name="config")
 ConfigOpt = Annotated[Path | None, typer.Option("--config", "-c", help="TOML config file.")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object as the last line.")]
 PartOpt = Annotated[str, typer.Option("--part", "-p", help="Built-in part (rect, cyl) or mesh path.")]
-MixPartOpt = Annotated[str | None, typer.Option("--part", "-p", help="Built-in part (rect, cyl) or mesh path "
-                                                "(default rect; a config's scene.parts gives a mixed bin "
-                                                "instead).")]
+MixPartOpt = Annotated[list[str] | None, typer.Option(
+    "--part", "-p", help="Built-in part (rect, cyl) or mesh path (default rect); repeat it for a mixed bin "
+    "(the part count split evenly among the kinds; a config's scene.parts gives other counts).")]
 SeedOpt = Annotated[int | None, typer.Option("--seed", "-s", help="Seed (overrides config).")]
 
 
@@ -130,10 +130,10 @@ def scene_cmd(
         if bag.exists():
             raise BinPickError(f"--bag {bag} exists already: a ROS 2 bag is a new folder")
         require_extra("rosbags", "ros")
-    cfg = get_config(config, seed, **_layout(layout))
+    cfg, spec = _part_or_mix(get_config(config, seed, **_layout(layout)), part, count)
     with tempfile.TemporaryDirectory() as tmp:
-        res = capture_scene(cfg, _part_or_mix(cfg, part), out if out is not None else Path(tmp) / "scene",
-                            count=count)
+        res = capture_scene(cfg, spec, out if out is not None else Path(tmp) / "scene",
+                            count=count if spec is not None else None)
         s = dict(res.summary)
         if out is None:
             s.pop("out")
@@ -172,9 +172,24 @@ def export_bop_cmd(
                      f"fraction {s['mean_visib_fract']} -> {s['out']} ({s['seconds']:.1f} s)")
 
 
-def _part_or_mix(cfg: Config, part: str | None) -> str | None:
-    """The command's ``--part`` (default rect), or None for the config's mixed bin (``scene.parts``)."""
-    return part if part is not None or cfg.scene.parts else "rect"
+def _part_or_mix(cfg: Config, parts: list[str] | None, count: int | None = None) -> tuple[Config, str | None]:
+    """The config and the part spec of a command's ``--part`` options: one part (default rect), or
+    None for a mixed bin: the config's ``scene.parts``, or several ``--part`` (``count``, default
+    ``scene.count``, split evenly among them, the first kinds one more where it does not divide)."""
+    from binpick.config import replace
+
+    if not parts:
+        return cfg, None if cfg.scene.parts else "rect"
+    if len(parts) == 1:
+        return cfg, parts[0]
+    if cfg.scene.parts:
+        raise BinPickError(f"--part {' --part '.join(parts)} and the config's scene.parts both say what the "
+                           "bin holds: give one of them")
+    n = cfg.scene.count if count is None else int(count)
+    if n < len(parts):
+        raise BinPickError(f"{n} parts cannot hold {len(parts)} kinds: give --count {len(parts)} or more")
+    mix = [{"part": p, "count": n // len(parts) + (k < n % len(parts))} for k, p in enumerate(parts)]
+    return replace(cfg, **{"scene.parts": mix, "scene.count": n}), None
 
 
 @app.command("demo")
@@ -208,7 +223,7 @@ def demo_cmd(
     cfg = get_config(config, seed, **_layout(layout), **({"views.max_views": views} if views else {}))
     from binpick.mix import bin_mix
 
-    spec = _part_or_mix(cfg, part)
+    cfg, spec = _part_or_mix(cfg, part)
     mix = bin_mix(cfg, spec)  # an unknown part, a broken mesh or --part with scene.parts stops here
     if views is not None and views < 1:
         raise BinPickError(f"--views must be >= 1 (got {views})")
@@ -445,8 +460,8 @@ def perceive_cmd(
         out = check_out_dir(out)  # created once the inputs are valid: a refusal leaves no folder
     if views < 1:
         raise BinPickError(f"--views must be >= 1 (got {views})")
-    cfg = get_config(config, seed, **_layout(layout))
-    the_part = bin_mix(cfg, _part_or_mix(cfg, part))
+    cfg, spec = _part_or_mix(get_config(config, seed, **_layout(layout)), part)
+    the_part = bin_mix(cfg, spec)
     if recorded is not None:
         res = perceive_recorded(cfg, the_part, recorded, out)
         if out is not None:
