@@ -120,7 +120,9 @@ class IdentifyingPool:
         """The hypothesis of the kind segment ``s`` verifies best as (module doc), or None."""
         kinds = self._kinds.get(s.label, ())
         centre = s.current_view()[0].mean(axis=0)
-        near = {h.part: float(np.linalg.norm(h.T_world_obj[:3, 3] - centre)) for h in previous}
+        near: dict[str, float] = {}  # kind -> distance of its nearest previous pose
+        for h in previous:
+            near[h.part] = min(near.get(h.part, np.inf), float(np.linalg.norm(h.T_world_obj[:3, 3] - centre)))
         general = {k: bool(self.pools[k].general_path(s.label)) for k in kinds}
         kinds = tuple(sorted(kinds, key=lambda k: (general[k], self.parts[k].kind != "mesh",
                                                    near.get(self.parts[k].name, np.inf))))
@@ -140,10 +142,9 @@ class IdentifyingPool:
             score = h.fitness - (est.visible_surface_violation(h.T_world_obj, view, self.pcfg.verify_slack_px)
                                  if self.use_violation else 0.0)
             posed.append((score, h.rmse, h))
-            posed.sort(key=lambda t: (-t[0], t[1]))
+            posed.sort(key=lambda t: (-t[0], t[1]))  # best first: the accept test reads posed[0]
         if not posed:
             return None
-        posed.sort(key=lambda t: (-t[0], t[1]))
         if len(posed) == 1:
             return posed[0][2]
         return replace(posed[0][2], identity_margin=round(float(posed[0][0] - posed[1][0]), 4))

@@ -159,8 +159,8 @@ def convex_pieces(part: Part, max_pieces: int = 16) -> list[tuple[FloatArray, ND
     return pieces
 
 
-#: the colour of each kind of part in a mixed bin, in the config's order (pictures only; the depth
-#: sensor sees no colour); a single kind keeps the first
+#: the colour of each kind of part in a mixed bin, in the order the kinds first appear among the
+#: instances (pictures only; the depth sensor sees no colour); a single kind keeps the first
 KIND_RGBA = ("0.75 0.75 0.8 1", "0.85 0.65 0.35 1", "0.45 0.7 0.5 1", "0.6 0.5 0.8 1")
 
 
