@@ -73,10 +73,10 @@ def grasp_surroundings(cell: SimCell, grasp: GraspCommand, fp: FeatureParams,
     target = nearest_part(cell, T[:3, 3])
     poses = cell.truth_poses()
     others = [j for j in cell.present() if j != target]
-    surf = _surface(cell.part)
     counts = []
-    if others:
-        world = np.concatenate([surf @ poses[j, :3, :3].T + poses[j, :3, 3] for j in others])
+    if others:  # each neighbour's own kind's surface (a mixed bin holds several)
+        world = np.concatenate([_surface(cell.parts[j]) @ poses[j, :3, :3].T + poses[j, :3, 3]
+                                for j in others])
         local = to_tcp(world, np.broadcast_to(T, (len(world), 4, 4)))
         opening = np.full(len(world), float(grasp.opening))
         for m in margins:
