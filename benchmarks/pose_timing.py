@@ -84,12 +84,18 @@ def _capture(cfg, part, seed: int, layout: str, count: int | None = None):
     return world.cell, world.sensor, frame
 
 
+_STATE = ("grid", "points", "labels", "seen_at", "frames", "executed_at", "hypotheses")
+
+
 def _state(per):
-    return (per.grid, per.points, per.labels, per.hypotheses)
+    """The Perceiver's memory between frames (merged cloud with its labels and the frame that last
+    saw each point, grid, frame counters, hypotheses), to observe one frame twice from it."""
+    return tuple(getattr(per, k) for k in _STATE)
 
 
 def _restore(per, st) -> None:
-    per.grid, per.points, per.labels, per.hypotheses = st
+    for k, v in zip(_STATE, st, strict=True):
+        setattr(per, k, v)
 
 
 def _bin_occluders(cfg) -> list:
