@@ -89,25 +89,24 @@ class Symmetry:
         """``(N,)`` :meth:`rotation_error` of each of ``R_est (N, 3, 3)`` against one ``R_true``."""
         Re = np.asarray(R_est, np.float64).reshape(-1, 3, 3)
         Rt = np.asarray(R_true, np.float64)
-        M = np.einsum("ji,njk->nik", Rt, Re)  # R_rel of element S is S^T M
-        S = np.asarray(self.discrete, np.float64)
-        if self.axis is None:  # trace(S^T M) = <S, M>, for every element at once
-            c = (M.reshape(-1, 9) @ S.reshape(-1, 9).T - 1.0) / 2.0
-        else:  # a^T S^T M a = (S a) . (M a)
-            c = (M @ self.axis) @ (S @ self.axis).T
-        return np.asarray(np.arccos(np.clip(c.max(axis=1), -1.0, 1.0)), np.float64)
+        return self._relative_errors(np.einsum("ji,njk->nik", Rt, Re))
 
     def pairwise_errors(self, R: NDArray[np.floating]) -> FloatArray:
         """``(N, N)`` :meth:`rotation_error` between every two of ``R (N, 3, 3)``."""
         Rs = np.asarray(R, np.float64).reshape(-1, 3, 3)
         n = len(Rs)
         M = np.einsum("aji,bjk->abik", Rs, Rs).reshape(n * n, 3, 3)  # R_a^T R_b
+        return self._relative_errors(M).reshape(n, n)
+
+    def _relative_errors(self, M: FloatArray) -> FloatArray:
+        """``(K,)`` :meth:`rotation_error` of relative rotations ``M (K, 3, 3)`` (``R_true^T R_est``;
+        that of element S is ``S^T M``), for every element at once."""
         S = np.asarray(self.discrete, np.float64)
-        if self.axis is None:
+        if self.axis is None:  # trace(S^T M) = <S, M>
             c = (M.reshape(-1, 9) @ S.reshape(-1, 9).T - 1.0) / 2.0
-        else:
+        else:  # a^T S^T M a = (S a) . (M a)
             c = (M @ self.axis) @ (S @ self.axis).T
-        return np.asarray(np.arccos(np.clip(c.max(axis=1), -1.0, 1.0)).reshape(n, n), np.float64)
+        return np.asarray(np.arccos(np.clip(c.max(axis=1), -1.0, 1.0)), np.float64)
 
     def same_direction(self, u: NDArray[np.floating], v: NDArray[np.floating],
                        tol: float = np.radians(1.0)) -> bool:

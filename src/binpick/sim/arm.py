@@ -22,6 +22,7 @@ import pinocchio as pin
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
+from binpick.config import Config
 from binpick.geometry import FloatArray
 from binpick.robot import RobotModel
 
@@ -31,10 +32,10 @@ _NOT_DRAWN = ("hand_", "camera", "bin_", "table")
 STAND_HALF = 0.10  # the stand's half width, m (ours)
 
 
-def drawn(robot: RobotModel) -> bool:
+def drawn(cfg: Config) -> bool:
     """Whether the cell draws the arm: every robot but the built-in HiroNX (whose cell, the paper's,
     keeps its floating hand alone)."""
-    return robot.description.name != "hironx"
+    return cfg.robot.model != "hironx"
 
 
 def _objects(robot: RobotModel) -> list[int]:
@@ -62,7 +63,7 @@ def _geom(o: pin.GeometryObject, name: str) -> tuple[str, str]:
 
 def arm_mjcf(robot: RobotModel) -> tuple[str, str]:
     """(assets, bodies) MJCF of the drawn arm and its stand (empty for the HiroNX)."""
-    if not drawn(robot):
+    if not drawn(robot.cfg):
         return "", ""
     assets, bodies = [], []
     for i in _objects(robot):

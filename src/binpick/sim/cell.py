@@ -81,6 +81,7 @@ from binpick.hand import finger_profile
 from binpick.parts import Part
 from binpick.robot import RobotModel
 from binpick.robot.description import fixed_camera_index, fixed_cameras
+from binpick.sim.arm import arm_mjcf, arm_poses, drawn, mj_quat
 
 # Top-down rest orientation of the TCP: tool z = world -z, tool y = world -y, tool x = world x.
 R_REST: FloatArray = np.diag([1.0, -1.0, -1.0])
@@ -255,9 +256,7 @@ def build_mjcf(cfg: Config, part: Part | Sequence[Part], count: int) -> str:
                       hs=_f(half_stroke), geom=finger_geom(s, sign))
         for s, sign in (("l", 1.0), ("r", -1.0)))
     arm_assets, arm_bodies = "", ""
-    if cfg.robot.model != "hironx":  # the arm on its stand, drawn (binpick.sim.arm)
-        from binpick.sim.arm import arm_mjcf
-
+    if drawn(cfg):  # the arm on its stand (binpick.sim.arm)
         arm_assets, arm_bodies = arm_mjcf(shared_robot(cfg))
         assets.append(arm_assets)
     palm_z = -fl - pz / 2
@@ -422,7 +421,7 @@ class SimCell:
         self._conaff0 = m.geom_conaffinity.copy()
         self._arm_bodies: dict[str, int] = {}
         self._q_carry: FloatArray | None = None  # the picking arm's last carried posture (carry)
-        if cfg.robot.model != "hironx":  # the drawn arm's links (binpick.sim.arm), by body name
+        if drawn(cfg):  # the drawn arm's links (binpick.sim.arm), by body name
             body_names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b) or "" for b in range(m.nbody)]
             self._arm_bodies = {n: b for b, n in enumerate(body_names)
                                 if n.startswith("arm_") and n != "arm_stand"}
@@ -468,8 +467,6 @@ class SimCell:
         the robot's rest posture)."""
         if not self._arm_bodies:
             return
-        from binpick.sim.arm import arm_poses, mj_quat
-
         robot = self.robot
         names, T = arm_poses(robot, robot.q_home if q_full is None else q_full)
         for n, Tn in zip(names, T, strict=True):
