@@ -25,20 +25,12 @@ import numpy as np
 
 from binpick.config import Config
 from binpick.grasping.candidates import GraspCandidate
-from binpick.grasping.policy import PlanningState, PlanResult, Policy, ScoredGrasp
+from binpick.grasping.policy import PlanningState, PlanResult, Policy, ScoredGrasp, sure_threshold, top_height
 from binpick.parts import Part
-from binpick.types import ObjectHypothesis
 
 
 def _remap(c: GraspCandidate, index: list[int]) -> GraspCandidate:
     return replace(c, hypothesis=int(index[c.hypothesis]))
-
-
-def _top(part: Part, h: ObjectHypothesis) -> float:
-    """Height (m) of the highest model point of ``part`` posed at ``h``."""
-    V = np.asarray(part.mesh.vertices, dtype=np.float64)
-    T = np.asarray(h.T_world_obj, dtype=np.float64)
-    return float((V @ T[:3, :3].T)[:, 2].max() + T[2, 3])
 
 
 class MixedPolicy:
@@ -55,7 +47,7 @@ class MixedPolicy:
     def _key(self, best: ScoredGrasp, state: PlanningState) -> tuple[float, float]:
         if not self.learned and self.cfg.grasping.naive_target == "top":
             h = state.hypotheses[best.candidate.hypothesis]
-            return 1.0, _top(self.parts[h.part], h)
+            return 1.0, top_height(self.parts[h.part], h)
         return float(best.predicted_success), float(best.score)
 
     def plan(self, state: PlanningState) -> PlanResult:
@@ -89,8 +81,7 @@ class MixedPolicy:
         if chosen is None:
             return PlanResult(None, counts, timings, -1, {}, rescuable, focus)
         _, best, r = chosen
-        sure = self.cfg.discriminator.success_threshold + self.cfg.views.confident_margin
-        if not best.score < sure:  # LearnedPolicy's rule: a grasp a later view need not question
+        if not best.score < sure_threshold(self.cfg):  # LearnedPolicy's rule: no view need question it
             rescuable, focus = (), np.zeros((0, 3))
         return PlanResult(best, counts, timings, r.subset, r.funnel, rescuable, focus)
 

@@ -284,8 +284,7 @@ class LearnedPolicy:
         feat, pen = self.scorer.prepare(state)
         timings: dict[str, float] = {"candidates": time.perf_counter() - t0}
         hopes: list[tuple[float, GraspCandidate]] = []
-        g, thr = self.cfg.grasping, self.cfg.discriminator.success_threshold
-        sure = thr + self.cfg.views.confident_margin  # a score a later view need not question
+        g, sure = self.cfg.grasping, sure_threshold(self.cfg)
 
         def score(c: Candidates) -> SubsetScores:
             sc = self.scorer.score(feat, pen, c, timings)
@@ -316,11 +315,21 @@ class LearnedPolicy:
         return self.plan(state).best
 
 
+def sure_threshold(cfg: Config) -> float:
+    """``success_threshold + views.confident_margin``: a score a later view need not question."""
+    return cfg.discriminator.success_threshold + cfg.views.confident_margin
+
+
+def top_height(part: Part, h: ObjectHypothesis) -> float:
+    """Height (world z, m) of the highest model point of ``part`` posed at ``h``."""
+    V = np.asarray(part.mesh.vertices, dtype=np.float64)
+    T = np.asarray(h.T_world_obj, dtype=np.float64)
+    return float((V @ T[:3, :3].T)[:, 2].max() + T[2, 3])
+
+
 def top_first(part: Part, hypotheses: tuple[ObjectHypothesis, ...] | list[ObjectHypothesis]) -> list[int]:
     """Hypothesis indices ordered by the height of their highest model point, top-most first."""
-    V = np.asarray(part.mesh.vertices, dtype=np.float64)
-    tops = [float((V @ np.asarray(h.T_world_obj)[:3, :3].T)[:, 2].max() + h.T_world_obj[2, 3])
-            for h in hypotheses]
+    tops = [top_height(part, h) for h in hypotheses]
     return [int(i) for i in np.argsort(-np.asarray(tops), kind="stable")]
 
 

@@ -49,7 +49,15 @@ from binpick.geometry import FloatArray
 from binpick.grasping.candidates import robot_feasibility
 from binpick.grasping.database import GraspDatabase, load_or_build
 from binpick.grasping.discriminator import Discriminator
-from binpick.grasping.policy import LearnedPolicy, NaivePolicy, PlanningState, PlanResult, Policy, ScoredGrasp
+from binpick.grasping.policy import (
+    LearnedPolicy,
+    NaivePolicy,
+    PlanningState,
+    PlanResult,
+    Policy,
+    ScoredGrasp,
+    sure_threshold,
+)
 from binpick.parts import Part
 from binpick.perception.guard import guard_frame
 from binpick.perception.pipeline import Perceiver, PerceptionResult
@@ -283,8 +291,7 @@ class Picker:
     def confident(self, grasp: ScoredGrasp) -> bool:
         """``grasp`` is a predicted success by at least ``views.confident_margin``: no later view
         is spent on it."""
-        thr = self.cfg.discriminator.success_threshold + self.cfg.views.confident_margin
-        return grasp.predicted_success and not grasp.score < thr
+        return grasp.predicted_success and not grasp.score < sure_threshold(self.cfg)
 
     def stop_reason(self, rnd: PlanRound, captures: int) -> str:
         """Why a pick ending on ``rnd`` executed nothing (see :meth:`next_action`)."""
