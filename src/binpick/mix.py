@@ -27,6 +27,11 @@ class BinMix:
     parts: tuple[Part, ...]
     counts: tuple[int, ...]
 
+    @classmethod
+    def of(cls, part: Part | BinMix, count: int) -> BinMix:
+        """``part`` itself when it is a mix, else a bin of ``count`` of that one part."""
+        return part if isinstance(part, BinMix) else cls((part,), (int(count),))
+
     @property
     def mixed(self) -> bool:
         """More than one kind."""
@@ -64,7 +69,7 @@ def bin_mix(cfg: Config, part: str | Part | None = None, count: int | None = Non
             raise ConfigError("no part given: name one (--part rect, cyl or a mesh path) or give the "
                               "config's scene.parts")
         p = get_part(part) if not isinstance(part, Part) else part
-        return BinMix((p,), (int(cfg.scene.count if count is None else count),))
+        return BinMix.of(p, cfg.scene.count if count is None else count)
     if part is not None:
         given = part.name if isinstance(part, Part) else str(part)
         raise ConfigError(f"--part {given} and the config's scene.parts ("

@@ -49,7 +49,7 @@ def perceive_scene(cfg: Config, part: Part | BinMix, views: int = 1,
     Writes ``hypotheses.json``, ``segments.png`` and ``grid.png`` to ``out`` when given. Returns
     the summary ``{"detected", "parts", "median_t_err_mm", "median_r_err_deg", "seconds", ...}``.
     """
-    mix = part if isinstance(part, BinMix) else BinMix((part,), (cfg.scene.count,))
+    mix = BinMix.of(part, cfg.scene.count)
     from binpick.picking import Picker
     from binpick.sim.world import SimWorld
 
@@ -76,9 +76,9 @@ def perceive_scene(cfg: Config, part: Part | BinMix, views: int = 1,
     summary, det, by_h = _evaluate(cfg, mix, res, truth, seconds, kinds)
     if out is not None:
         _write(out, res, mix, by_h, {"part": "+".join(mix.names), "seed": cfg.seed, "views": views,
-                                     "summary": summary,
-                                      "recall": det["recall"], "precision": det["precision"],
-                                      "timings_s": [r.timings for r in results]})
+                                     "summary": summary, "recall": det["recall"],
+                                     "precision": det["precision"],
+                                     "timings_s": [r.timings for r in results]})
         summary["out"] = str(out)
     return summary
 
@@ -96,7 +96,7 @@ def perceive_recorded(cfg: Config, part: Part | BinMix, folder: str | Path,
     from binpick.perception.guard import guard_frame
     from binpick.perception.pipeline import Perceiver
 
-    mix = part if isinstance(part, BinMix) else BinMix((part,), (cfg.scene.count,))
+    mix = BinMix.of(part, cfg.scene.count)
     frame = load_frame_dir(folder, cfg.bin)
     frame, _, _ = guard_frame(frame, cfg, str(folder))  # with bin.localise: the corrected frame
     with Perceiver(cfg, mix.parts) as perceiver:

@@ -285,10 +285,6 @@ def _pile_layers(cfg: Config, parts: tuple[Part, ...], rng: np.random.Generator,
     return np.stack(poses), np.asarray(layers, dtype=np.int64)
 
 
-def _as_mix(part: Part | BinMix, count: int) -> BinMix:
-    return BinMix((part,), (count,)) if isinstance(part, Part) else part
-
-
 def _check_mix_fits(cfg: Config, mix: BinMix, layout: str, min_gap: float) -> None:
     """SceneError naming each kind's share when a mixed bin's parts do not fit: their bounding boxes
     over a pile's share of the bin's volume, or their shares of each kind's flat capacity over 1."""
@@ -322,7 +318,7 @@ def lay_out(cfg: Config, part: Part | BinMix, rng: np.random.Generator, layout: 
         raise SceneError(f"unknown layout {layout!r}: use one of {', '.join(LAYOUTS)}")
     if count < 1:
         raise SceneError(f"part count must be at least 1 (got {count})")
-    mix = _as_mix(part, count)
+    mix = BinMix.of(part, count)
     kinds = [p for p, n in zip(mix.parts, mix.counts, strict=True) for _ in range(n)]
     parts = tuple(kinds[i] for i in rng.permutation(count)) if mix.mixed else tuple(kinds)
     gaps: tuple[float, float] = TIGHT_GAPS if layout == "tight" else cfg.scene.gap_range
@@ -430,8 +426,8 @@ def _check_inside(cell: SimCell) -> None:
     out = (np.abs(P[:, 0, 3]) > lx / 2) | (np.abs(P[:, 1, 3]) > ly / 2) | (P[:, 2, 3] < 0.0)
     if np.any(out):
         raise SceneSeedError(f"{int(out.sum())} of {len(P)} parts left the bin while the scene settled "
-                         f"(part {', '.join(dict.fromkeys(p.name for p in cell.parts))}); try another seed "
-                         "or fewer parts")
+                             f"(part {', '.join(dict.fromkeys(p.name for p in cell.parts))}); try another "
+                             "seed or fewer parts")
 
 
 def build_scene(cfg: Config, part: Part | BinMix, rng: np.random.Generator, layout: str | None = None,

@@ -103,7 +103,7 @@ class SimWorld:
     def __init__(self, cfg: Config, part: Part | BinMix, cell: SimCell, seed: int, layout: str,
                  sensor_rng: np.random.Generator) -> None:
         self.cfg = cfg
-        self.mix = part if isinstance(part, BinMix) else BinMix((part,), (cell.count,))
+        self.mix = BinMix.of(part, cell.count)
         self.part = self.mix.parts[0]  # a single-kind bin's part (a mix: its first kind)
         self.cell = cell
         self.seed = int(seed)
