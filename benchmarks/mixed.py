@@ -94,11 +94,10 @@ def _identify(cfg: Any, seeds: list[int], layouts: list[str]) -> dict[str, Any]:
 def _demo(cfg: Any, seeds: list[int], trials: int) -> dict[str, Any]:
     from binpick.config import replace
     from binpick.errors import DataError
-    from binpick.experiments.demo import clear_bin, demo_models
+    from binpick.experiments.demo import clear_bin, demo_models, mix_summary
     from binpick.grasping.discriminator import Discriminator
     from binpick.grasping.swept import FeatureParams
     from binpick.mix import bin_mix
-    from binpick.perception.identify import identification_counts
 
     mix = bin_mix(cfg)
     forest: dict[str, Any] | None = None
@@ -116,8 +115,7 @@ def _demo(cfg: Any, seeds: list[int], trials: int) -> dict[str, Any]:
     recs = [r for run in runs for r in run.records]
     attempts = sum(r.attempted for r in recs)
     picked = sum(r.success for r in recs)
-    done = [r for r in rows if r.part is not None and r.true_part is not None]
-    ident = identification_counts([r.part or "" for r in done], [r.true_part or "" for r in done])
+    ident = mix_summary(mix, rows)["identification"]
     out = {"mix": mix.describe(), "layout": cfg.scene.layout, "policy": note, "bins": len(runs),
            "bins_cleared": sum(run.left == 0 for run in runs),
            "success_rate": round(picked / attempts, 4) if attempts else None, "attempts": attempts,
