@@ -39,6 +39,7 @@ the JSON summary is the last line of stdout.
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import re
@@ -108,6 +109,11 @@ def _bin_entry(run: Any, sim_s: float, plan_cpu: list[float],
                    round(r.executed.score, 4), r.success, *truth(r)] for r in recs
                   if r.executed is not None and r.attempted],
     }
+
+
+def _modes(args: argparse.Namespace) -> tuple[int, ...]:
+    """The view limits each row runs: ``--views`` and 1, or ``--views`` alone (``--no-single``)."""
+    return (args.views,) if args.no_single or args.views == 1 else (args.views, 1)
 
 
 def _cpu_timed(picker: Any, into: list[float]) -> Any:
@@ -208,6 +214,8 @@ def main() -> None:
     ap.add_argument("--parts", default=None, help="comma-separated parts (default rect,cyl)")
     ap.add_argument("--rows", default=None, help="comma-separated rows (default tray-9,tray-cap,deep-30)")
     ap.add_argument("--views", type=int, default=3, help="captures per pick at most (default 3)")
+    ap.add_argument("--no-single", action="store_true", help="skip the 1-view runs (a sweep of planner "
+                    "settings on tuning seeds; no success_gain_views)")
     ap.add_argument("--train-trials", type=int, default=None, help="naive trials for the forest (default 40; "
                     "--smoke 0: the naive policy)")
     ap.add_argument("--config", default=None, help="TOML config the rows start from")
@@ -278,7 +286,7 @@ def main() -> None:
             row_out: dict[str, Any] = {"bin": cfg.bin.preset, "count": cfg.scene.count,
                                        "forest_cv": info.get("cv_accuracy"),
                                        "forest_successes": info.get("successes")}
-            for k in (args.views, 1):
+            for k in _modes(args):
                 bins = []
                 for s in range(args.seed0, args.seed0 + seeds):
                     key = f"{mode}/{name}/{row}/views{k}/seed{s}/train{trials}"
@@ -318,9 +326,10 @@ def main() -> None:
                     bins.append(done[key])
                     bar.advance(task)
                 row_out[f"views{k}"] = _summarise(bins)
-            a, b = row_out[f"views{args.views}"], row_out["views1"]
-            row_out["success_gain_views"] = round(100 * (a["success_rate"] - b["success_rate"]), 2)
-            row_out["bins_cleared_gain_views"] = a["bins_cleared"] - b["bins_cleared"]
+            if "views1" in row_out:
+                a, b = row_out[f"views{args.views}"], row_out["views1"]
+                row_out["success_gain_views"] = round(100 * (a["success_rate"] - b["success_rate"]), 2)
+                row_out["bins_cleared_gain_views"] = a["bins_cleared"] - b["bins_cleared"]
             results[f"{name}/{row}"] = row_out
     for name in parts:
         rows = {r: results[f"{name}/{r}"] for r in (row for row, _, _ in _rows(args.smoke, {"tray": 0}))
@@ -334,7 +343,7 @@ def main() -> None:
     print(f"{'row':22s} {'views':>5} {'success':>8} {'cleared':>8} {'parts':>6} {'v/pick':>6} {'rescued':>7} "
           f"{'pf exec':>7} {'plan ms':>7} {'ratio':>5} {'cpu ms':>6} {'ratio':>5}  failures")
     for key, res in results.items():
-        for k in (args.views, 1):
+        for k in _modes(args):
             r = res[f"views{k}"]
             ratio = res["plan_ratio"] if k == args.views and res.get("plan_ratio") is not None else ""
             plan_ms = f"{1e3 * r['plan_s_median']:.0f}" if r["plan_s_median"] else "-"
@@ -348,8 +357,9 @@ def main() -> None:
         print(f"{key:22s} pose by visible fraction: " + "; ".join(
             f"{label} {v['posed']}/{v['parts']} posed, {v['median_t_err_mm']} mm {v['median_r_err_deg']} deg"
             for label, v in pv.items()))
-        print(f"{key:22s} success_gain_views {res['success_gain_views']:+.1f} points, "
-              f"bins cleared {res['bins_cleared_gain_views']:+d}")
+        if "success_gain_views" in res:
+            print(f"{key:22s} success_gain_views {res['success_gain_views']:+.1f} points, "
+                  f"bins cleared {res['bins_cleared_gain_views']:+d}")
     emit({"benchmark": "piles", "mode": mode, "seeds": list(range(args.seed0, args.seed0 + seeds)),
           "views": args.views, "train_trials": trials, "pinned_one_core": pinned,
           "results": results, "seconds": round(time.perf_counter() - t_all, 1)}, args)

@@ -686,6 +686,11 @@ class GraspingConfig(_Section):
 
     database_size: int = Field(172, ge=1, description="target entries per part (paper: d=172)")
     subsets: int = Field(3, ge=1, description="f, subsets split by stability index (paper: 3)")
+    walk_until: float | None = Field(
+        None, ge=0, le=1, description="the walk over the subsets stops at the first subset whose best "
+        "score reaches this; below it, it walks on and takes the best predicted success of all "
+        "subsets walked (None: discriminator.success_threshold, the paper's Algorithm 1, which stops "
+        "at the first predicted success however narrow)")
     swept_margin: float = Field(0.002, ge=0, description="swept-volume margin, m (paper)")
     target_distance: float = Field(0.003, gt=0, description="points closer to the estimated "
                                    "target surface are removed, m (ours)")

@@ -246,3 +246,36 @@ def test_a_part_estimated_inside_a_wall_has_its_grasps_moved_out_with_it(rect_db
     d = moved.T_world_tcp[:, :3, 3] - c.T_world_tcp[:, :3, 3]
     assert np.allclose(d[c.hypothesis == 0], [-0.004, 0, 0]) and np.allclose(d[c.hypothesis == 1], 0)
     assert np.allclose(moved.T_world_tcp[:, :3, :3], c.T_world_tcp[:, :3, :3])
+
+
+def test_walk_until_walks_past_a_narrow_success(small_cfg, rect_db):
+    """``until``: a subset whose best success scores below it does not end the walk; a later
+    subset's higher-scored success is taken, and with none reaching it the best success walked."""
+    hyps = [ObjectHypothesis("rect", make_pose(t=[x, 0.0, 0.01]), 1.0, 0.0) for x in (-0.07, 0.0, 0.07)]
+    c = make_candidates(rect_db, hyps)
+    subsets, _ = split_subsets(c.stability, 3)
+    row = {tuple(np.round(c.T_world_tcp[i], 9).ravel()): int(i) for i in range(len(c))}
+    which = {int(i): k for k, idx in enumerate(subsets) for i in idx}
+
+    def scorer_with(scores):
+        def scorer(sub):
+            ks = [which[row[tuple(np.round(T, 9).ravel())]] for T in sub.T_world_tcp]
+            sc = np.array([scores[k] for k in ks])
+            return SubsetScores(sc, sc >= 0.5)
+        return scorer
+
+    def walk(scores, until):
+        return walk_subsets(c, 3, small_cfg.hand, small_cfg.bin, small_cfg.grasping,
+                            lambda T, o: np.ones(len(T), bool), scorer_with(scores), until=until)
+
+    paper = walk((0.55, 0.9, 0.7), None)
+    assert paper.success and paper.subset == 0  # Algorithm 1: the first success, however narrow
+    walked = walk((0.55, 0.9, 0.7), 0.8)
+    assert walked.success and walked.subset == 1 and walked.counts["subsets"] == 2
+    assert walked.scores is not None and walked.scores.score.max() == 0.9
+    # no subset reaches 0.95: the best success of all three
+    best = walk((0.55, 0.9, 0.7), 0.95)
+    assert best.success and best.subset == 1 and best.counts["subsets"] == 3
+    # a failure-only later subset does not displace an earlier narrow success
+    narrow = walk((0.55, 0.3, 0.2), 0.8)
+    assert narrow.success and narrow.subset == 0

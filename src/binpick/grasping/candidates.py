@@ -358,11 +358,15 @@ def walk_subsets(
     feasible: Feasibility,
     scorer: Callable[[Candidates], SubsetScores],
     stop_at_feasible: bool = False,
+    until: float | None = None,
 ) -> WalkResult:
     """The paper's walk: subsets best first; prune, check feasibility, score; stop at a success.
 
     scorer: maps the feasible candidates of a subset to :class:`SubsetScores`.
     stop_at_feasible: stop at the first subset with any feasible candidate (the naive policy).
+    until: stop only at a subset whose best predicted success scores at least this
+    (``grasping.walk_until``); when none does, the best predicted success of every subset walked
+    is returned. None: stop at the first predicted success (the paper's Algorithm 1).
     When no subset holds a predicted success, the best-scored feasible candidate seen is
     returned with ``success=False`` (the picker may then capture another view).
     """
@@ -370,6 +374,7 @@ def walk_subsets(
     counts = {"candidates": len(cands), "pruned": 0, "checked": 0, "feasible": 0, "scored": 0, "subsets": 0}
     subsets, _ = split_subsets(cands.stability, f) if len(cands) else ([], None)
     fallback: tuple[float, int, int, NDArray[np.int64], SubsetScores, int] | None = None
+    held: tuple[float, int, int, NDArray[np.int64], SubsetScores, int] | None = None  # best success
     for k, idx in enumerate(subsets):
         if len(idx) == 0:
             continue
@@ -396,14 +401,20 @@ def walk_subsets(
         timings["score"] += time.perf_counter() - t2
         counts["scored"] += len(idx)
         b = int(np.argmax(sc.score))
-        if sc.success[b] or stop_at_feasible:
+        if stop_at_feasible:
             return WalkResult(int(idx[b]), bool(sc.success[b]), k, idx, sc, counts, timings,
                               _funnel(size, idx, sc))
-        if np.any(sc.success):  # best score is not a success but another is (custom scorers)
+        if np.any(sc.success):  # the best success (custom scorers may call a lower score a success)
             b = int(np.flatnonzero(sc.success)[np.argmax(sc.score[sc.success])])
-            return WalkResult(int(idx[b]), True, k, idx, sc, counts, timings, _funnel(size, idx, sc))
+            if until is None or sc.score[b] >= until:
+                return WalkResult(int(idx[b]), True, k, idx, sc, counts, timings, _funnel(size, idx, sc))
+            if held is None or sc.score[b] > held[0]:
+                held = (float(sc.score[b]), int(idx[b]), k, idx, sc, size)
         if fallback is None or sc.score[b] > fallback[0]:
             fallback = (float(sc.score[b]), int(idx[b]), k, idx, sc, size)
+    if held is not None:
+        _, best, k, idx, sc, size = held
+        return WalkResult(best, True, k, idx, sc, counts, timings, _funnel(size, idx, sc))
     if fallback is None:
         return WalkResult(None, False, -1, np.zeros(0, np.int64), None, counts, timings)
     _, best, k, idx, sc, size = fallback

@@ -296,7 +296,7 @@ class LearnedPolicy:
 
         def walk(c: Candidates) -> WalkResult:
             return walk_subsets(c, g.subsets, self.cfg.hand, self.cfg.bin, g,
-                                _avoiding(self.feasible, state, self.cfg), score)
+                                _avoiding(self.feasible, state, self.cfg), score, until=g.walk_until)
 
         cands, res = walk_with_wall_tilts(cands, self.cfg, walk, state.hypotheses, self.scorer.part)
         timings.update({k: v for k, v in res.timings.items() if k != "score"})
