@@ -79,6 +79,23 @@ def test_refuses_mixing_experiments_and_bad_folders(tmp_path):
         TrialStore(tmp_path / "junk")
 
 
+def test_a_store_is_bound_to_its_parts_mesh_not_only_its_name(tmp_path):
+    """Two mesh files of one name (an edited part) are two parts: a store of one refuses the
+    other's trials, and train refuses to pool their runs."""
+    for run, mesh in (("a", "1111"), ("b", "2222")):
+        with TrialStore(tmp_path / run) as st:
+            st.bind("bracket", config_hash(CFG), FP, mesh)
+            st.add(_rec(0))
+            st.add(_rec(1, success=False))
+    with TrialStore(tmp_path / "a") as st:
+        st.bind("bracket", config_hash(CFG), FP, "1111")  # the same mesh resumes
+        with pytest.raises(DataError, match="another part named 'bracket'.*mesh 1111"):
+            st.bind("bracket", config_hash(CFG), FP, "2222")
+    with pytest.raises(DataError, match="another mesh named 'bracket'"):
+        load_training_data([tmp_path / "a", tmp_path / "b"])
+    assert len(load_training_data([tmp_path / "a", tmp_path / "a"])[1]) == 4
+
+
 def test_training_data_uses_valid_trials_with_a_grasp(tmp_path):
     with TrialStore(tmp_path / "run") as st:
         st.bind("rect", config_hash(CFG), FP)

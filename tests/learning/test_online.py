@@ -182,6 +182,34 @@ def test_outcome_weights_cap_the_share_and_calibration_scores():
                        "rect", 1) is None
 
 
+def test_a_store_learns_one_mesh_and_refuses_another_of_the_same_name(tmp_path):
+    """A user mesh's rows go to its store under its name; another mesh file of the same name (an
+    edited part) is refused there, and collect's rows of another mesh are not trained on."""
+    from binpick.errors import DataError
+    from binpick.learning.online import training_rows
+    from binpick.shapes import example_mesh
+
+    example_mesh("tee").export(tmp_path / "tee.stl")
+    (tmp_path / "edited").mkdir()
+    example_mesh("hexprism").export(tmp_path / "edited" / "tee.stl")
+    tee, edited = get_part(tmp_path / "tee.stl"), get_part(tmp_path / "edited" / "tee.stl")
+    assert tee.name == edited.name == "tee" and tee.fingerprint != edited.fingerprint
+    store = tmp_path / "store"
+    fp = FeatureParams.from_config(CFG.grasping, CFG.hand)
+    learner = OnlineLearner(CFG, tee, store, None, None, background=False)  # records outcomes only
+    _observe(learner, [1, 0, 1, 0], np.random.default_rng(8))
+    assert learner.current.version == 1 and len(learner.training_rows()[1]) == 4
+    with TrialStore(store, experiment=EXPERIMENT) as st:
+        assert {r.part for r in st.records()} == {"tee"} and st.get_meta(f"{EXPERIMENT}:mesh") == tee.fingerprint
+    with pytest.raises(DataError, match="another part named 'tee'"):
+        OnlineLearner(CFG, edited, store, None, None, background=False)
+    with TrialStore(store) as st:  # collect's trials of the edited mesh in the same file
+        st.bind("tee", "h", fp.as_dict(), edited.fingerprint)
+        st.add(TrialRecord(1, "tee", True, feature=(0.0,) * 25))
+    assert len(training_rows(store, "tee", fp, tee.fingerprint)[1]) == 4
+    assert len(training_rows(store, "tee", fp, edited.fingerprint)[1]) == 5
+
+
 def test_online_learning_needs_the_forest(tmp_path, rect, db):
     with pytest.raises(ConfigError, match="classifier"):
         _learner(tmp_path, rect, db, replace(CFG, **{"discriminator.classifier": "svm"}))

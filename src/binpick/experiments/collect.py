@@ -152,7 +152,7 @@ def collect(cfg: Config, part_spec: str, trials: int, seed: int, run: Path, work
         from binpick.grasping.swept import FeatureParams
 
         fp = FeatureParams.from_config(cfg.grasping, cfg.hand)
-        store.bind(part.name, config_hash(cfg), fp.as_dict())
+        store.bind(part.name, config_hash(cfg), fp.as_dict(), part.fingerprint)
         (run / "config.toml").write_text(to_toml(cfg))
         todo = store.pending(seeds)
         total = len(seeds)

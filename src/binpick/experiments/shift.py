@@ -145,6 +145,7 @@ def run_shift(cfg: Config, part_spec: str, bins: int, out: Path, *, offline: tup
     from binpick.grasping.discriminator import Discriminator
     from binpick.grasping.swept import FeatureParams
     from binpick.learning import OnlineLearner
+    from binpick.learning.online import bind_store
     from binpick.picking import Picker
 
     if bins < 1:
@@ -153,7 +154,10 @@ def run_shift(cfg: Config, part_spec: str, bins: int, out: Path, *, offline: tup
         raise BinPickError(f"offline forests need at least 1 naive trial each (got {list(offline)})")
     t0 = time.perf_counter()
     part = get_part(part_spec)
-    out.mkdir(parents=True, exist_ok=True)
+    fp = FeatureParams.from_config(cfg.grasping, cfg.hand)
+    # a rerun on another part (an edited mesh of the same name too) or config stops here, before
+    # anything of the run is rewritten or an offline forest trained
+    bind_store(out / "store", cfg, part, fp)
     (out / "config.toml").write_text(to_toml(cfg))
     policies = [ONLINE, *(offline_name(n) for n in offline)]
     lines, done = _resume(out, policies)
@@ -162,7 +166,6 @@ def run_shift(cfg: Config, part_spec: str, bins: int, out: Path, *, offline: tup
         tallies[ln["policy"]].add(ln)
     training: dict[str, dict[str, Any]] = {}
     forests: dict[str, Any] = {}
-    fp = FeatureParams.from_config(cfg.grasping, cfg.hand)
     for n in offline:
         if on_stage is not None:
             on_stage(f"the offline-{n} forest: {n} naive trials in other seeded bins (cached)")

@@ -145,15 +145,25 @@ class TrialStore:
         with self.conn:
             self.conn.execute("INSERT OR REPLACE INTO meta (key, value) VALUES (?, ?)", (key, value))
 
-    def bind(self, part: str, cfg_hash: str, feature_params: dict[str, Any] | None = None) -> None:
-        """Record (first time) or check (later) the experiment this store belongs to."""
+    def bind(self, part: str, cfg_hash: str, feature_params: dict[str, Any] | None = None,
+             mesh: str | None = None) -> None:
+        """Record (first time) or check (later) the experiment this store belongs to: the part's
+        name, the config hash, the feature parameters and ``mesh``, the part's geometry
+        (:attr:`binpick.parts.Part.fingerprint`: two meshes of one file name are two parts)."""
         want = {"part": part, "config_hash": cfg_hash}
         if feature_params is not None:
             want["feature_params"] = json.dumps(feature_params, sort_keys=True)
+        if mesh is not None:
+            want["mesh"] = mesh
         for k, v in want.items():
             have = self.get_meta(self._prefix + k)
             if have is None:
                 self.set_meta(self._prefix + k, v)
+            elif have != v and k == "mesh":
+                raise DataError(
+                    f"{self.path} holds trials of another part named {part!r} (mesh {have}, this one "
+                    f"{v}): the geometry changed; use another folder for this mesh"
+                )
             elif have != v:
                 raise DataError(
                     f"{self.path} holds trials with {k} = {have}, not {v}: use another run "
@@ -271,6 +281,7 @@ def load_training_data(run_dirs: Iterable[str | Path]) -> tuple[np.ndarray, np.n
     """
     Xs, ys = [], []
     part: str | None = None
+    mesh: str | None = None
     fparams: dict[str, Any] | None = None
     dirs = [Path(d) for d in run_dirs]
     if not dirs:
@@ -280,16 +291,19 @@ def load_training_data(run_dirs: Iterable[str | Path]) -> tuple[np.ndarray, np.n
             raise DataError(f"run folder not found: {d}")
         with TrialStore(d, create=False) as st:
             X, y = st.training_data()
-            p, fp = st.get_meta("part"), st.feature_params
+            p, fp, m = st.get_meta("part"), st.feature_params, st.get_meta("mesh")
         if len(y) == 0:
             raise DataError(f"{d} has no valid trials with a grasp to train on")
         if part is not None and p != part:
             raise DataError(
                 f"{d} holds trials of part {p!r}, the others of {part!r}: train one part at a time"
             )
+        if mesh is not None and m is not None and m != mesh:
+            raise DataError(f"{d} holds trials of another mesh named {p!r} (mesh {m}, the others {mesh}): "
+                            "train one part at a time")
         if fparams is not None and fp != fparams:
             raise DataError(f"{d} was collected with other feature parameters than the other runs")
-        part, fparams = p, fp
+        part, fparams, mesh = p, fp, mesh or m
         Xs.append(X)
         ys.append(y)
     widths = {X.shape[1] for X in Xs}

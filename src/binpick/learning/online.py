@@ -232,16 +232,28 @@ def _pool(nice: int) -> Any:
     return _POOL[nice]
 
 
-def training_rows(store_dir: Path, part: str, fp: FeatureParams) -> tuple[FloatArray, np.ndarray, int]:
+def bind_store(store_dir: str | Path, cfg: Config, part: Part, fp: FeatureParams) -> int:
+    """Tie the learner's table of the store in ``store_dir`` to ``part`` (its name and its mesh's
+    fingerprint: an edited mesh or another file of the same name is another part), the config and
+    the feature (first time), or check that it is theirs (DataError if not); its stored rows."""
+    with TrialStore(store_dir, experiment=EXPERIMENT) as st:
+        st.bind(part.name, config_hash(cfg), fp.as_dict(), part.fingerprint)
+        return len(st)
+
+
+def training_rows(store_dir: Path, part: str, fp: FeatureParams,
+                  mesh: str | None = None) -> tuple[FloatArray, np.ndarray, int]:
     """``X (n, b_y*b_z)``, ``y (n,)`` of every valid row with a feature in the store of
-    ``store_dir`` (the online rows, and ``binpick collect``'s of the same part and feature in the
-    same file), and the count of online rows stored."""
+    ``store_dir`` (the online rows, and ``binpick collect``'s of the same part, mesh fingerprint
+    ``mesh`` when both know it, and feature in the same file), and the count of online rows stored."""
     with TrialStore(store_dir, experiment=EXPERIMENT) as st:
         X, y = st.training_data()
         rows = len(st)
     Xs, ys = [X.reshape(len(y), -1) if len(y) else np.zeros((0, fp.size))], [y]
     with TrialStore(store_dir) as st:
-        if st.get_meta("part") == part and st.feature_params == fp.as_dict():
+        theirs = st.get_meta("mesh")
+        if st.get_meta("part") == part and st.feature_params == fp.as_dict() and \
+                (mesh is None or theirs is None or theirs == mesh):
             Xc, yc = st.training_data()
             if len(yc):
                 Xs.append(Xc)
@@ -258,17 +270,19 @@ def load_version(path: Path, fp: FeatureParams, part: str) -> ModelVersion:
                         int(m.get("rows", m["samples"])))
 
 
-def refit_job(store_dir: str, cfg_json: str, part: str, version: int) -> ModelVersion | str:
-    """One refit (run in the worker process, or in the caller): read the rows of the store, fit
-    version ``version`` (:func:`fit_version`), save it to ``models/``; the version, or why none was
-    made (the rows hold one outcome)."""
+def refit_job(store_dir: str, cfg_json: str, part: str, version: int,
+              mesh: str | None = None) -> ModelVersion | str:
+    """One refit (run in the worker process, or in the caller): read the rows of the store
+    (:func:`training_rows` of ``part`` and its mesh fingerprint ``mesh``), fit version ``version``
+    (:func:`fit_version`), save it to ``models/``; the version, or why none was made (the rows hold
+    one outcome)."""
     import json
 
     from binpick.config import config_from_dict
 
     cfg = config_from_dict(json.loads(cfg_json))
     fp = FeatureParams.from_config(cfg.grasping, cfg.hand)
-    X, y, rows = training_rows(Path(store_dir), part, fp)
+    X, y, rows = training_rows(Path(store_dir), part, fp, mesh)
     new = fit_version(X, y, cfg, fp, part, version, rows)
     if new is None or new.model is None:
         return f"{len(y)} rows, all {'successes' if len(y) and y[0] else 'failures'}"
@@ -335,9 +349,7 @@ class OnlineLearner:
         self.dir = Path(store_dir)
         self.fp = FeatureParams.from_config(cfg.grasping, cfg.hand)
         self.models = self.dir / "models"
-        with self._store() as st:
-            st.bind(part.name, config_hash(cfg), self.fp.as_dict())
-            rows = len(st)
+        rows = bind_store(self.dir, cfg, part, self.fp)
         self.rng = np.random.default_rng([cfg.seed, 21])
         self.log = RefitLog()
         self.context: dict[str, Any] = {}  # added to each row's extras (e.g. the bin and pick)
@@ -357,7 +369,7 @@ class OnlineLearner:
                                          part.name)
             self._asked = self._current.rows
         elif rows >= cfg.learning.initial_trials and rows:  # rows but no version yet: fit them, here
-            self._apply(refit_job(str(self.dir), self._cfg_json, part.name, self._next))
+            self._apply(refit_job(*self._job_args()))
         if background:
             _pool(cfg.learning.refit_nice)
 
@@ -480,7 +492,7 @@ class OnlineLearner:
         """Refit now: in the background process (one at a time; asked while one runs, it runs once
         more after it) or, with ``background=False``, here."""
         if not self.background:
-            self._apply(refit_job(str(self.dir), self._cfg_json, self.part.name, self._next))
+            self._apply(refit_job(*self._job_args()))
             return
         with self._lock:
             if self._future is not None and not self._future.done():
@@ -491,8 +503,12 @@ class OnlineLearner:
     def _submit(self) -> None:
         """Hand the next refit to the worker process (called holding the lock)."""
         pool = _pool(self.cfg.learning.refit_nice)
-        self._future = pool.submit(refit_job, str(self.dir), self._cfg_json, self.part.name, self._next)
+        self._future = pool.submit(refit_job, *self._job_args())
         self._future.add_done_callback(self._done)
+
+    def _job_args(self) -> tuple[str, str, str, int, str]:
+        """The arguments of :func:`refit_job` for the next version of this learner."""
+        return str(self.dir), self._cfg_json, self.part.name, self._next, self.part.fingerprint
 
     def _done(self, fut: Future[ModelVersion | str]) -> None:
         try:
@@ -518,7 +534,7 @@ class OnlineLearner:
 
     def training_rows(self) -> tuple[FloatArray, np.ndarray, int]:
         """See :func:`training_rows` (this learner's store, part and feature)."""
-        return training_rows(self.dir, self.part.name, self.fp)
+        return training_rows(self.dir, self.part.name, self.fp, self.part.fingerprint)
 
     def wait(self) -> None:
         """Return once no refit runs or is queued (tests; the end of a shift)."""
