@@ -96,3 +96,37 @@ def test_config_has_a_validated_learning_section():
         replace(Config(), **{"learning.refit_every": 0})
     with pytest.raises(ConfigError, match="exploration"):
         replace(Config(), **{"learning.exploration": "epsilon"})
+
+
+def test_shift_cli_learns_on_a_user_mesh_and_keeps_its_store_to_that_mesh(tmp_path, run_cli):
+    """binpick shift --part my.stl: the mesh's picks are recorded and refitted on, under its name, in
+    a store bound to its geometry; a rerun into the same folder with another mesh of the same file
+    name (an edited part) is refused before anything of the run is rewritten."""
+    from binpick.parts import get_part
+    from binpick.shapes import example_mesh
+
+    mesh, edited = tmp_path / "tee.stl", tmp_path / "edited" / "tee.stl"
+    example_mesh("tee").export(mesh)
+    edited.parent.mkdir()
+    example_mesh("hexprism").export(edited)
+    toml = tmp_path / "c.toml"
+    # seed 0, 3 tees: the naive picks fail four times (fingers stall on the flange) and then succeed
+    toml.write_text("[scene]\ncount = 3\n[learning]\nrefit_every = 1\n[discriminator]\nn_estimators = 10\n")
+    out = tmp_path / "shift"
+    args = ("--bins", "1", "--initial-trials", "1", "--offline", "none", "--out", str(out), "-c", str(toml),
+            "--json")
+    r = run_cli("shift", "--part", str(mesh), *args)
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout.strip().splitlines()[-1])
+    assert s["part"] == "tee" and s["attempts"] >= 1 and s["bins"] == 1
+    assert json.loads((out / "summary.json").read_text())["part"] == "tee"
+    with TrialStore(out / "store", experiment=EXPERIMENT) as st:
+        assert len(st) == s["attempts"] and {rec.part for rec in st.records()} == {"tee"}
+        assert st.get_meta(f"{EXPERIMENT}:mesh") == get_part(mesh).fingerprint
+    assert s["successes"] >= 1 and s["failures"] >= 1  # both outcomes: the rows were refitted on
+    assert s["refits"] >= 1 and s["versions"][0]["samples"] >= 2
+    assert (out / "store" / "models" / f"{EXPERIMENT}-v1.skops").is_file()
+    before = {p: (out / p).read_text() for p in ("picks.jsonl", "config.toml", "summary.json")}
+    bad = run_cli("shift", "--part", str(edited), *args)
+    assert bad.returncode == 2 and "another part named 'tee'" in bad.stderr, bad.stderr
+    assert {p: (out / p).read_text() for p in before} == before
