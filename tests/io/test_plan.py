@@ -281,3 +281,34 @@ def test_plan_and_outcome_with_learn_store_the_row_and_refit(scene, tmp_path, ru
     assert recs[0].feature == tuple(first["grasp"]["feature"])
     r = run_cli("plan", "--frame", str(scene / "a"), "--learn", str(learn), "--model", str(toml))
     assert r.returncode == 2 and "not both" in r.stderr
+
+
+def test_plan_and_outcome_with_learn_on_a_user_mesh(tmp_path, run_cli):
+    """binpick plan/outcome --learn --part my.stl: the row goes to the store under the mesh's name,
+    bound to its geometry; another mesh file of the same name cannot plan with that store's forest
+    nor append to it."""
+    from binpick.experiments.store import TrialStore
+    from binpick.learning import EXPERIMENT
+    from binpick.shapes import example_mesh
+
+    mesh, edited = tmp_path / "hexprism.stl", tmp_path / "edited" / "hexprism.stl"
+    example_mesh("hexprism").export(mesh)
+    edited.parent.mkdir()
+    example_mesh("tee").export(edited)
+    capture_scene(replace(Config(), seed=SEED), str(mesh), tmp_path / "f", layout="flat", count=3)
+    toml = tmp_path / "c.toml"
+    toml.write_text("[learning]\ninitial_trials = 1\n[discriminator]\nn_estimators = 10\n")
+    s, learn = tmp_path / "s.npz", tmp_path / "learn"
+    common = ("--learn", str(learn), "-c", str(toml), "--json")
+    plan = _last(run_cli("plan", "--frame", str(tmp_path / "f"), "--part", str(mesh), "--state", str(s),
+                         *common))
+    assert plan["policy"] == "online" and plan["grasp"] is not None
+    done = _last(run_cli("outcome", "failure", "--state", str(s), "--part", str(mesh), *common))
+    assert done["learning"]["row"] == 1
+    with TrialStore(learn, experiment=EXPERIMENT) as st:
+        rec, = st.records()
+        assert rec.part == "hexprism" and rec.feature == tuple(plan["grasp"]["feature"])
+        assert st.get_meta(f"{EXPERIMENT}:mesh") == get_part(mesh).fingerprint
+    bad = run_cli("plan", "--frame", str(tmp_path / "f"), "--part", str(edited), "--state",
+                  str(tmp_path / "s2.npz"), *common)
+    assert bad.returncode == 2 and "another part named 'hexprism'" in bad.stderr, bad.stderr
