@@ -89,7 +89,7 @@ def test_a_store_is_bound_to_its_parts_mesh_not_only_its_name(tmp_path):
             st.add(_rec(1, success=False))
     with TrialStore(tmp_path / "a") as st:
         st.bind("bracket", config_hash(CFG), FP, "1111")  # the same mesh resumes
-        with pytest.raises(DataError, match="another part named 'bracket'.*mesh 1111"):
+        with pytest.raises(DataError, match=r"another part named 'bracket' \(mesh 1111"):
             st.bind("bracket", config_hash(CFG), FP, "2222")
     with pytest.raises(DataError, match="another mesh named 'bracket'"):
         load_training_data([tmp_path / "a", tmp_path / "b"])

@@ -200,7 +200,8 @@ def test_a_store_learns_one_mesh_and_refuses_another_of_the_same_name(tmp_path):
     _observe(learner, [1, 0, 1, 0], np.random.default_rng(8))
     assert learner.current.version == 1 and len(learner.training_rows()[1]) == 4
     with TrialStore(store, experiment=EXPERIMENT) as st:
-        assert {r.part for r in st.records()} == {"tee"} and st.get_meta(f"{EXPERIMENT}:mesh") == tee.fingerprint
+        assert {r.part for r in st.records()} == {"tee"}
+        assert st.get_meta(f"{EXPERIMENT}:mesh") == tee.fingerprint
     with pytest.raises(DataError, match="another part named 'tee'"):
         OnlineLearner(CFG, edited, store, None, None, background=False)
     with TrialStore(store) as st:  # collect's trials of the edited mesh in the same file
