@@ -810,9 +810,11 @@ class LearningConfig(_Section):
         "walk by 15 % on the loaded 2-core machine, benchmarks/online.py)")
     trust_min_samples: int = Field(40, ge=1, description="rows the forest needs before it can be trusted "
                                    "(ours: the offline demo's 40 naive trials)")
-    trust_oob_error: float = Field(0.1, ge=0, le=1, description="the forest is trusted (exploration off) "
-                                   "when its out-of-bag error at success_threshold is at most this (ours: "
-                                   "the offline-40 forest's 5-fold error in the tray, 0.10)")
+    trust_oob_error: float = Field(
+        0.1, ge=0, le=1, description="the forest is trusted (exploration off) when its out-of-bag error at "
+        "success_threshold is at most this (ours, not tuned: the offline-40 forest's 5-fold error in the "
+        "tray, 0.10; a sweep of 0.05/0.1/0.2 on rect, tray-9, three 8-bin shifts failed 26/30/30 times in "
+        "about 243 attempts and 4/4/3 after attempt 40, so it cannot tell them apart; docs/online.md)")
     max_outcome_share: float = Field(
         1.0, ge=0.5, le=1, description="selection bias: an online forest sees mostly predicted successes; "
         "when one outcome holds more than this share of the rows, its rows are weighted down to this share "
