@@ -832,11 +832,19 @@ class ViewsConfig(_Section):
     ring_azimuths: int = Field(8, ge=1, le=72, description="directions per ring tilt, evenly "
                                "spaced in azimuth from -x (ours)")
     max_views: int = Field(3, ge=1, description="captures per pick at most (paper: 3)")
-    on_failure: Literal["execute", "skip", "attention"] = Field(
+    on_failure: Literal["execute", "skip", "attention", "push"] = Field(
         "execute", description="what the Picker does when the best grasp is still a predicted failure "
         "after the last useful view: execute it anyway and record it as a predicted failure (the "
-        "paper's confusion tables need those picks), skip it and execute nothing, or stop and "
-        "report 'bin needs attention' with the best grasp's figures (ours)")
+        "paper's confusion tables need those picks), skip it and execute nothing, stop and "
+        "report 'bin needs attention' with the best grasp's figures, or 'push': disturb the pile "
+        "(push the target part, or the part resting on it, toward free space; section push), forget "
+        "the merged memory and look again, at most max_pushes times a pick, then execute; 'push' "
+        "also pushes a part off a wall when no grasp is feasible (needs a robot that can push, "
+        "binpick.faces.Pusher) (ours: in 30-part deep piles 48 of 67 forced predicted failures "
+        "failed)")
+    max_pushes: int = Field(
+        1, ge=0, description="pushes a pick may make with on_failure 'push' before it executes the best "
+        "predicted failure (or, with no feasible grasp, stops) (ours)")
     confident_margin: float = Field(
         0.0, ge=0, le=0.5, description="a pick with views left also looks again when its best grasp is "
         "a predicted success by less than this (score < success_threshold + margin) and some unused "
@@ -886,6 +894,33 @@ class ViewsConfig(_Section):
         return v
 
 
+class PushConfig(_Section):
+    """The push primitive (``views.on_failure = "push"``): where the planner pushes a part that cannot
+    be grasped, and how the cell pushes (:mod:`binpick.grasping.push`, :func:`binpick.sim.execute.push`)."""
+
+    distance: float = Field(
+        0.04, gt=0, le=0.2, description="stroke length, m (ours: more than a 30 mm part's width, so a "
+        "part against a wall or a neighbour comes free of it; a rect alone in the bin pushed 20 / 40 "
+        "/ 60 mm slides 13 / 33 / 53 mm, the rest closes the start gap, tests/sim/test_execute.py)")
+    height_fraction: float = Field(
+        0.4, ge=0, le=1, description="the closed fingertips push at this fraction of the part's "
+        "estimated height above its lowest point (ours, measured on a part alone in the bin: a lying "
+        "40 mm-stroke cyl rolls 28 mm ahead at 0.5 and 42 mm at 0.35; fingertips 10 mm below its top "
+        "(0.67) rolled it back under the fingers, 104 mm the wrong way on a 60 mm stroke; the rect "
+        "slides 33 mm at any of them)")
+    clearance: float = Field(
+        0.006, ge=0, description="gap between the closed fingers' face and the part's side at the start, "
+        "m (ours: covers a 2-5 mm pose error without landing on the part)")
+    directions: int = Field(
+        8, ge=1, le=72, description="push directions tried, evenly spaced in azimuth; the freest "
+        "first (ours)")
+    min_room: float = Field(
+        0.01, ge=0, description="a direction is tried only if the part can move at least this far "
+        "before its estimated model meets a wall, m (ours)")
+    speed: float = Field(0.05, gt=0, description="stroke speed, m/s (ours: a careful industrial push; "
+                         "a 40 mm stroke takes 0.8 s)")
+
+
 class Config(_Section):
     """The root config."""
 
@@ -900,6 +935,7 @@ class Config(_Section):
     grasping: GraspingConfig = GraspingConfig()
     discriminator: DiscriminatorConfig = DiscriminatorConfig()
     views: ViewsConfig = ViewsConfig()
+    push: PushConfig = PushConfig()
     learning: LearningConfig = LearningConfig()
     guard: GuardConfig = GuardConfig()
     io: IOConfig = IOConfig()

@@ -4,6 +4,12 @@ The simulated cell (``binpick.sim``) implements both. A real installation implem
 two protocols (e.g. an OpenNI/RealSense driver and a robot controller) and the planner cannot
 tell the difference: it only ever sees :class:`~binpick.types.DepthFrame` and
 :class:`~binpick.types.PickOutcome`.
+
+A robot that can also push (:class:`Pusher`: ``push(cmd) -> PushOutcome``) lets the Picker disturb a
+pile where nothing can be grasped (``views.on_failure = "push"``); pushing is optional: a Robot without
+it works with every other setting, and the Picker refuses ``"push"`` for it with a clear error.
+The simulated robot and the replay robot (:class:`binpick.io.recorded.DryRunRobot`) push;
+``binpick serve`` has no push action for a controller and refuses ``"push"``.
 """
 
 from __future__ import annotations
@@ -13,7 +19,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
-from binpick.types import DepthFrame, GraspCommand, PickOutcome
+from binpick.types import DepthFrame, GraspCommand, PickOutcome, PushCommand, PushOutcome
 
 
 @runtime_checkable
@@ -48,4 +54,16 @@ class Robot(Protocol):
 
     def park(self) -> None:
         """Move the picking arm out of the sensor's view (before a capture)."""
+        ...
+
+
+@runtime_checkable
+class Pusher(Protocol):
+    """A robot that can push (optional, besides :class:`Robot`): the Picker's ``views.on_failure =
+    "push"`` needs it."""
+
+    def push(self, cmd: PushCommand) -> PushOutcome:
+        """Fingers closed: descend (force-limited: stop on whatever is in the way) to
+        ``cmd.T_world_tcp``, move ``cmd.distance`` along ``cmd.direction``, rise, leave the sensor's
+        view; report whether the stroke ran."""
         ...

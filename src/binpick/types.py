@@ -2,7 +2,8 @@
 
 Follow one pick through them: the sensor returns a :class:`DepthFrame`; perception turns it
 into :class:`ObjectHypothesis` records; grasping turns those into a :class:`GraspCommand`;
-the robot executes it and returns a :class:`PickOutcome`.
+the robot executes it and returns a :class:`PickOutcome`. When nothing can be grasped the Picker
+may send a :class:`PushCommand` instead (the robot reports a :class:`PushOutcome`).
 """
 
 from __future__ import annotations
@@ -111,6 +112,64 @@ class PickOutcome:
     sim_time: float = 0.0
     wall_time: float = 0.0
     reason: str = ""
+    extras: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class PushCommand:
+    """A push for the robot to execute: what a cell does when nothing can be grasped (disturb the
+    pile, then look again).
+
+    The fingers are closed; the hand descends along its tool z from ``approach_distance`` above
+    the start to ``T_world_tcp`` (a compliant arm may stop early on a part), moves ``distance``
+    along ``direction`` keeping its orientation, then rises back along -tool z.
+
+    T_world_tcp: ``(4, 4)`` TCP pose at the start of the stroke (tool frame of
+        :class:`GraspCommand`; the planner turns tool y along ``direction``, so the fingers' flat
+        face pushes).
+    direction: ``(3,)`` unit horizontal vector (world), the way the stroke goes.
+    distance: length of the stroke, m (>= 0).
+    approach_distance: the hand starts this far above the start pose along -tool z, and rises as
+        far at the end of the stroke, m.
+    """
+
+    T_world_tcp: FloatArray
+    direction: FloatArray
+    distance: float
+    approach_distance: float = 0.10
+
+    @property
+    def T_world_approach(self) -> FloatArray:
+        """``(4, 4)`` TCP pose the descent starts from."""
+        T = np.asarray(self.T_world_tcp, dtype=np.float64).copy()
+        T[:3, 3] -= self.approach_distance * T[:3, 2]
+        return T
+
+    @property
+    def T_world_end(self) -> FloatArray:
+        """``(4, 4)`` TCP pose at the end of the stroke."""
+        T = np.asarray(self.T_world_tcp, dtype=np.float64).copy()
+        T[:3, 3] += self.distance * np.asarray(self.direction, dtype=np.float64)
+        return T
+
+
+@dataclass(frozen=True)
+class PushOutcome:
+    """What the cell reports after a push: what a real controller can tell.
+
+    valid: False when nothing was pushed (the controller refused the motion, the hand's start pose
+        collided, the simulation blew up); True when the stroke ran (whether anything moved is not
+        for the controller to say: the next capture shows it).
+    reason: a short human-readable explanation.
+    sim_time: simulated duration (s, 0 on a real cell); wall_time: wall-clock seconds.
+    extras: anything else the cell measured (floats). The simulator adds what only it knows, for
+        evaluation (keys ``truth_*``: how far the parts moved): the planner never reads them.
+    """
+
+    valid: bool = True
+    reason: str = ""
+    sim_time: float = 0.0
+    wall_time: float = 0.0
     extras: dict[str, float] = field(default_factory=dict)
 
 

@@ -59,6 +59,19 @@ its own frame).
 A grasp whose approach pose already penetrates a part or the bin (the arm could not have got
 there) fails at once, without physics.
 
+A push (:func:`push`, the Picker's ``views.on_failure = "push"``) is the same kind of trial with
+the fingers closed: the hand is placed at ``cmd.T_world_approach``, descends to the start pose in
+``descend_time`` (force-limited like a grasp's approach: it stops on a part in the way, as a
+compliant arm would), dwells, moves ``cmd.distance`` along ``cmd.direction`` at ``push.speed``
+(minimum-jerk), rises by ``cmd.approach_distance``, then is parked while the parts settle, as
+after a grasp. Physics decides what moves. The outcome (:class:`SimPushOutcome`) reports what a
+controller knows (``depth_deficit``: how far above the start the descent stopped, m; ``stroke``:
+how far the TCP went along the direction, m; ``hit_bin`` 0/1) and, for evaluation only, keys
+``truth_*``: the target part (nearest the start of the stroke's far side, ``truth_target``), how
+far it moved (``truth_target_moved``, m) and along the direction (``truth_target_along``, m), the
+largest displacement of another part (``truth_others_moved``, m) and how many parts moved more
+than 5 mm (``truth_parts_moved``).
+
 A physics blow-up - non-finite state, a MuJoCo warning (bad qacc, instability, constraint
 buffer full), a part moving faster than ``physics.blowup_speed`` or leaving the cell region -
 returns ``SimOutcome(valid=False, success=False)`` and restores the cell to its state before
@@ -68,7 +81,9 @@ the trial, so a blown-up trial neither counts nor corrupts the bin.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -76,7 +91,7 @@ from numpy.typing import NDArray
 from binpick.errors import SimulationError
 from binpick.geometry import FloatArray, invert
 from binpick.sim.cell import SimCell, captured_mujoco_warnings, hand_joint_targets
-from binpick.types import GraspCommand, PickOutcome
+from binpick.types import GraspCommand, PickOutcome, PushCommand, PushOutcome
 
 REGION_HALF = 1.0  # a present part outside |x|,|y| < 1 m or -0.2 < z < 1.5 m has left the cell
 MAX_SPIN = 1000.0  # rad/s: no part of the cell spins this fast unless the physics blew up
@@ -157,6 +172,133 @@ class _Blowup(Exception):
     pass
 
 
+CLOSED_CMD = -0.005  # finger command beyond fully closed, so the force limit (not the gain) sets the grip
+
+
+class _Trial:
+    """One physics trial of the hand in ``cell``, a grasp (:func:`execute_grasp`) or a push
+    (:func:`execute_push`): the state to return to when the physics blows up, the blow-up checks,
+    the driven phases and the release. The caller checks that the bin holds a part first."""
+
+    def __init__(self, cell: SimCell) -> None:
+        import mujoco
+
+        self.wall0 = time.perf_counter()
+        self.cell, self.m, self.d = cell, cell.model, cell.data
+        m, d, ids = self.m, self.d, cell.ids
+        self.present = cell.present()
+        self.state0 = np.empty(mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_INTEGRATION))
+        mujoco.mj_getState(m, d, self.state0, mujoco.mjtState.mjSTATE_INTEGRATION)
+        self.warn0 = np.array(d.warning.number)
+        self.t_sim0 = d.time
+        self.dt = m.opt.timestep
+        self.part_dofs = np.concatenate([np.arange(a, a + 6) for a in ids.part_dof[self.present]])
+        self.part_xyz = ids.part_qpos[self.present][:, None] + np.arange(3)
+        self.vmax2 = cell.cfg.physics.blowup_speed ** 2
+        self.is_hand = np.zeros(m.ngeom, dtype=bool)
+        self.is_hand[ids.hand_geoms] = True
+        self.is_bin = np.zeros(m.ngeom, dtype=bool)
+        self.is_bin[cell.bin_geoms] = True
+
+    @property
+    def sim_time(self) -> float:
+        return float(self.d.time - self.t_sim0)
+
+    @property
+    def wall_time(self) -> float:
+        return time.perf_counter() - self.wall0
+
+    def check(self) -> None:
+        """Raise :class:`_Blowup` when the physics blew up (module doc)."""
+        import mujoco
+
+        d, ph = self.d, self.cell.cfg.physics
+        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+            raise _Blowup("non-finite state (NaN/inf in qpos or qvel)")
+        warn = d.warning.number
+        if np.any(warn > self.warn0):
+            names = [mujoco.mjtWarning(k).name for k in np.flatnonzero(warn > self.warn0)]
+            raise _Blowup(f"MuJoCo warning {', '.join(names)}")
+        v = d.qvel[self.part_dofs].reshape(-1, 6)
+        v2 = v * v
+        if (v2[:, 0] + v2[:, 1] + v2[:, 2]).max() > self.vmax2:
+            raise _Blowup(f"a part moves faster than {ph.blowup_speed} m/s")
+        if (v2[:, 3] + v2[:, 4] + v2[:, 5]).max() > MAX_SPIN ** 2:
+            raise _Blowup(f"a part spins faster than {MAX_SPIN} rad/s")
+        p = d.qpos[self.part_xyz]
+        if np.any(np.abs(p[:, :2]) > REGION_HALF) or np.any(p[:, 2] < -0.2) or np.any(p[:, 2] > 1.5):
+            raise _Blowup("a part left the cell region")
+
+    def run(self, duration: float, chunk: int, hand_cmd: Callable[[float], FloatArray],
+            finger_cmd: Callable[[float], float], on_chunk: Callable[[], None] | None = None) -> None:
+        """Step ``duration`` s in chunks of ``chunk`` steps, the hand's six joints commanded
+        ``hand_cmd(s)`` and the fingers ``finger_cmd(s)`` (s: 0 -> 1 over the phase); the blow-up
+        check and ``on_chunk()`` after every chunk."""
+        import mujoco
+
+        m, d = self.m, self.d
+        n = max(1, round(duration / self.dt))
+        k = 0
+        while k < n:
+            steps = min(chunk, n - k)
+            s = (k + steps) / n
+            d.ctrl[:6] = hand_cmd(s)
+            d.ctrl[6:8] = finger_cmd(s)
+            mujoco.mj_step(m, d, nstep=steps)
+            k += steps
+            self.check()
+            if on_chunk is not None:
+                on_chunk()
+
+    def hand_on_bin(self) -> bool:
+        """The hand touches the bin (or the ground) now."""
+        d = self.d
+        if not d.ncon:
+            return False
+        g1, g2 = d.contact.geom1[:d.ncon], d.contact.geom2[:d.ncon]
+        is_bin, is_hand = self.is_bin, self.is_hand
+        return bool(np.any((is_bin[g1] & is_hand[g2]) | (is_bin[g2] & is_hand[g1])))
+
+    def restore(self) -> None:
+        """Back to the state before the trial, the hand parked."""
+        import mujoco
+
+        mujoco.mj_setState(self.m, self.d, self.state0, mujoco.mjtState.mjSTATE_INTEGRATION)
+        self.cell.park_hand()
+        mujoco.mj_forward(self.m, self.d)
+
+    def release(self) -> bool:
+        """The fingers open, the hand is parked out of view and the parts settle for
+        ``hand.release_time``; False when the physics blew up meanwhile."""
+        import mujoco
+
+        m, d, hc = self.m, self.d, self.cell.cfg.hand
+        d.ctrl[6:8] = hc.stroke / 2
+        mujoco.mj_step(m, d, nstep=max(1, round(0.05 / self.dt)))
+        self.cell.park_hand()
+        mujoco.mj_step(m, d, nstep=max(1, round(hc.release_time / self.dt)))
+        self.cell.pin_parked()
+        mujoco.mj_forward(m, d)
+        return bool(np.all(np.isfinite(d.qpos))) and not np.any(d.warning.number > self.warn0)
+
+
+_Out = TypeVar("_Out", "SimOutcome", "SimPushOutcome")
+
+
+def _noting_warnings(trial: Callable[[], _Out]) -> _Out:
+    """``trial()`` with MuJoCo's warnings captured; an invalid outcome's reason gains the first."""
+    with captured_mujoco_warnings() as messages:
+        out = trial()
+    if messages and not out.valid:
+        return replace(out, reason=f"{out.reason} ({messages[0].strip()})")
+    return out
+
+
+def _ramp(q0: FloatArray, q1: FloatArray) -> Callable[[float], FloatArray]:
+    """Joint command ``q0 -> q1`` along the minimum-jerk ramp."""
+    return lambda s: q0 + (q1 - q0) * _smooth(s)
+
+
 def execute(cell: SimCell, grasp: GraspCommand, check_reach: bool = True) -> SimOutcome:
     """Execute ``grasp`` in ``cell`` as a physics trial (module doc).
 
@@ -178,31 +320,19 @@ def execute(cell: SimCell, grasp: GraspCommand, check_reach: bool = True) -> Sim
 
 def execute_grasp(cell: SimCell, grasp: GraspCommand) -> SimOutcome:
     """Run ``grasp`` in ``cell`` (see the module docstring). Mutates the cell's physics state."""
-    with captured_mujoco_warnings() as messages:
-        out = _execute(cell, grasp)
-    if messages and not out.valid:
-        return SimOutcome(success=False, valid=False, target=out.target, sim_time=out.sim_time,
-                           wall_time=out.wall_time, reason=f"{out.reason} ({messages[0].strip()})",
-                           extras=out.extras)
-    return out
+    return _noting_warnings(lambda: _execute(cell, grasp))
 
 
 def _execute(cell: SimCell, grasp: GraspCommand) -> SimOutcome:
-    import mujoco
-
     check_grasp(grasp)
     wall0 = time.perf_counter()
-    m, d = cell.model, cell.data
-    hc, ph = cell.cfg.hand, cell.cfg.physics
+    d = cell.data
+    hc = cell.cfg.hand
     ids = cell.ids
     present = cell.present()
     if not present:
         return SimOutcome(success=False, reason="the bin is empty", wall_time=time.perf_counter() - wall0)
-
-    state0 = np.empty(mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_INTEGRATION))
-    mujoco.mj_getState(m, d, state0, mujoco.mjtState.mjSTATE_INTEGRATION)
-    warn0 = np.array(d.warning.number)
-    t_sim0 = d.time
+    trial = _Trial(cell)
 
     T_grasp = np.asarray(grasp.T_world_tcp, dtype=np.float64)
     target = nearest_part(cell, T_grasp[:3, 3])
@@ -215,29 +345,20 @@ def _execute(cell: SimCell, grasp: GraspCommand) -> SimOutcome:
     start_hits = _start_collisions(cell)
     if start_hits:
         cell.park_hand()
-        return SimOutcome(success=False, valid=True, target=target, wall_time=time.perf_counter() - wall0,
+        return SimOutcome(success=False, valid=True, target=target, wall_time=trial.wall_time,
                            reason=f"the approach pose collides with {', '.join(start_hits)}", extras=extras)
     q_app = d.qpos[ids.hand_qpos].copy()
     q_grasp = hand_joint_targets(T_grasp, q_app)
     poses0 = cell.truth_poses()
     pos0 = poses0[:, :3, 3].copy()
 
-    dt = m.opt.timestep
     fingers = ids.finger_geoms
     finger_set = set(int(g) for g in fingers)
     palm = ids.palm_geom
     geom_part = cell.geom_part
-    part_dofs = np.concatenate([np.arange(a, a + 6) for a in ids.part_dof[present]])
-    part_qpos = ids.part_qpos[present]
     touched: set[int] = set()
     palm_touched: set[int] = set()
-    is_hand = np.zeros(m.ngeom, dtype=bool)
-    is_hand[ids.hand_geoms] = True
-    is_bin = np.zeros(m.ngeom, dtype=bool)
-    is_bin[cell.bin_geoms] = True
     hit_bin = [False]
-    vmax2 = ph.blowup_speed ** 2
-    part_xyz = part_qpos[:, None] + np.arange(3)
 
     def contacts() -> tuple[set[int], set[int], bool, bool]:
         """(parts touched by fingers, by the palm, left finger on target, right finger on target)."""
@@ -266,56 +387,23 @@ def _execute(cell: SimCell, grasp: GraspCommand) -> SimOutcome:
                         pp.add(j)
         return fp, pp, left, right
 
-    def check() -> None:
-        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
-            raise _Blowup("non-finite state (NaN/inf in qpos or qvel)")
-        warn = d.warning.number
-        if np.any(warn > warn0):
-            names = [mujoco.mjtWarning(k).name for k in np.flatnonzero(warn > warn0)]
-            raise _Blowup(f"MuJoCo warning {', '.join(names)}")
-        v = d.qvel[part_dofs].reshape(-1, 6)
-        v2 = v * v
-        if (v2[:, 0] + v2[:, 1] + v2[:, 2]).max() > vmax2:
-            raise _Blowup(f"a part moves faster than {ph.blowup_speed} m/s")
-        if (v2[:, 3] + v2[:, 4] + v2[:, 5]).max() > MAX_SPIN ** 2:
-            raise _Blowup(f"a part spins faster than {MAX_SPIN} rad/s")
-        p = d.qpos[part_xyz]
-        if np.any(np.abs(p[:, :2]) > REGION_HALF) or np.any(p[:, 2] < -0.2) or np.any(p[:, 2] > 1.5):
-            raise _Blowup("a part left the cell region")
-
-    def run(duration: float, chunk: int, hand_cmd, finger_cmd, record: bool,
-            on_chunk=None) -> None:
-        n = max(1, round(duration / dt))
-        k = 0
-        while k < n:
-            steps = min(chunk, n - k)
-            s = (k + steps) / n
-            d.ctrl[:6] = hand_cmd(s)
-            d.ctrl[6:8] = finger_cmd(s)
-            mujoco.mj_step(m, d, nstep=steps)
-            k += steps
-            check()
-            if record or on_chunk is not None:
-                fp, pp, left, right = contacts()
-                if record and not hit_bin[0] and d.ncon:
-                    g1, g2 = d.contact.geom1[:d.ncon], d.contact.geom2[:d.ncon]
-                    hit_bin[0] = bool(np.any((is_bin[g1] & is_hand[g2]) | (is_bin[g2] & is_hand[g1])))
-                if record:
-                    touched.update(fp)
-                    palm_touched.update(pp)
-                if on_chunk is not None:
-                    on_chunk(left, right)
+    def record() -> None:
+        """After a chunk of the approach or closing: what the fingers and palm touch, the bin too."""
+        fp, pp, _, _ = contacts()
+        if not hit_bin[0]:
+            hit_bin[0] = trial.hand_on_bin()
+        touched.update(fp)
+        palm_touched.update(pp)
 
     half_open = opening / 2.0
-    closed_cmd = -0.005  # beyond fully closed, so the force limit (not the gain) sets the grip
+    closed_cmd = CLOSED_CMD
     hold_flags: list[bool] = []
     reason = ""
     try:
         # approach
-        run(hc.descend_time, 2, lambda s: q_app + (q_grasp - q_app) * _smooth(s),
-            lambda s: half_open, True)
+        trial.run(hc.descend_time, 2, _ramp(q_app, q_grasp), lambda s: half_open, record)
         cell.carry(T_grasp)
-        run(hc.dwell_time, 2, lambda s: q_grasp, lambda s: half_open, True)
+        trial.run(hc.dwell_time, 2, lambda s: q_grasp, lambda s: half_open, record)
         T_now = cell.tcp_pose()
         err = T_grasp[:3, 3] - T_now[:3, 3]
         z_axis = T_grasp[:3, 2]
@@ -325,9 +413,9 @@ def _execute(cell: SimCell, grasp: GraspCommand) -> SimOutcome:
         extras["lateral_error"] = lateral
         blockers = sorted(j for j in contacts()[0] if j != target)
         # close
-        run(hc.close_time, 2, lambda s: q_grasp,
-            lambda s: half_open + (closed_cmd - half_open) * _smooth(s), True)
-        run(0.05, 5, lambda s: q_grasp, lambda s: closed_cmd, True)
+        trial.run(hc.close_time, 2, lambda s: q_grasp,
+                  lambda s: half_open + (closed_cmd - half_open) * _smooth(s), record)
+        trial.run(0.05, 5, lambda s: q_grasp, lambda s: closed_cmd, record)
         grip = float(np.sum(d.qpos[ids.finger_qpos]))
         extras["grip_width"] = grip
         # lift
@@ -336,7 +424,7 @@ def _execute(cell: SimCell, grasp: GraspCommand) -> SimOutcome:
         T_lift = T_grasp.copy()
         T_lift[2, 3] += hc.lift_height
         cell.carry(T_lift)
-        run(hc.lift_time, 5, lambda s: q_grasp + (q_lift - q_grasp) * _smooth(s), lambda s: closed_cmd, False)
+        trial.run(hc.lift_time, 5, _ramp(q_grasp, q_lift), lambda s: closed_cmd)
         # hold with a shake along world x and y
         w = 2 * np.pi * hc.shake_frequency
         amp = hc.shake_amplitude
@@ -349,14 +437,15 @@ def _execute(cell: SimCell, grasp: GraspCommand) -> SimOutcome:
             q[1] += amp * env * np.sin(w * s * tt + np.pi / 2)
             return q
 
-        run(hc.hold_time, 5, shake, lambda s: closed_cmd, False,
-            on_chunk=lambda left, right: hold_flags.append(left and right))
+        def held() -> None:
+            _, _, left, right = contacts()
+            hold_flags.append(left and right)
+
+        trial.run(hc.hold_time, 5, shake, lambda s: closed_cmd, held)
     except _Blowup as exc:
-        mujoco.mj_setState(m, d, state0, mujoco.mjtState.mjSTATE_INTEGRATION)
-        cell.park_hand()
-        mujoco.mj_forward(m, d)
-        return SimOutcome(success=False, valid=False, target=target, sim_time=float(d.time - t_sim0),
-                           wall_time=time.perf_counter() - wall0, reason=f"physics blow-up: {exc}",
+        trial.restore()
+        return SimOutcome(success=False, valid=False, target=target, sim_time=trial.sim_time,
+                           wall_time=trial.wall_time, reason=f"physics blow-up: {exc}",
                            extras=extras)
 
     poses1 = cell.truth_poses()
@@ -391,24 +480,133 @@ def _execute(cell: SimCell, grasp: GraspCommand) -> SimOutcome:
     if success:
         for i in lifted:
             cell.remove_part(i)
-    d.ctrl[6:8] = hc.stroke / 2
-    mujoco.mj_step(m, d, nstep=max(1, round(0.05 / dt)))
-    cell.park_hand()
-    mujoco.mj_step(m, d, nstep=max(1, round(hc.release_time / dt)))
-    cell.pin_parked()
-    mujoco.mj_forward(m, d)
-    valid = bool(np.all(np.isfinite(d.qpos))) and not np.any(d.warning.number > warn0)
-    if not valid:
+    if not trial.release():
         for i in lifted if success else ():
             cell.restore_part(i)
-        mujoco.mj_setState(m, d, state0, mujoco.mjtState.mjSTATE_INTEGRATION)
-        cell.park_hand()
-        mujoco.mj_forward(m, d)
-        return SimOutcome(success=False, valid=False, target=target, wall_time=time.perf_counter() - wall0,
+        trial.restore()
+        return SimOutcome(success=False, valid=False, target=target, wall_time=trial.wall_time,
                            reason="physics blow-up after release", extras=extras)
     others = tuple(sorted(j for j in touched if j != target))
     return SimOutcome(
         success=success, valid=True, target=target, finger_contact=bool(others),
         touched=others, lifted=lifted,
-        neighbour_displacement=disp, sim_time=float(d.time - t_sim0),
-        wall_time=time.perf_counter() - wall0, reason=reason, extras=extras)
+        neighbour_displacement=disp, sim_time=trial.sim_time,
+        wall_time=trial.wall_time, reason=reason, extras=extras)
+
+
+MOVED = 0.005  # m: a part displaced more than this by a push counts as moved (evaluation only)
+
+
+@dataclass(frozen=True)
+class SimPushOutcome(PushOutcome):
+    """A :class:`~binpick.types.PushOutcome` with what only the simulator knows (EVALUATION ONLY).
+
+    target: index of the part the push was aimed at (the present part nearest the point a finger
+    width ahead of the start pose), or -1. displacement: ``(N,)`` how far each part moved (m; 0 for
+    parts not present)."""
+
+    target: int = -1
+    displacement: tuple[float, ...] = ()
+
+
+def check_push(cmd: PushCommand) -> None:
+    """SimulationError unless ``cmd`` is a rigid start pose, a unit horizontal direction and a
+    non-negative finite distance."""
+    check_grasp(GraspCommand(np.asarray(cmd.T_world_tcp, dtype=np.float64), 1.0, cmd.approach_distance))
+    u = np.asarray(cmd.direction, dtype=np.float64)
+    unit = u.shape == (3,) and bool(np.all(np.isfinite(u))) and abs(np.linalg.norm(u) - 1.0) <= 1e-6
+    if not unit or abs(u[2]) > 1e-6:
+        raise SimulationError(f"push direction must be a unit horizontal (3,) vector, got {u.tolist()}")
+    if not np.isfinite(cmd.distance) or cmd.distance < 0:
+        raise SimulationError(f"push distance must be >= 0 (got {cmd.distance!r} m)")
+
+
+def push(cell: SimCell, cmd: PushCommand, check_reach: bool = True) -> SimPushOutcome:
+    """Execute the push ``cmd`` in ``cell`` as a physics trial (module doc). As with a grasp, the
+    left arm must reach the start and end poses (and the poses ``approach_distance`` above them)
+    with the fingers closed (:meth:`RobotModel.grasp_feasible`), else nothing moves and the outcome
+    is ``valid=False``. ``check_reach=False`` skips that check (hand-made physics tests only)."""
+    check_push(cmd)
+    if check_reach:
+        T = np.stack([np.asarray(cmd.T_world_tcp, dtype=np.float64), cmd.T_world_end])
+        ok = cell.robot.grasp_feasible(T, approach_distance=cmd.approach_distance, opening=np.zeros(2))
+        if not bool(np.all(ok)):
+            return SimPushOutcome(valid=False, reason="not reachable: no collision-free picking-arm IK "
+                                  "for the push's start or end")
+    return execute_push(cell, cmd)
+
+
+def execute_push(cell: SimCell, cmd: PushCommand) -> SimPushOutcome:
+    """Run the push ``cmd`` in ``cell`` (module doc). Mutates the cell's physics state."""
+    return _noting_warnings(lambda: _push(cell, cmd))
+
+
+def _push(cell: SimCell, cmd: PushCommand) -> SimPushOutcome:
+    check_push(cmd)
+    wall0 = time.perf_counter()
+    if not cell.present():
+        return SimPushOutcome(valid=False, reason="the bin is empty", wall_time=time.perf_counter() - wall0)
+    trial = _Trial(cell)
+    d, hc, ids = cell.data, cell.cfg.hand, cell.ids
+    T0 = np.asarray(cmd.T_world_tcp, dtype=np.float64)
+    u = np.asarray(cmd.direction, dtype=np.float64)
+    Te = cmd.T_world_end
+    Tr = Te.copy()
+    Tr[:3, 3] -= cmd.approach_distance * Te[:3, 2]
+    target = nearest_part(cell, T0[:3, 3] + hc.finger_width * u)
+    cell.set_hand(cmd.T_world_approach, 0.0)
+    cell.carry(cmd.T_world_approach)
+    hits = _start_collisions(cell)
+    if hits:
+        cell.park_hand()
+        return SimPushOutcome(valid=False, target=target, wall_time=trial.wall_time,
+                              reason=f"the push's start pose collides with {', '.join(hits)}")
+    q_a = d.qpos[ids.hand_qpos].copy()
+    q_0 = hand_joint_targets(T0, q_a)
+    q_e = hand_joint_targets(Te, q_0)
+    q_r = hand_joint_targets(Tr, q_e)
+    pos0 = cell.truth_poses()[:, :3, 3].copy()
+    hit_bin = [False]
+
+    def record() -> None:
+        hit_bin[0] = hit_bin[0] or trial.hand_on_bin()
+
+    extras: dict[str, float] = {}
+    closed = lambda s: CLOSED_CMD  # noqa: E731
+    try:
+        trial.run(hc.descend_time, 2, _ramp(q_a, q_0), closed, record)
+        cell.carry(T0)
+        trial.run(hc.dwell_time, 2, lambda s: q_0, closed, record)
+        p_start = cell.tcp_pose()[:3, 3]
+        extras["depth_deficit"] = float(np.dot(T0[:3, 3] - p_start, T0[:3, 2]))
+        trial.run(max(cmd.distance / cell.cfg.push.speed, hc.dwell_time), 2, _ramp(q_0, q_e), closed, record)
+        cell.carry(Te)
+        trial.run(hc.dwell_time, 2, lambda s: q_e, closed, record)
+        extras["stroke"] = float(np.dot(cell.tcp_pose()[:3, 3] - p_start, u))
+        trial.run(hc.descend_time, 5, _ramp(q_e, q_r), closed)
+    except _Blowup as exc:
+        trial.restore()
+        return SimPushOutcome(valid=False, target=target, sim_time=trial.sim_time, wall_time=trial.wall_time,
+                              reason=f"physics blow-up: {exc}", extras=extras)
+    if not trial.release():
+        trial.restore()
+        return SimPushOutcome(valid=False, target=target, wall_time=trial.wall_time,
+                              reason="physics blow-up after release", extras=extras)
+    extras["hit_bin"] = float(hit_bin[0])
+    present = trial.present
+    delta = cell.truth_poses()[:, :3, 3] - pos0
+    disp = np.zeros(cell.count)
+    disp[present] = np.linalg.norm(delta[present], axis=1)
+    others = [i for i in present if i != target]
+    extras.update({
+        "truth_target": float(target),
+        "truth_target_moved": float(disp[target]) if target >= 0 else 0.0,
+        "truth_target_along": float(np.dot(delta[target], u)) if target >= 0 else 0.0,
+        "truth_others_moved": float(disp[others].max()) if others else 0.0,
+        "truth_parts_moved": float(np.sum(disp > MOVED)),
+    })
+    stalled = extras["depth_deficit"] > hc.depth_tolerance
+    reason = (f"pushed {1e3 * extras['stroke']:.0f} mm" + (f" from {1e3 * extras['depth_deficit']:.0f} mm "
+              "above the start (the descent stopped on something)" if stalled else ""))
+    return SimPushOutcome(valid=True, reason=reason, sim_time=trial.sim_time, wall_time=trial.wall_time,
+                          extras=extras, target=target, displacement=tuple(float(x) for x in disp))

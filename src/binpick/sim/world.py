@@ -4,9 +4,9 @@ A :class:`SimWorld` holds what a real installation has, and one thing it has not
 
 * ``sensor``: the wrist depth camera (:class:`~binpick.sim.sensor.SimDepthSensor`, a
   :class:`binpick.faces.Sensor`);
-* ``robot``: the arm controller (:class:`SimRobot`, a :class:`binpick.faces.Robot`): it places the
-  camera with the right arm, executes grasps with the left hand (judged by MuJoCo physics) and
-  parks the hand out of view;
+* ``robot``: the arm controller (:class:`SimRobot`, a :class:`binpick.faces.Robot` and
+  :class:`binpick.faces.Pusher`): it places the camera with the right arm, executes grasps and
+  pushes with the left hand (judged by MuJoCo physics) and parks the hand out of view;
 * ``truth``: EVALUATION ONLY (:class:`Truth`): the true part poses, the parts left in the bin and
   the simulator's own outcome of every pick (true target, parts touched). The planner is never
   given it; experiments read it after planning, to score.
@@ -30,9 +30,9 @@ from binpick.geometry import FloatArray
 from binpick.mix import BinMix, bin_mix
 from binpick.parts import Part, get_part
 from binpick.sim.cell import SimCell, build_cell
-from binpick.sim.execute import SimOutcome, execute
+from binpick.sim.execute import SimOutcome, SimPushOutcome, execute, push
 from binpick.sim.sensor import SimDepthSensor
-from binpick.types import GraspCommand
+from binpick.types import GraspCommand, PushCommand
 
 
 def world_streams(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
@@ -47,6 +47,7 @@ class Truth:
     def __init__(self, cell: SimCell) -> None:
         self._cell = cell
         self.outcomes: list[SimOutcome] = []
+        self.pushes: list[SimPushOutcome] = []  # the simulator's outcome of every push (parts moved)
 
     def present(self) -> list[int]:
         """Indices of the parts still in the bin."""
@@ -86,6 +87,13 @@ class SimRobot:
         """Approach, close, lift and hold in physics; a lifted part leaves the bin with the hand."""
         out = execute(self._cell, grasp)
         self._truth.outcomes.append(out)
+        return out
+
+    def push(self, cmd: PushCommand) -> SimPushOutcome:
+        """Fingers closed: descend, push along the direction, rise, park; the parts settle
+        (:func:`binpick.sim.execute.push`, physics decides what moves; a :class:`binpick.faces.Pusher`)."""
+        out = push(self._cell, cmd)
+        self._truth.pushes.append(out)
         return out
 
     def park(self) -> None:
