@@ -31,6 +31,7 @@ from binpick.grasping.policy import (
     PlanResult,
     ScoredGrasp,
 )
+from binpick.grasping.push import PushChoice, choose_push
 from binpick.grasping.swept import FeatureParams, SweptFeaturizer, TargetMasks
 
 __all__ = [
@@ -45,11 +46,13 @@ __all__ = [
     "OcclusionPenalty",
     "PlanResult",
     "PlanningState",
+    "PushChoice",
     "ScoredGrasp",
     "SweptFeaturizer",
     "TargetMasks",
     "bin_prune_mask",
     "build_database",
+    "choose_push",
     "cross_val_accuracy",
     "load_or_build",
     "make_candidates",

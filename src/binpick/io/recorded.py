@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 from binpick.config import BinConfig
 from binpick.errors import DataError
 from binpick.faces import Sensor
-from binpick.types import DepthFrame, GraspCommand, PickOutcome
+from binpick.types import DepthFrame, GraspCommand, PickOutcome, PushCommand, PushOutcome
 
 
 class RecordedSensor:
@@ -92,10 +92,12 @@ class RecordingSensor:
 
 class DryRunRobot:
     """A :class:`~binpick.faces.Robot` for replays: every sensor pose counts as reached where the
-    recording was made, and no grasp is executed (``PickOutcome(valid=False)``)."""
+    recording was made, and no grasp or push is executed (``PickOutcome(valid=False)``,
+    ``PushOutcome(valid=False)``)."""
 
     def __init__(self) -> None:
         self.executed: list[GraspCommand] = []
+        self.pushed: list[PushCommand] = []
 
     def park(self) -> None:
         """Nothing to move."""
@@ -106,3 +108,9 @@ class DryRunRobot:
     def execute(self, grasp: GraspCommand) -> PickOutcome:
         self.executed.append(grasp)
         return PickOutcome(success=False, valid=False, reason="dry run: nothing executed")
+
+    def push(self, cmd: PushCommand) -> PushOutcome:
+        """A :class:`~binpick.faces.Pusher` that pushes nothing (``valid=False``: the Picker then
+        decides on what it saw, as without a push)."""
+        self.pushed.append(cmd)
+        return PushOutcome(valid=False, reason="dry run: nothing pushed")

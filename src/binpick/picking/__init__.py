@@ -8,6 +8,6 @@ See :mod:`binpick.picking.picker` for the order of the stages.
 """
 
 from binpick.picking.picker import Picker
-from binpick.picking.records import PickRecord, PlanRound, ViewRecord
+from binpick.picking.records import PickRecord, PlanRound, PushRecord, ViewRecord
 
-__all__ = ["PickRecord", "Picker", "PlanRound", "ViewRecord"]
+__all__ = ["PickRecord", "Picker", "PlanRound", "PushRecord", "ViewRecord"]

@@ -21,7 +21,13 @@ Follow one pick through :meth:`Picker.pick_once`; every stage is one call:
    grasp at all, look from the other poses (``views.max_search_views``) before giving up.
 6. ``robot.execute(grasp)``; a predicted failure after the last useful view is executed anyway and
    recorded as such (``views.on_failure = "execute"``, the paper's confusion tables need it),
-   skipped (``"skip"``) or reported as "bin needs attention" (``"attention"``).
+   skipped (``"skip"``) or reported as "bin needs attention" (``"attention"``); with ``"push"``
+   the robot (a :class:`binpick.faces.Pusher`) pushes the target part, or the part resting on it,
+   toward free space (:func:`binpick.grasping.push.choose_push`), the merged memory is forgotten
+   (the pile moved) and the pick starts over from 1, at most ``views.max_pushes`` times, then the
+   best predicted failure is executed. With ``"push"`` a pick that found no feasible grasp for the
+   parts it saw pushes one of them (the top-most that can be pushed: e.g. off a wall) and looks
+   again too. A push is not a grasp attempt: :attr:`PickRecord.pushes` holds them.
 7. :meth:`Picker.report_outcome`: a grasp that failed is remembered for this bin, and the
    candidates near it (``grasping.retry_distance`` / ``retry_angle_deg``) are not chosen again:
    when the part did not move, the same grasp would fail the same way. A part picked leaves the
@@ -44,9 +50,9 @@ import numpy as np
 
 from binpick.config import Config
 from binpick.errors import BinPickError
-from binpick.faces import Robot, Sensor
+from binpick.faces import Pusher, Robot, Sensor
 from binpick.geometry import FloatArray
-from binpick.grasping.candidates import robot_feasibility
+from binpick.grasping.candidates import Feasibility, robot_feasibility
 from binpick.grasping.database import GraspDatabase, load_or_build
 from binpick.grasping.discriminator import Discriminator
 from binpick.grasping.policy import (
@@ -57,11 +63,13 @@ from binpick.grasping.policy import (
     Policy,
     ScoredGrasp,
     sure_threshold,
+    top_height,
 )
+from binpick.grasping.push import PushChoice, choose_push
 from binpick.parts import Part
 from binpick.perception.guard import guard_frame
 from binpick.perception.pipeline import Perceiver, PerceptionResult
-from binpick.picking.records import PickRecord, PlanRound, ViewRecord
+from binpick.picking.records import PickRecord, PlanRound, PushRecord, ViewRecord
 from binpick.robot import RobotModel, shared_robot_model
 from binpick.types import DepthFrame, ObjectHypothesis
 from binpick.views import ViewChoice, ViewPlanner
@@ -74,9 +82,10 @@ class OutcomeListener(Protocol):
     def observe(self, grasp: ScoredGrasp | FloatArray, success: bool, valid: bool = True) -> int | None: ...
 
 
-OnFailure = Literal["execute", "skip", "attention"]
-Action = Literal["execute", "capture", "stop", "skip", "attention"]
+OnFailure = Literal["execute", "skip", "attention", "push"]
+Action = Literal["execute", "capture", "stop", "skip", "attention", "push"]
 MOVE_TRIES = 4  # candidate poses tried when the robot cannot reach the chosen one (ours)
+PUSH_PARTS = 3  # with no feasible grasp, the top-most parts a push is looked for on (ours)
 
 
 class Picker:
@@ -84,13 +93,15 @@ class Picker:
     the robot model; keeps the merged cloud, segments, poses and grid from pick to pick.
 
     Build one with :meth:`from_config`. ``max_views`` / ``on_failure`` default to
-    ``cfg.views.max_views`` / ``cfg.views.on_failure``. Call :meth:`reset` for a new bin and
+    ``cfg.views.max_views`` / ``cfg.views.on_failure``; ``feasible``: the arm's IK and collision
+    check a push is checked with (:func:`~binpick.grasping.candidates.robot_feasibility` of the
+    config's robot when None). Call :meth:`reset` for a new bin and
     :meth:`close` at the end (or use it as a context manager).
     """
 
     def __init__(self, cfg: Config, part: Part | Sequence[Part], policy: Policy, perceiver: Perceiver,
                  views: ViewPlanner, *, max_views: int | None = None,
-                 on_failure: OnFailure | None = None) -> None:
+                 on_failure: OnFailure | None = None, feasible: Feasibility | None = None) -> None:
         self.parts = (part,) if isinstance(part, Part) else tuple(part)
         self.cfg, self.policy, self.perceiver, self.views = cfg, policy, perceiver, views
         self.part = self.parts[0]
@@ -101,9 +112,11 @@ class Picker:
         # captures a pick may make while it has no grasp at all; one view means one capture
         self.search_views = 1 if self.max_views == 1 else max(self.max_views, cfg.views.max_search_views)
         self.learner: OutcomeListener | None = None  # told each outcome (OnlineLearner.attach sets it)
-        if self.on_failure not in ("execute", "skip", "attention"):
-            raise BinPickError("on_failure must be 'execute', 'skip' or 'attention' "
+        if self.on_failure not in ("execute", "skip", "attention", "push"):
+            raise BinPickError("on_failure must be 'execute', 'skip', 'attention' or 'push' "
                                f"(got {self.on_failure!r})")
+        self.max_pushes = int(cfg.views.max_pushes)
+        self._feasible = feasible  # the arm's check for a push (the policy's; None: built when needed)
         self.reset()
 
     @classmethod
@@ -140,7 +153,7 @@ class Picker:
             policy = MixedPolicy({p.name: kind_policy(p, None) for p in parts}, {p.name: p for p in parts},
                                  cfg, learned=bool(models))
         return cls(cfg, parts, policy, Perceiver(cfg, parts), views, max_views=max_views,
-                   on_failure=on_failure)
+                   on_failure=on_failure, feasible=feasible)
 
     # ---------------------------------------------------------------------------------- state
     def reset(self) -> None:
@@ -209,13 +222,62 @@ class Picker:
     # ---------------------------------------------------------------------------- one pick
     def pick_once(self, sensor: Sensor, robot: Robot,
                   on_round: Callable[[PlanRound], None] | None = None) -> PickRecord:
-        """One pick: up to ``max_views`` captures until a predicted success, then execute.
+        """One pick: up to ``max_views`` captures until a predicted success, then execute (with
+        ``on_failure = "push"``: push and start over, see the module doc).
 
         on_round(round) is called after each planning round, before anything is executed (e.g. to
-        save pictures of the bin as the planner saw it)."""
+        save pictures of the bin as the planner saw it). BinPickError when ``on_failure`` is
+        "push" and ``robot`` cannot push (no ``push``: :class:`binpick.faces.Pusher`)."""
+        if self.on_failure == "push" and not isinstance(robot, Pusher):
+            raise BinPickError(f"views.on_failure = 'push' needs a robot that can push (binpick.faces."
+                               f"Pusher); {type(robot).__name__} has no push(): use 'execute', 'skip' or "
+                               "'attention'")
         t0 = time.perf_counter()
         robot.park()
         self.begin_pick()
+        pushes: list[PushRecord] = []
+        while True:
+            views, rounds, action = self._look_and_plan(sensor, robot, on_round)
+            rnd = rounds[-1]
+            if action != "push":
+                break
+            choice = self.choose_push(rnd) if len(pushes) < self.max_pushes else None
+            if choice is None:  # no push left or none feasible: what "execute" would do
+                action = "execute" if rnd.best is not None else "stop"
+                break
+            assert isinstance(robot, Pusher)
+            tp = time.perf_counter()
+            outcome = robot.push(choice.command)
+            trigger = "predicted failure" if rnd.best is not None else "no feasible grasp"
+            pushes.append(PushRecord(tuple(views), choice, outcome, trigger, time.perf_counter() - tp))
+            if not outcome.valid:  # nothing was pushed: decide on what was seen
+                action = "execute" if rnd.best is not None else "stop"
+                break
+            self.after_push()
+            robot.park()
+        best = rnd.best
+        kind = self.kind_of(rnd, best)
+        first_failed = not views[0].predicted_success
+        every = [v for p in pushes for v in p.views] + views
+        timings = {"plan_s": sum(v.plan_s for v in every), "capture_s": sum(v.capture_s for v in every)}
+        if pushes:
+            timings["push_s"] = sum(p.seconds for p in pushes)
+        if best is None or action != "execute":
+            stop = self.stop_reason(rnd, len(views))
+            return PickRecord(tuple(views), None, None, False, first_failed, stop, tuple(rounds), timings,
+                              pushes=tuple(pushes))
+        te = time.perf_counter()
+        outcome_g = robot.execute(best.command(self.cfg.hand.approach_distance))
+        self.report_outcome(best, outcome_g.success, outcome_g.valid)
+        timings["execute_s"] = time.perf_counter() - te
+        timings["total_s"] = time.perf_counter() - t0
+        return PickRecord(tuple(views), best, outcome_g, best.predicted_success, first_failed, "",
+                          tuple(rounds), timings, *kind, pushes=tuple(pushes))
+
+    def _look_and_plan(self, sensor: Sensor, robot: Robot, on_round: Callable[[PlanRound], None] | None
+                       ) -> tuple[list[ViewRecord], list[PlanRound], Action]:
+        """Steps 2-5 of the module doc: capture and plan until :meth:`next_action` says something else
+        than "capture" (or no pose is left); the captures, the rounds and that action."""
         views: list[ViewRecord] = []
         rounds: list[PlanRound] = []
         rnd: PlanRound | None = None
@@ -239,20 +301,39 @@ class Picker:
             raise BinPickError("no sensor pose candidate is reachable by the sensing arm")
         if action == "capture":  # it wanted to look again but no pose was left
             action = self.next_action(rnd, len(views), can_look=False)
+        return views, rounds, action
+
+    def choose_push(self, rnd: PlanRound) -> PushChoice | None:
+        """The push after round ``rnd`` (:func:`~binpick.grasping.push.choose_push`, from the
+        planner's hypotheses and merged cloud): on the best grasp's part (or the part resting on
+        it); with no grasp at all, on the first of the :data:`PUSH_PARTS` top-most parts that can be
+        pushed. None when none can."""
+        hyps = rnd.perception.hypotheses
+        if not hyps:
+            return None
+        if self._feasible is None:
+            self._feasible = robot_feasibility(shared_robot_model(self.cfg), self.cfg.hand.approach_distance)
+        by_name = {p.name: p for p in self.parts}
+        parts = [by_name.get(h.part, self.part) for h in hyps]
         best = rnd.best
-        kind = self.kind_of(rnd, best)
-        first_failed = not views[0].predicted_success
-        timings = {"plan_s": sum(v.plan_s for v in views), "capture_s": sum(v.capture_s for v in views)}
-        if best is None or action != "execute":
-            stop = self.stop_reason(rnd, len(views))
-            return PickRecord(tuple(views), None, None, False, first_failed, stop, tuple(rounds), timings)
-        te = time.perf_counter()
-        outcome = robot.execute(best.command(self.cfg.hand.approach_distance))
-        self.report_outcome(best, outcome.success, outcome.valid)
-        timings["execute_s"] = time.perf_counter() - te
-        timings["total_s"] = time.perf_counter() - t0
-        return PickRecord(tuple(views), best, outcome, best.predicted_success, first_failed, "",
-                          tuple(rounds), timings, *kind)
+        if best is not None and 0 <= best.candidate.hypothesis < len(hyps):
+            order = [best.candidate.hypothesis]
+        else:
+            tops = np.array([top_height(parts[i], h) for i, h in enumerate(hyps)])
+            order = [int(i) for i in np.argsort(-tops, kind="stable")[:PUSH_PARTS]]
+        for j in order:
+            choice = choose_push(j, hyps, parts, rnd.perception.points, self.cfg, self._feasible)
+            if choice is not None:
+                return choice
+        return None
+
+    def after_push(self) -> None:
+        """The pile was pushed: everything kept of it may have moved, so the merged cloud, segments,
+        poses and grid are forgotten, and the pick starts over with the first-trial view (any pose
+        may be used again)."""
+        self.perceiver.reset()
+        self._used = []
+        self.pick_captures = 0
 
     @staticmethod
     def kind_of(rnd: PlanRound, grasp: ScoredGrasp | None) -> tuple[str | None, float | None]:
@@ -272,8 +353,9 @@ class Picker:
         reveal the blue cells of a candidate it would turn into a success, within ``max_views``) or
         while there is no grasp at all (up to ``views.max_search_views`` captures: the parts may be
         hidden from here; with ``max_views`` 1 a pick makes exactly one capture); otherwise "stop"
-        with no grasp, and with a predicted failure what
-        ``on_failure`` says ("execute", "skip" or "attention"). ``binpick serve`` asks the same."""
+        with no grasp (with ``on_failure`` "push" and parts seen: "push"), and with a predicted
+        failure what ``on_failure`` says ("execute", "skip", "attention" or "push"; :meth:`pick_once`
+        executes once ``views.max_pushes`` pushes were made). ``binpick serve`` asks the same."""
         if rnd.predicted_success:
             unsure = rnd.best is not None and not self.confident(rnd.best)
             if can_look and unsure and captures < self.max_views and rnd.next_view is not None:
@@ -284,8 +366,8 @@ class Picker:
                 return "capture"
             if rnd.best is None and captures < self.search_views:
                 return "capture"
-        if rnd.best is None:
-            return "stop"
+        if rnd.best is None:  # with "push": push a part seen (one against a wall, say) and look again
+            return "push" if self.on_failure == "push" and rnd.perception.hypotheses else "stop"
         return self.on_failure
 
     def confident(self, grasp: ScoredGrasp) -> bool:

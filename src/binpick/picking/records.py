@@ -14,9 +14,10 @@ import numpy as np
 
 from binpick.geometry import FloatArray
 from binpick.grasping.policy import PlanResult, ScoredGrasp
+from binpick.grasping.push import PushChoice
 from binpick.perception.guard import BinCorrection
 from binpick.perception.pipeline import PerceptionResult
-from binpick.types import DepthFrame, PickOutcome
+from binpick.types import DepthFrame, PickOutcome, PushOutcome
 from binpick.views import ViewChoice
 
 
@@ -110,6 +111,32 @@ class ViewRecord:
 
 
 @dataclass(frozen=True)
+class PushRecord:
+    """One push of a pick (``views.on_failure = "push"``): an action, not a grasp attempt.
+
+    views: the captures that led to it (their rounds ended on a predicted failure, or on no feasible
+    grasp: ``trigger``). choice: what was pushed, which way and why
+    (:class:`~binpick.grasping.push.PushChoice`). outcome: the robot's report (its ``extras`` may
+    hold a simulator's evaluation-only ``truth_*`` figures: the planner never reads them).
+    seconds: wall time of the push.
+    """
+
+    views: tuple[ViewRecord, ...]
+    choice: PushChoice
+    outcome: PushOutcome
+    trigger: str
+    seconds: float = 0.0
+
+    def as_dict(self) -> dict[str, Any]:
+        o = self.outcome
+        return {"views": [v.as_dict() for v in self.views], "trigger": self.trigger, **self.choice.as_dict(),
+                "outcome": {"valid": o.valid, "reason": o.reason, "sim_time": round(o.sim_time, 3),
+                            "wall_time": round(o.wall_time, 3),
+                            "extras": {k: round(float(v), 5) for k, v in o.extras.items()}},
+                "seconds": round(self.seconds, 3)}
+
+
+@dataclass(frozen=True)
 class PickRecord:
     """One pick: its captures, the grasp executed and what the cell reported.
 
@@ -122,6 +149,9 @@ class PickRecord:
     perception is what the next pick builds on. part: the kind of part the executed grasp takes, as
     perception identified it (a mixed bin; a single kind: its name), None when nothing was executed;
     identity_margin: that identification's lead over the runner-up kind (None: one kind was posed).
+    pushes: the pushes made before the last captures (``views.on_failure = "push"``): ``views``,
+    ``rounds`` and the first-view figures are those after the last push, on the pile as it then
+    lay; a push is not an attempt (:attr:`attempted` is about the grasp only).
     """
 
     views: tuple[ViewRecord, ...]
@@ -134,6 +164,7 @@ class PickRecord:
     timings: dict[str, float] = field(default_factory=dict)
     part: str | None = None
     identity_margin: float | None = None
+    pushes: tuple[PushRecord, ...] = ()
 
     @property
     def last_round(self) -> PlanRound | None:
@@ -176,5 +207,6 @@ class PickRecord:
             "predicted_success": self.predicted_success,
             "initially_predicted_failure": self.initially_predicted_failure,
             "rescued": self.rescued, "stop": self.stop,
+            "pushes": [p.as_dict() for p in self.pushes],
             "timings": {k: round(v, 4) for k, v in self.timings.items()},
         }

@@ -10,7 +10,8 @@ and says what to do (``action``), the controller executes and reports the outcom
 ``views.on_failure = "execute"``); ``"capture"`` when another view could change the verdict, or
 when there is no grasp and search views remain (``next_view`` says where); ``"skip"``,
 ``"attention"`` (``on_failure``: "bin needs attention") and ``"stop"`` (no grasp at all) end the
-pick without an outcome.
+pick without an outcome. The service has no push action for a controller: a config with
+``views.on_failure = "push"`` is refused (:func:`refuse_push`).
 
 Files: ``DIR/<id>/cell.json`` names the generations of ``picker-g.npz`` (the Picker's kept state,
 :mod:`binpick.io.state`) and ``frames-g.npz`` (the frames posted but not planned yet, or the latest
@@ -41,7 +42,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 
 from binpick.config import Config
-from binpick.errors import BinPickError, DataError, DepthError
+from binpick.errors import BinPickError, ConfigError, DataError, DepthError
 from binpick.types import DepthFrame
 from binpick.views import ViewChoice
 
@@ -58,6 +59,13 @@ POSE_MATCH_RAD = 0.05  # 0.05 rad of a view candidate counts as captured from it
 # a save's files are flushed to the disk in parallel, so their waits for the device overlap (ours:
 # a plan's three fsyncs, 20 ms one after the other on the development machine, 8 ms at once)
 _FLUSH = ThreadPoolExecutor(max_workers=4, thread_name_prefix="binpick-fsync")
+
+
+def refuse_push(cfg: Config) -> None:
+    """ConfigError for ``views.on_failure = "push"``: a controller cannot be told to push yet."""
+    if cfg.views.on_failure == "push":
+        raise ConfigError("binpick serve has no push action for a cell controller: views.on_failure 'push' "
+                          "is not supported here (use 'execute', 'skip' or 'attention')")
 
 
 class ConflictError(BinPickError):

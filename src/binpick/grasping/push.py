@@ -1,0 +1,192 @@
+"""Where to push a part that cannot be grasped (``views.on_failure = "push"``), from what the planner
+sees: the pose hypotheses, the merged cloud and the bin's config (never the simulator's truth).
+
+A cell that finds nothing it can grasp disturbs the pile and looks again. :func:`choose_push`:
+
+1. **What to push.** The part whose estimated model rests on the target (it overlaps the target in
+   plan view and its lowest point lies above the target's centre, within 10 mm of its top):
+   moving it frees the target; else the target itself.
+2. **Which way.** ``push.directions`` azimuths. For each direction ``u``: ``room``, how far the
+   part's estimated model can move along ``u`` before a vertex meets an inner wall (directions with
+   less than ``push.min_room`` are not tried: pushing into a wall moves nothing); ``run``, how far
+   ahead of the part the corridor it sweeps (its width across ``u``) is free of cloud points above
+   the fingertips' height (a neighbour in the way); ``blocked``, how high above the fingertips'
+   height cloud points stand where the closed fingers must descend beside the part (the descent
+   would stop on them). Best first: an unblocked start, then the longest free travel
+   ``min(room, run)`` up to the stroke, then the lowest start.
+3. **The motion.** The closed fingers start beside the part on the side opposite ``u``, their flat
+   face ``push.clearance`` from its estimated side (tool y along ``u``, tool z straight down), the
+   fingertips at ``push.height_fraction`` of its height above its lowest point; they move
+   ``push.distance`` along ``u``.
+4. **Reach.** The start and end poses (and the poses ``hand.approach_distance`` above them, for the
+   descent and the rise) must pass the arm's feasibility check, the one the grasp policy uses (IK
+   and collisions, ``feasible(T (N, 4, 4), opening (N,))``) with the fingers closed (opening 0). The
+   best direction that passes is chosen; None when none does.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from binpick.config import Config
+from binpick.geometry import FloatArray
+from binpick.grasping.candidates import Feasibility
+from binpick.parts import Part
+from binpick.types import ObjectHypothesis, PushCommand
+
+RESTING_GAP = 0.01  # m: a part whose lowest point is within this of the target's top may rest on it (ours)
+BLOCKED = 0.005  # m: cloud points this far above the fingertips where they descend block the start (ours)
+
+
+@dataclass(frozen=True)
+class PushChoice:
+    """A chosen push: the command, the hypothesis it pushes (index into the hypotheses), why that
+    part ("target", "resting on the target"), and the chosen direction's figures (m): ``room``
+    before a wall, ``run`` free of neighbours ahead, ``blocked`` height of what stands where the
+    fingers descend (0: nothing above the fingertips)."""
+
+    command: PushCommand
+    hypothesis: int
+    why: str
+    room: float
+    run: float
+    blocked: float
+
+    def as_dict(self) -> dict[str, object]:
+        c = self.command
+        return {"T_world_tcp": np.round(c.T_world_tcp, 6).tolist(),
+                "direction": np.round(c.direction, 6).tolist(), "distance": round(float(c.distance), 5),
+                "hypothesis": self.hypothesis, "why": self.why, "room": round(self.room, 4),
+                "run": round(self.run, 4), "blocked": round(self.blocked, 4)}
+
+
+def posed_vertices(part: Part, h: ObjectHypothesis) -> FloatArray:
+    """``(V, 3)`` the part's model vertices at hypothesis ``h`` (world, m)."""
+    T = np.asarray(h.T_world_obj, dtype=np.float64)
+    return np.asarray(part.mesh.vertices, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
+
+
+def resting_on(target: int, hypotheses: Sequence[ObjectHypothesis], parts: Sequence[Part]) -> int | None:
+    """The hypothesis whose estimated model rests on hypothesis ``target`` (module doc; the highest
+    when several do), or None. ``parts``: the part of each hypothesis."""
+    from scipy.spatial import Delaunay, QhullError
+
+    Vt = posed_vertices(parts[target], hypotheses[target])
+    z_mid, z_top = float(Vt[:, 2].mean()), float(Vt[:, 2].max())
+    try:
+        hull = Delaunay(Vt[:, :2])
+    except QhullError:  # a degenerate footprint: nothing can rest on it
+        return None
+    best, best_z = None, -np.inf
+    for j, h in enumerate(hypotheses):
+        if j == target:
+            continue
+        V = posed_vertices(parts[j], h)
+        low = float(V[:, 2].min())
+        if not z_mid < low <= z_top + RESTING_GAP:
+            continue
+        if np.any(hull.find_simplex(V[:, :2]) >= 0) and float(V[:, 2].max()) > best_z:
+            best, best_z = j, float(V[:, 2].max())
+    return best
+
+
+def wall_room(V: FloatArray, u: FloatArray, inner_size: Sequence[float]) -> float:
+    """How far ``V (N, 3)`` (world, m) can move along the horizontal unit ``u (3,)`` before one of
+    its points leaves the bin's inner footprint (m, 0 when one is outside already)."""
+    room = np.inf
+    for ax in (0, 1):
+        if abs(u[ax]) < 1e-9:
+            continue
+        half = inner_size[ax] / 2
+        wall = half if u[ax] > 0 else -half
+        room = min(room, float(((wall - V[:, ax]) / u[ax]).min()))
+    return max(room, 0.0)
+
+
+def push_pose(start: FloatArray, u: FloatArray) -> FloatArray:
+    """``(4, 4)`` TCP pose at ``start (3,)`` with tool z straight down and tool y along ``u``, so the
+    closed fingers' flat face pushes."""
+    y = np.asarray(u, dtype=np.float64)
+    z = np.array([0.0, 0.0, -1.0])
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([np.cross(y, z), y, z])
+    T[:3, 3] = start
+    return T
+
+
+def _own_points(points: FloatArray, part: Part, h: ObjectHypothesis,
+                margin: float = 0.003) -> NDArray[np.bool_]:
+    """``(P,)`` the cloud points inside the part's estimated bounding box (its frame, grown by
+    ``margin`` m): its own surface, not neighbours."""
+    T = np.asarray(h.T_world_obj, dtype=np.float64)
+    local = (points - T[:3, 3]) @ T[:3, :3]
+    lo, hi = np.asarray(part.mesh.bounds, dtype=np.float64)
+    return np.asarray(np.all((local >= lo - margin) & (local <= hi + margin), axis=1))
+
+
+def push_options(part: Part, h: ObjectHypothesis, points: FloatArray, cfg: Config) -> list[PushChoice]:
+    """Every push direction of ``cfg.push`` for the part at ``h`` with enough room before the wall,
+    best first (module doc, step 2); the hypothesis index is left -1 and ``why`` empty."""
+    pc, hand = cfg.push, cfg.hand
+    V = posed_vertices(part, h)
+    c = np.asarray(h.T_world_obj, dtype=np.float64)[:3, 3]
+    low, top = float(V[:, 2].min()), float(V[:, 2].max())
+    z_tip = max(low + pc.height_fraction * (top - low), 0.002)  # never the floor itself
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    others = P[~_own_points(P, part, h)] if len(P) else P
+    high = others[others[:, 2] > z_tip]  # what stands above the fingertips' height
+    out: list[tuple[tuple[bool, float, float], PushChoice]] = []
+    for k in range(pc.directions):
+        a = 2 * np.pi * k / pc.directions
+        u = np.array([np.cos(a), np.sin(a), 0.0])
+        v = np.array([-u[1], u[0], 0.0])
+        room = wall_room(V, u, cfg.bin.inner_size)
+        if room < pc.min_room:
+            continue
+        along, across = (V - c) @ u, (V - c) @ v
+        front, back = float(along.max()), float(-along.min())
+        half_w = float(np.abs(across).max())
+        run = np.inf
+        blocked = 0.0
+        start = c - (back + pc.clearance + hand.finger_thickness) * u
+        start[2] = z_tip
+        if len(high):
+            d_along, d_across = (high - c) @ u, np.abs((high - c) @ v)
+            ahead = (d_along > front) & (d_across < half_w)
+            if ahead.any():
+                run = float((d_along[ahead] - front).min())
+            s_along, s_across = (high - start) @ u, np.abs((high - start) @ v)
+            under = ((np.abs(s_along) < hand.finger_thickness + pc.clearance)
+                     & (s_across < hand.finger_width / 2 + pc.clearance))
+            if under.any():
+                blocked = float(high[under, 2].max() - z_tip)
+        travel = min(room, run, pc.distance)
+        key = (blocked > BLOCKED, -round(travel, 3), blocked)
+        cmd = PushCommand(push_pose(start, u), u, pc.distance, hand.approach_distance)
+        out.append((key, PushChoice(cmd, -1, "", room, float(min(run, 1.0)), blocked)))
+    out.sort(key=lambda kc: kc[0])
+    return [c for _, c in out]
+
+
+def choose_push(target: int, hypotheses: Sequence[ObjectHypothesis], parts: Sequence[Part],
+                points: FloatArray, cfg: Config, feasible: Feasibility, *,
+                follow_resting: bool = True) -> PushChoice | None:
+    """The push for hypothesis ``target`` (module doc): the part resting on it (``follow_resting``)
+    or itself, the best direction the arm can make with the fingers closed; None when none can.
+    ``parts``: the part of each hypothesis; ``points (P, 3)``: the merged cloud (world, m)."""
+    j = resting_on(target, hypotheses, parts) if follow_resting else None
+    who, why = (target, "target") if j is None else (j, "resting on the target")
+    options = push_options(parts[who], hypotheses[who], points, cfg)
+    if not options:
+        return None
+    T = np.stack([p for o in options for p in (o.command.T_world_tcp, o.command.T_world_end)])
+    both = np.asarray(feasible(T, np.zeros(len(T))), dtype=bool).reshape(-1, 2)
+    ok = [bool(both[i].all()) for i in range(len(options))]
+    for o, good in zip(options, ok, strict=True):
+        if good:
+            return PushChoice(o.command, who, why, o.room, o.run, o.blocked)
+    return None
