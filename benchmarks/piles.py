@@ -21,7 +21,9 @@ and settling it, the picks' physics, set-up); per row
 over the 9-part tray's, same run, same part, K views). ``plan_cpu_s_median`` and
 ``plan_cpu_ratio``: the same from the process's CPU time of each round (wall time on a shared
 machine counts the other processes' load too, which changes while a run goes on). ``failures``
-counts why picks failed or bins stopped; ``failed_picks_truth`` how many failed picks had, in
+counts why picks failed or bins stopped; ``pushes`` (with ``views.on_failure = "push"``) the pushes
+made, not counted as attempts, and ``push_followed_by`` what the pushing picks did next;
+``failed_picks_truth`` how many failed picks had, in
 truth before they ran, other parts' points inside the fingers' swept volume or a part resting on
 the target (``binpick.sim.diagnose``). ``pose_by_visible``: at each bin's first round (the
 whole pile), per visible-fraction class (share of a part's image the pile leaves it, ray-cast
@@ -92,6 +94,7 @@ def _bin_entry(run: Any, sim_s: float, plan_cpu: list[float],
 
     why = Counter(re.sub(r"\d+(\.\d+)?", "#", r.reason.split(" (")[0])  # "stalled # mm short ..."
                   for r in run.rows if r.outcome != "success")
+    pushes = [p for r in recs for p in r.pushes]
     return {
         "parts": run.parts, "left": run.left, "stop": run.stop,
         "stop_reason": run.rows[-1].reason if run.rows and run.left else "",
@@ -101,6 +104,15 @@ def _bin_entry(run: Any, sim_s: float, plan_cpu: list[float],
         "plan_s": [round(s, 4) for r in recs for s in r.plan_s], "sim_s": round(sim_s, 3),
         "plan_cpu_s": [round(s, 4) for s in plan_cpu],
         "failures": dict(why),
+        # views.on_failure "push": pushes made (not attempts), captures before them, and per pick that
+        # pushed: [pushes, trigger of the first, then: "predicted success" / "predicted failure" /
+        # the stop reason, the grasp's success (None: nothing executed), how far each push moved
+        # its target in truth (mm, evaluation only)]
+        "pushes": len(pushes), "push_views": sum(len(p.views) for p in pushes),
+        "pushed": [[len(r.pushes), r.pushes[0].trigger,
+                    r.stop or ("predicted success" if r.predicted_success else "predicted failure"),
+                    r.success if r.attempted else None,
+                    [_moved_mm(p) for p in r.pushes]] for r in recs if r.pushes],
         # each executed pick: captures, S, blue cells, revealable blue cells, score, success (the
         # data of the alpha sweep in docs/piles.md), then from the truth before it ran: other parts'
         # surface points inside the fingers' swept volume (2 mm margin, of 2000 per part) and parts
@@ -114,6 +126,13 @@ def _bin_entry(run: Any, sim_s: float, plan_cpu: list[float],
 def _modes(args: argparse.Namespace) -> tuple[int, ...]:
     """The view limits each row runs: ``--views`` and 1, or ``--views`` alone (``--no-single``)."""
     return (args.views,) if args.no_single or args.views == 1 else (args.views, 1)
+
+
+def _moved_mm(push: Any) -> float | None:
+    """How far a push moved its target in truth (mm; the simulator's evaluation-only extras), None
+    when nothing was pushed."""
+    x = push.outcome.extras.get("truth_target_moved")
+    return round(1e3 * x, 1) if push.outcome.valid and x is not None else None
 
 
 def _cpu_timed(picker: Any, into: list[float]) -> Any:
@@ -175,6 +194,16 @@ def _failed_truth(bins: list[dict[str, Any]]) -> dict[str, int]:
             "resting_on_target": sum(p[7] > 0 for p in failed)}
 
 
+def _push_followups(bins: list[dict[str, Any]]) -> dict[str, int]:
+    """What the picks that pushed did next: "<after the push>: <outcome>" counts, e.g.
+    "predicted success: success", "predicted failure: failure", "no feasible grasp: none"."""
+    c: Counter[str] = Counter()
+    for b in bins:
+        for p in b.get("pushed", []):
+            c[f"{p[2]}: {'none' if p[3] is None else 'success' if p[3] else 'failure'}"] += 1
+    return dict(c.most_common())
+
+
 def _summarise(entries: list[dict[str, Any]]) -> dict[str, Any]:
     """A row's figures over its bins; a seed whose pile spilled while it settled (no bin to clear,
     the same in both view modes) is counted in ``bins_spilled`` and left out of the rest."""
@@ -203,6 +232,8 @@ def _summarise(entries: list[dict[str, Any]]) -> dict[str, Any]:
         "plan_cpu_s_max": round(max(plan_cpu), 4) if plan_cpu else None,
         "sim_s_median": round(statistics.median(b["sim_s"] for b in bins), 3) if bins else None,
         "failures": dict(why.most_common()),
+        "pushes": sum(b.get("pushes", 0) for b in bins),  # bins stored before pushes existed: none
+        "push_followed_by": _push_followups(bins),
         "failed_picks_truth": _failed_truth(bins),
         "pose_by_visible": _pose_summary(bins),
     }
@@ -360,6 +391,10 @@ def main() -> None:
         if "success_gain_views" in res:
             print(f"{key:22s} success_gain_views {res['success_gain_views']:+.1f} points, "
                   f"bins cleared {res['bins_cleared_gain_views']:+d}")
+        for k in _modes(args):
+            r = res[f"views{k}"]
+            if r["pushes"]:
+                print(f"{key:22s} {k} view(s): {r['pushes']} pushes, then {r['push_followed_by']}")
     emit({"benchmark": "piles", "mode": mode, "seeds": list(range(args.seed0, args.seed0 + seeds)),
           "views": args.views, "train_trials": trials, "pinned_one_core": pinned,
           "results": results, "seconds": round(time.perf_counter() - t_all, 1)}, args)

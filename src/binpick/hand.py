@@ -52,6 +52,8 @@ from binpick.geometry import FloatArray
 LEFT, RIGHT, PALM, LEFT_TIP, RIGHT_TIP = 0, 1, 2, 3, 4
 #: number of boxes in :func:`hand_boxes`
 N_BOXES = 5
+#: m: the opening a closed hand (a push) is checked with: the collision model needs a positive one
+CLOSED_OPENING = 1e-4
 #: boxes per side (LEFT/RIGHT finger body and tip), for consumers that treat fingers apart
 FINGER_BOXES = {"left": (LEFT, LEFT_TIP), "right": (RIGHT, RIGHT_TIP)}
 

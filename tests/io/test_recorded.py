@@ -51,3 +51,15 @@ def test_dry_run_robot_is_a_robot():
     assert isinstance(r, Robot)
     out = r.execute(GraspCommand(np.eye(4), 0.03))
     assert not out.valid and "dry run" in out.reason and len(r.executed) == 1
+
+
+def test_the_dry_run_robot_pushes_nothing():
+    """A replay cannot push: DryRunRobot is a Pusher whose push is not valid, so the Picker decides
+    on what it saw."""
+    from binpick.faces import Pusher
+    from binpick.types import PushCommand
+
+    robot = DryRunRobot()
+    assert isinstance(robot, Pusher)
+    out = robot.push(PushCommand(np.eye(4), np.array([1.0, 0.0, 0.0]), 0.04))
+    assert not out.valid and len(robot.pushed) == 1

@@ -269,3 +269,76 @@ def test_a_success_by_a_small_margin_looks_again_while_views_are_left(scene):
         assert picker.next_action(rnd(0.75, True), 1) == "execute"  # sure enough
     with _picker(cfg, part, max_views=3) as picker:
         assert picker.next_action(rnd(0.55, True), 1) == "execute"
+
+
+class PushCell(FakeCell):
+    """A FakeCell that can push too (a binpick.faces.Pusher): the part nearest a finger width ahead
+    of the start slides 80 % of the stroke along the direction."""
+
+    def __init__(self, *a, **kw) -> None:
+        super().__init__(*a, **kw)
+        self.pushed: list = []
+
+    def push(self, cmd):
+        from binpick.types import PushOutcome
+
+        self.pushed.append(cmd)
+        ahead = cmd.T_world_tcp[:3, 3] + 0.02 * cmd.direction
+        i = int(np.argmin([np.linalg.norm((P[:3, 3] - ahead)[:2]) for P in self.poses]))
+        P = self.poses[i].copy()
+        P[:3, 3] += 0.8 * cmd.distance * cmd.direction
+        self.poses[i] = P
+        return PushOutcome(valid=True, reason="fake: slid")
+
+
+def test_push_instead_of_executing_a_predicted_failure(scene):
+    """The forest predicts failure everywhere: with on_failure 'push' the Picker pushes the best
+    grasp's part, forgets what it saw, looks again from the first-trial pose, and after
+    views.max_pushes pushes executes the best predicted failure (the bin still gets cleared)."""
+    cfg, part, poses = scene
+    cfg = replace(cfg, **{"views.max_pushes": 1})
+    cell = PushCell(cfg, part, poses)
+    with _picker(cfg, part, FixedForest([0.2]), max_views=3, on_failure="push") as picker:
+        rec = picker.pick_once(cell, cell)
+        frames = picker.perceiver.frames
+    assert len(cell.pushed) == 1 and len(rec.pushes) == 1
+    push = rec.pushes[0]
+    assert push.trigger == "predicted failure" and push.outcome.valid and len(push.views) == 1
+    assert 0 <= push.choice.hypothesis < push.views[0].detected
+    assert rec.executed is not None and len(cell.executed) == 1 and not rec.predicted_success  # fallback
+    assert rec.attempted and rec.views[0].rule == "first" and len(rec.views) == 1  # a fresh look
+    assert frames == 1  # the merged memory was reset after the push: it holds the new capture only
+    d = rec.as_dict()
+    assert len(d["pushes"]) == 1 and d["pushes"][0]["outcome"]["reason"] == "fake: slid"
+    import json
+
+    json.dumps(d)  # picks.json can hold it
+    with _picker(cfg, part, FixedForest([0.2]), max_views=3) as picker:  # the default: no push
+        cell = PushCell(cfg, part, poses)
+        rec = picker.pick_once(cell, cell)
+    assert cell.pushed == [] and rec.pushes == () and rec.executed is not None
+
+
+def test_push_when_no_grasp_is_feasible(scene):
+    """Every grasp is infeasible (e.g. every part against a wall): with 'push' the Picker pushes one
+    of the parts it sees and looks again; with nothing feasible after max_pushes it stops."""
+    cfg, part, poses = scene
+    cfg = replace(cfg, **{"views.max_pushes": 2, "views.max_search_views": 1})
+    cell = PushCell(cfg, part, poses)
+    with _picker(cfg, part, on_failure="push") as picker:
+        from binpick.grasping.policy import NaivePolicy
+
+        db = picker.policy.db  # type: ignore[attr-defined]
+        picker.policy = NaivePolicy(db, part, cfg, lambda T, o: np.zeros(len(T), dtype=bool))
+        rec = picker.pick_once(cell, cell)
+    assert len(rec.pushes) == 2 and all(p.trigger == "no feasible grasp" for p in rec.pushes)
+    assert rec.executed is None and rec.stop == "no feasible grasp" and cell.executed == []
+
+
+def test_push_is_refused_for_a_robot_that_cannot_push(scene):
+    cfg, part, poses = scene
+    cell = FakeCell(cfg, part, poses)
+    with _picker(cfg, part, FixedForest([0.2]), on_failure="push") as picker:
+        with pytest.raises(BinPickError, match="push"):
+            picker.pick_once(cell, cell)
+    assert cell.moves == [] and cell.executed == []  # refused before anything moved

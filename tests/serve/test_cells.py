@@ -207,3 +207,12 @@ def test_a_save_switches_cell_json_only_after_every_file_it_names_is_on_the_disk
         assert ("fsync", "history.jsonl") in before  # a pick appended at each save here
         assert events[i + 1] == ("fsync", cid)  # the rename itself on the disk
         prev = i + 1
+
+
+def test_a_cell_that_would_push_is_refused(make_client):
+    """binpick serve has no push action for a controller: views.on_failure 'push' is refused with a
+    clear 4xx, never a plan the controller cannot act on."""
+    c = make_client()
+    r = c.post("/cells", json={"part": "rect", "policy": "naive", "config": {"views.on_failure": "push"}},
+               headers=auth())
+    assert r.status_code == 422 and "push" in r.json()["detail"]

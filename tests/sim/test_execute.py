@@ -195,3 +195,65 @@ def test_approach_pose_inside_a_part_fails_without_physics():
     T[:3, 3] = cell.truth_poses()[1][:3, 3]  # fingertips start inside part 1
     out = execute(cell, GraspCommand(T, 0.01, approach_distance=0.0))
     assert out.valid and not out.success and "collides with part 1" in out.reason
+
+
+def _push_cmd(T_part, u, distance, height, back):
+    """A push along ``u`` starting ``back`` m behind the part's centre, fingertips at ``height``."""
+    from binpick.grasping.push import push_pose
+    from binpick.types import PushCommand
+
+    u = np.asarray(u, dtype=np.float64)
+    start = T_part[:3, 3] - back * u
+    start[2] = height
+    return PushCommand(push_pose(start, u), u, distance)
+
+
+@pytest.mark.parametrize(("angle", "half"), [(np.pi / 2, 0.030), (np.pi, 0.015)])
+def test_a_push_moves_a_lone_block_along_its_direction(angle, half):
+    """A rect alone in the bin (its 60 mm along y), pushed 40 mm from 6 mm beside it, along its length
+    and across it: physics slides it about 33 mm along the push (the first 6 mm close the gap),
+    hardly sideways, and it stays flat."""
+    from binpick.sim.execute import push
+
+    cfg = Config()
+    h = REST_HEIGHT["rect"]
+    cell = build_cell(cfg, get_part("rect"), np.array([pose(0, 0, h, yaw=np.pi / 2)]), settle=0.05)
+    before = cell.truth_poses()[0]
+    u = np.array([np.cos(angle), np.sin(angle), 0.0])
+    back = half + cfg.hand.finger_thickness + 0.006  # half: the block's half-extent along u
+    out = push(cell, _push_cmd(before, u, 0.04, 0.008, back))
+    assert out.valid and out.target == 0, out.reason
+    d = cell.truth_poses()[0][:3, 3] - before[:3, 3]
+    assert 0.025 < float(d @ u) < 0.04
+    assert np.linalg.norm(d - (d @ u) * u) < 0.005
+    assert out.extras["truth_target_along"] == pytest.approx(float(d @ u))
+    assert out.extras["stroke"] == pytest.approx(0.04, abs=0.002) and out.extras["depth_deficit"] < 0.001
+    assert cell.truth_poses()[0][2, 2] > 0.99 and cell.present() == [0]  # flat, still in the bin
+    assert cell.tcp_pose()[2, 3] > 1.0  # the hand is parked out of view
+
+
+def test_a_push_descending_onto_a_part_stops_on_it():
+    """The force-limited descent lands on a part under the start (a compliant arm): the outcome
+    says how far above the start it stopped, and nothing blows up."""
+    from binpick.sim.execute import push
+
+    cfg = Config()
+    h = REST_HEIGHT["rect"]
+    cell = build_cell(cfg, get_part("rect"), np.array([pose(0, 0, h)]), settle=0.05)
+    T = cell.truth_poses()[0]
+    out = push(cell, _push_cmd(T, [0.0, 1.0, 0.0], 0.02, 0.008, 0.0), check_reach=False)
+    assert out.valid and out.extras["depth_deficit"] > 0.008  # stopped on the part's top (20 mm)
+    assert "stopped on something" in out.reason
+
+
+def test_bad_pushes_are_refused():
+    from binpick.sim.execute import check_push
+    from binpick.types import PushCommand
+
+    T = top_down(pose(0, 0, 0.01)).T_world_tcp
+    with pytest.raises(SimulationError, match="direction"):
+        check_push(PushCommand(T, np.array([0.0, 0.0, 1.0]), 0.04))
+    with pytest.raises(SimulationError, match="direction"):
+        check_push(PushCommand(T, np.array([2.0, 0.0, 0.0]), 0.04))
+    with pytest.raises(SimulationError, match="distance"):
+        check_push(PushCommand(T, np.array([1.0, 0.0, 0.0]), -0.01))

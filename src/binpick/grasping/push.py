@@ -13,15 +13,17 @@ A cell that finds nothing it can grasp disturbs the pile and looks again. :func:
    the fingertips' height (a neighbour in the way); ``blocked``, how high above the fingertips'
    height cloud points stand where the closed fingers must descend beside the part (the descent
    would stop on them). Best first: an unblocked start, then the longest free travel
-   ``min(room, run)`` up to the stroke, then the lowest start.
+   ``min(room, run)`` up to the stroke (in steps of 5 mm), then the one leaving the part farthest
+   from the nearest wall after it (off a wall rather than along it), then the lowest start.
 3. **The motion.** The closed fingers start beside the part on the side opposite ``u``, their flat
    face ``push.clearance`` from its estimated side (tool y along ``u``, tool z straight down), the
    fingertips at ``push.height_fraction`` of its height above its lowest point; they move
    ``push.distance`` along ``u``.
 4. **Reach.** The start and end poses (and the poses ``hand.approach_distance`` above them, for the
    descent and the rise) must pass the arm's feasibility check, the one the grasp policy uses (IK
-   and collisions, ``feasible(T (N, 4, 4), opening (N,))``) with the fingers closed (opening 0). The
-   best direction that passes is chosen; None when none does.
+   and collisions, ``feasible(T (N, 4, 4), opening (N,))``) with the fingers closed
+   (:data:`binpick.hand.CLOSED_OPENING`). The best direction that passes is chosen; None when none
+   does.
 """
 
 from __future__ import annotations
@@ -35,11 +37,13 @@ from numpy.typing import NDArray
 from binpick.config import Config
 from binpick.geometry import FloatArray
 from binpick.grasping.candidates import Feasibility
+from binpick.hand import CLOSED_OPENING
 from binpick.parts import Part
 from binpick.types import ObjectHypothesis, PushCommand
 
 RESTING_GAP = 0.01  # m: a part whose lowest point is within this of the target's top may rest on it (ours)
 BLOCKED = 0.005  # m: cloud points this far above the fingertips where they descend block the start (ours)
+TRAVEL_STEP = 0.005  # m: free travels this close rank alike; the one leaving the part farther off a wall wins
 
 
 @dataclass(frozen=True)
@@ -107,6 +111,12 @@ def wall_room(V: FloatArray, u: FloatArray, inner_size: Sequence[float]) -> floa
     return max(room, 0.0)
 
 
+def wall_gap(V: FloatArray, inner_size: Sequence[float]) -> float:
+    """The smallest gap between ``V (N, 3)`` (world, m) and the bin's four inner walls, m."""
+    hx, hy = inner_size[0] / 2, inner_size[1] / 2
+    return float(min(hx - V[:, 0].max(), V[:, 0].min() + hx, hy - V[:, 1].max(), V[:, 1].min() + hy))
+
+
 def push_pose(start: FloatArray, u: FloatArray) -> FloatArray:
     """``(4, 4)`` TCP pose at ``start (3,)`` with tool z straight down and tool y along ``u``, so the
     closed fingers' flat face pushes."""
@@ -139,7 +149,7 @@ def push_options(part: Part, h: ObjectHypothesis, points: FloatArray, cfg: Confi
     P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     others = P[~_own_points(P, part, h)] if len(P) else P
     high = others[others[:, 2] > z_tip]  # what stands above the fingertips' height
-    out: list[tuple[tuple[bool, float, float], PushChoice]] = []
+    out: list[tuple[tuple[bool, int, float, float], PushChoice]] = []
     for k in range(pc.directions):
         a = 2 * np.pi * k / pc.directions
         u = np.array([np.cos(a), np.sin(a), 0.0])
@@ -165,7 +175,8 @@ def push_options(part: Part, h: ObjectHypothesis, points: FloatArray, cfg: Confi
             if under.any():
                 blocked = float(high[under, 2].max() - z_tip)
         travel = min(room, run, pc.distance)
-        key = (blocked > BLOCKED, -round(travel, 3), blocked)
+        gap = wall_gap(V + travel * u, cfg.bin.inner_size)
+        key = (blocked > BLOCKED, -round(travel / TRAVEL_STEP), -gap, blocked)
         cmd = PushCommand(push_pose(start, u), u, pc.distance, hand.approach_distance)
         out.append((key, PushChoice(cmd, -1, "", room, float(min(run, 1.0)), blocked)))
     out.sort(key=lambda kc: kc[0])
@@ -184,7 +195,7 @@ def choose_push(target: int, hypotheses: Sequence[ObjectHypothesis], parts: Sequ
     if not options:
         return None
     T = np.stack([p for o in options for p in (o.command.T_world_tcp, o.command.T_world_end)])
-    both = np.asarray(feasible(T, np.zeros(len(T))), dtype=bool).reshape(-1, 2)
+    both = np.asarray(feasible(T, np.full(len(T), CLOSED_OPENING)), dtype=bool).reshape(-1, 2)
     ok = [bool(both[i].all()) for i in range(len(options))]
     for o, good in zip(options, ok, strict=True):
         if good:

@@ -90,6 +90,7 @@ from numpy.typing import NDArray
 
 from binpick.errors import SimulationError
 from binpick.geometry import FloatArray, invert
+from binpick.hand import CLOSED_OPENING
 from binpick.sim.cell import SimCell, captured_mujoco_warnings, hand_joint_targets
 from binpick.types import GraspCommand, PickOutcome, PushCommand, PushOutcome
 
@@ -529,7 +530,8 @@ def push(cell: SimCell, cmd: PushCommand, check_reach: bool = True) -> SimPushOu
     check_push(cmd)
     if check_reach:
         T = np.stack([np.asarray(cmd.T_world_tcp, dtype=np.float64), cmd.T_world_end])
-        ok = cell.robot.grasp_feasible(T, approach_distance=cmd.approach_distance, opening=np.zeros(2))
+        ok = cell.robot.grasp_feasible(T, approach_distance=cmd.approach_distance,
+                                       opening=np.full(2, CLOSED_OPENING))
         if not bool(np.all(ok)):
             return SimPushOutcome(valid=False, reason="not reachable: no collision-free picking-arm IK "
                                   "for the push's start or end")
