@@ -47,7 +47,8 @@ class DemoPick:
     touched: other parts a finger touched (simulator's evaluation-only record).
     part: the kind of part the executed grasp took, as perception identified it (None: nothing
     executed); true_part: EVALUATION ONLY, the kind of the part the simulator says the hand went
-    for (None: nothing executed, or no part under the hand).
+    for (None: nothing executed, or no part under the hand). pushes: pushes the pick made before
+    its last captures (``views.on_failure = "push"``; not attempts).
     """
 
     pick: int
@@ -66,6 +67,7 @@ class DemoPick:
     seconds: float
     part: str | None = None
     true_part: str | None = None
+    pushes: int = 0
 
 
 #: the demo collects up to this many times the asked training trials while the set cannot teach
@@ -401,7 +403,7 @@ def _row(k: int, rec: Any, touched: tuple[int, ...], seconds: float, part: Part 
                     None if last.S is None else round(last.S, 3),
                     last.n_b, rec.predicted_success, rec.rescued, outcome, tuple(touched), reason,
                     round(sum(rec.plan_s), 4), round(seconds, 3), getattr(rec, "part", None),
-                    true_part if rec.outcome is not None else None)
+                    true_part if rec.outcome is not None else None, len(getattr(rec, "pushes", ())))
 
 
 def mix_summary(mix: BinMix, rows: list[DemoPick]) -> dict[str, Any]:
@@ -434,6 +436,7 @@ def _summary(cfg: Config, mix: BinMix, parts: int, left: int, rows: list[DemoPic
         "views_per_pick_mean": round(float(np.mean([len(r.views) for r in records])), 3) if records else 0.0,
         "predicted_failure_rescued": sum(r.rescued for r in records),
         "predicted_failure_executed": sum(r.outcome is not None and not r.predicted_success for r in records),
+        "pushes": sum(len(r.pushes) for r in records),
         "plan_seconds_median": round(float(np.median(plan_s)), 4) if plan_s else 0.0,
         "max_views": max_views, "policy": "learned" if learned else "naive", "policy_note": note,
         "stopped": stop, "seconds": round(seconds, 2), "out": str(out),
