@@ -919,6 +919,12 @@ class PushConfig(_Section):
         "before its estimated model meets a wall, m (ours)")
     speed: float = Field(0.05, gt=0, description="stroke speed, m/s (ours: a careful industrial push; "
                          "a 40 mm stroke takes 0.8 s)")
+    drag_press: float = Field(
+        0.005, ge=0, description="a drag (for a part the fingers cannot get beside, e.g. 2 mm from a wall): "
+        "the closed fingertips aim this far below the part's top at its centre, so the force-limited "
+        "descent (30 N) stops pressing on it and friction carries it along; 0: pushes only, m (ours, "
+        "measured on a part 2 mm from a wall dragged 40 mm away from it: a rect slides 37 mm with the "
+        "fingers at 3, 6 or 10 mm, a cyl rolls 20-22 mm)")
 
 
 class Config(_Section):

@@ -90,7 +90,7 @@ def test_feasibility_is_checked_with_the_hand_closed_and_none_when_nothing_passe
 
     assert choose_push(0, [h], [RECT], cloud([h]), CFG, nothing) is None
     (shape, opening), = seen
-    assert shape == (2 * CFG.push.directions, 4, 4)  # the start and the end of each direction
+    assert shape == (4 * CFG.push.directions, 4, 4)  # start and end of each direction's push and drag
     assert np.all(opening <= CLOSED_OPENING)
 
     def only_minus_y(T, opening):  # the arm reaches only the pushes going -y
@@ -102,6 +102,29 @@ def test_feasibility_is_checked_with_the_hand_closed_and_none_when_nothing_passe
 
     choice = choose_push(0, [h], [RECT], cloud([h]), CFG, only_minus_y)
     assert choice is not None and choice.command.direction[1] == pytest.approx(-1.0)
+
+
+@pytest.mark.parametrize(("x", "y"), [(0.118, 0.0), (0.0, 0.103), (0.118, 0.103)])
+def test_with_the_arms_check_a_part_at_a_wall_is_dragged_off_it(x, y):
+    """2 mm from a wall (or two, in a corner) the closed fingers cannot get behind the part: the
+    arm's own check (IK and collisions, the policy's) refuses those pushes, and the part is dragged
+    away from the walls, the fingertips pressed on its top. Without drags no push takes it off."""
+    from binpick.config import replace
+    from binpick.grasping.candidates import robot_feasibility
+    from binpick.robot import shared_robot_model
+
+    feasible = robot_feasibility(shared_robot_model(CFG), CFG.hand.approach_distance)
+    h = hyp(x, y)
+    choice = choose_push(0, [h], [RECT], cloud([h]), CFG, feasible)
+    assert choice is not None and choice.mode == "drag"
+    u = choice.command.direction
+    assert np.sign(x) * u[0] <= 1e-9 and np.sign(y) * u[1] <= 1e-9 and (u[0] if x else u[1]) != 0.0
+    start = choice.command.T_world_tcp[:3, 3]
+    assert start[:2] == pytest.approx([x, y]) and start[2] == pytest.approx(0.020 - CFG.push.drag_press)
+    no_drag = replace(CFG, **{"push.drag_press": 0.0})
+    pushed = choose_push(0, [h], [RECT], cloud([h]), no_drag, feasible)
+    toward_walls = np.array([np.sign(x), np.sign(y), 0.0]) / np.hypot(np.sign(x), np.sign(y))
+    assert pushed is None or float(-pushed.command.direction @ toward_walls) < 0.5  # not off the walls
 
 
 def test_wall_room():

@@ -14,11 +14,16 @@ A cell that finds nothing it can grasp disturbs the pile and looks again. :func:
    height cloud points stand where the closed fingers must descend beside the part (the descent
    would stop on them). Best first: an unblocked start, then the longest free travel
    ``min(room, run)`` up to the stroke (in steps of 5 mm), then the one leaving the part farthest
-   from the nearest wall after it (off a wall rather than along it), then the lowest start.
-3. **The motion.** The closed fingers start beside the part on the side opposite ``u``, their flat
-   face ``push.clearance`` from its estimated side (tool y along ``u``, tool z straight down), the
-   fingertips at ``push.height_fraction`` of its height above its lowest point; they move
-   ``push.distance`` along ``u``.
+   from the nearest wall after it (off a wall rather than along it), a push before a drag, then
+   the lowest start.
+3. **The motion.** A *push*: the closed fingers start beside the part on the side opposite ``u``,
+   their flat face ``push.clearance`` from its estimated side (tool y along ``u``, tool z straight
+   down), the fingertips at ``push.height_fraction`` of its height above its lowest point; they
+   move ``push.distance`` along ``u``. A *drag* (``push.drag_press`` > 0), for a part whose side
+   the fingers cannot get behind (against a wall, in a corner): the fingertips aim
+   ``push.drag_press`` below the part's top at its centre, so the force-limited descent stops
+   pressing on it, and friction carries it along ``u``. Both modes of every direction are ranked
+   together (the drag after the push when they tie; a drag's start is never blocked).
 4. **Reach.** The start and end poses (and the poses ``hand.approach_distance`` above them, for the
    descent and the rise) must pass the arm's feasibility check, the one the grasp policy uses (IK
    and collisions, ``feasible(T (N, 4, 4), opening (N,))``) with the fingers closed
@@ -51,7 +56,8 @@ class PushChoice:
     """A chosen push: the command, the hypothesis it pushes (index into the hypotheses), why that
     part ("target", "resting on the target"), and the chosen direction's figures (m): ``room``
     before a wall, ``run`` free of neighbours ahead, ``blocked`` height of what stands where the
-    fingers descend (0: nothing above the fingertips)."""
+    fingers descend (0: nothing above the fingertips); ``mode``: "push" (from beside the part) or
+    "drag" (pressed on its top)."""
 
     command: PushCommand
     hypothesis: int
@@ -59,13 +65,14 @@ class PushChoice:
     room: float
     run: float
     blocked: float
+    mode: str = "push"
 
     def as_dict(self) -> dict[str, object]:
         c = self.command
         return {"T_world_tcp": np.round(c.T_world_tcp, 6).tolist(),
                 "direction": np.round(c.direction, 6).tolist(), "distance": round(float(c.distance), 5),
                 "hypothesis": self.hypothesis, "why": self.why, "room": round(self.room, 4),
-                "run": round(self.run, 4), "blocked": round(self.blocked, 4)}
+                "run": round(self.run, 4), "blocked": round(self.blocked, 4), "mode": self.mode}
 
 
 def posed_vertices(part: Part, h: ObjectHypothesis) -> FloatArray:
@@ -149,7 +156,7 @@ def push_options(part: Part, h: ObjectHypothesis, points: FloatArray, cfg: Confi
     P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     others = P[~_own_points(P, part, h)] if len(P) else P
     high = others[others[:, 2] > z_tip]  # what stands above the fingertips' height
-    out: list[tuple[tuple[bool, int, float, float], PushChoice]] = []
+    out: list[tuple[tuple[bool, int, float, int, float], PushChoice]] = []
     for k in range(pc.directions):
         a = 2 * np.pi * k / pc.directions
         u = np.array([np.cos(a), np.sin(a), 0.0])
@@ -176,9 +183,14 @@ def push_options(part: Part, h: ObjectHypothesis, points: FloatArray, cfg: Confi
                 blocked = float(high[under, 2].max() - z_tip)
         travel = min(room, run, pc.distance)
         gap = wall_gap(V + travel * u, cfg.bin.inner_size)
-        key = (blocked > BLOCKED, -round(travel / TRAVEL_STEP), -gap, blocked)
+        steps, free = -round(travel / TRAVEL_STEP), float(min(run, 1.0))
         cmd = PushCommand(push_pose(start, u), u, pc.distance, hand.approach_distance)
-        out.append((key, PushChoice(cmd, -1, "", room, float(min(run, 1.0)), blocked)))
+        out.append(((blocked > BLOCKED, steps, -gap, 0, blocked),
+                    PushChoice(cmd, -1, "", room, free, blocked, "push")))
+        if pc.drag_press > 0:  # on the part's top, pressed: friction carries it (no room needed behind)
+            on_top = np.array([c[0], c[1], top - pc.drag_press])
+            cmd = PushCommand(push_pose(on_top, u), u, pc.distance, hand.approach_distance)
+            out.append(((False, steps, -gap, 1, 0.0), PushChoice(cmd, -1, "", room, free, 0.0, "drag")))
     out.sort(key=lambda kc: kc[0])
     return [c for _, c in out]
 
@@ -199,5 +211,5 @@ def choose_push(target: int, hypotheses: Sequence[ObjectHypothesis], parts: Sequ
     ok = [bool(both[i].all()) for i in range(len(options))]
     for o, good in zip(options, ok, strict=True):
         if good:
-            return PushChoice(o.command, who, why, o.room, o.run, o.blocked)
+            return PushChoice(o.command, who, why, o.room, o.run, o.blocked, o.mode)
     return None
