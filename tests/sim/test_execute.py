@@ -257,3 +257,18 @@ def test_bad_pushes_are_refused():
         check_push(PushCommand(T, np.array([2.0, 0.0, 0.0]), 0.04))
     with pytest.raises(SimulationError, match="distance"):
         check_push(PushCommand(T, np.array([1.0, 0.0, 0.0]), -0.01))
+
+
+def test_a_drag_takes_a_block_off_a_wall():
+    """A rect 2 mm from the +y wall: the closed fingertips pressed 5 mm into its top (the force-limited
+    descent stops on it) and moved 40 mm away from the wall carry it by friction."""
+    from binpick.sim.execute import push
+
+    cfg = Config()
+    h = REST_HEIGHT["rect"]
+    y = cfg.bin.inner_size[1] / 2 - 0.015 - 0.002
+    cell = build_cell(cfg, get_part("rect"), np.array([pose(0, y, h)]), settle=0.05)
+    out = push(cell, _push_cmd(cell.truth_poses()[0], [0.0, -1.0, 0.0], 0.04, 2 * h - 0.005, 0.0))
+    assert out.valid and out.extras["depth_deficit"] > 0.003  # it stopped on the part's top
+    moved = y - cell.truth_poses()[0][1, 3]
+    assert 0.025 < moved < 0.045 and cell.truth_poses()[0][2, 2] > 0.99
