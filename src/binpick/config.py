@@ -925,6 +925,11 @@ class PushConfig(_Section):
         "descent (30 N) stops pressing on it and friction carries it along; 0: pushes only, m (ours, "
         "measured on a part 2 mm from a wall dragged 40 mm away from it: a rect slides 37 mm with the "
         "fingers at 3, 6 or 10 mm, a cyl rolls 20-22 mm)")
+    drag_tilt_deg: float = Field(
+        30.0, ge=0, lt=60, description="a drag may also lean the hand this far (about the horizontal "
+        "axis across the direction, the palm away from the wall behind); 0: upright only, deg (ours, "
+        "measured with the deep bin's arm check: in a corner the upright palm hits a wall wherever the "
+        "fingertips reach the part's top; 15 deg still does, 30 deg fits)")
 
 
 class Config(_Section):

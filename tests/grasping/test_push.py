@@ -89,9 +89,10 @@ def test_feasibility_is_checked_with_the_hand_closed_and_none_when_nothing_passe
         return np.zeros(len(T), dtype=bool)
 
     assert choose_push(0, [h], [RECT], cloud([h]), CFG, nothing) is None
-    (shape, opening), = seen
-    assert shape == (4 * CFG.push.directions, 4, 4)  # start and end of each direction's push and drag
-    assert np.all(opening <= CLOSED_OPENING)
+    options = push_options(RECT, h, cloud([h]), CFG)
+    assert len(options) == 6 * CFG.push.directions  # per direction: 2 pushes, 4 drags (upright, leaning)
+    assert sum(shape[0] for shape, _ in seen) == 2 * len(options)  # each one's start and end, checked
+    assert all(np.all(opening <= CLOSED_OPENING) for _, opening in seen)  # with the hand closed
 
     def only_minus_y(T, opening):  # the arm reaches only the pushes going -y
         ok = np.zeros(len(T), dtype=bool)
@@ -125,6 +126,28 @@ def test_with_the_arms_check_a_part_at_a_wall_is_dragged_off_it(x, y):
     pushed = choose_push(0, [h], [RECT], cloud([h]), no_drag, feasible)
     toward_walls = np.array([np.sign(x), np.sign(y), 0.0]) / np.hypot(np.sign(x), np.sign(y))
     assert pushed is None or float(-pushed.command.direction @ toward_walls) < 0.5  # not off the walls
+
+
+def test_in_a_deep_bins_corner_the_drag_leans_away_from_the_walls():
+    """A rect in a corner of the deep tote, 2 mm from both walls: the upright hand's palm hits a wall
+    wherever the fingertips reach its top; the drag leans push.drag_tilt_deg, fingertips toward the
+    corner, palm toward the bin's centre, and takes the part out of the corner."""
+    from binpick.config import replace
+    from binpick.grasping.candidates import robot_feasibility
+    from binpick.robot import shared_robot_model
+
+    deep = replace(CFG, **{"bin.preset": "deep"})
+    x, y = deep.bin.inner_size[0] / 2 - 0.032, deep.bin.inner_size[1] / 2 - 0.017
+    h = hyp(x, y)
+    feasible = robot_feasibility(shared_robot_model(deep), deep.hand.approach_distance)
+    choice = choose_push(0, [h], [RECT], cloud([h]), deep, feasible)
+    assert choice is not None and choice.mode == "drag"
+    u, z = choice.command.direction, choice.command.T_world_tcp[:3, 2]
+    assert u[0] < 0 and u[1] < 0  # out of the corner
+    assert np.degrees(np.arccos(-z[2])) == pytest.approx(deep.push.drag_tilt_deg)
+    assert z[:2] @ u[:2] < 0  # the fingertips reach back toward the corner: the palm leans away
+    upright = replace(deep, **{"push.drag_tilt_deg": 0.0})
+    assert choose_push(0, [h], [RECT], cloud([h]), upright, feasible) is None
 
 
 def test_wall_room():

@@ -23,7 +23,11 @@ A cell that finds nothing it can grasp disturbs the pile and looks again. :func:
    the fingers cannot get behind (against a wall, in a corner): the fingertips aim
    ``push.drag_press`` below the part's top at its centre, so the force-limited descent stops
    pressing on it, and friction carries it along ``u``. Both modes of every direction are ranked
-   together (the drag after the push when they tie; a drag's start is never blocked).
+   together (the drag after the push when they tie; a drag's start is never blocked). Each is
+   tried with the fingers' broad faces along ``u`` (the palm's long side along it), then turned a
+   quarter (the palm across ``u``: it fits where the other does not, near a wall); a drag presses
+   at the part's centre, then nearer the bin's centre on its top (a corner leaves room only there),
+   upright, then leaning ``push.drag_tilt_deg`` (the palm toward ``u``, away from the wall behind).
 4. **Reach.** The start and end poses (and the poses ``hand.approach_distance`` above them, for the
    descent and the rise) must pass the arm's feasibility check, the one the grasp policy uses (IK
    and collisions, ``feasible(T (N, 4, 4), opening (N,))``) with the fingers closed
@@ -38,6 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
 
 from binpick.config import Config
 from binpick.geometry import FloatArray
@@ -48,6 +53,8 @@ from binpick.types import ObjectHypothesis, PushCommand
 
 RESTING_GAP = 0.01  # m: a part whose lowest point is within this of the target's top may rest on it (ours)
 BLOCKED = 0.005  # m: cloud points this far above the fingertips where they descend block the start (ours)
+DRAG_EDGE = 0.01  # m: a drag's fingertips press at least this far inside the part's top face (ours)
+FEASIBLE_CHUNK = 16  # options checked by the arm at once, best first (ours)
 TRAVEL_STEP = 0.005  # m: free travels this close rank alike; the one leaving the part farther off a wall wins
 
 
@@ -124,13 +131,19 @@ def wall_gap(V: FloatArray, inner_size: Sequence[float]) -> float:
     return float(min(hx - V[:, 0].max(), V[:, 0].min() + hx, hy - V[:, 1].max(), V[:, 1].min() + hy))
 
 
-def push_pose(start: FloatArray, u: FloatArray) -> FloatArray:
-    """``(4, 4)`` TCP pose at ``start (3,)`` with tool z straight down and tool y along ``u``, so the
-    closed fingers' flat face pushes."""
-    y = np.asarray(u, dtype=np.float64)
+def push_pose(start: FloatArray, u: FloatArray, face: str = "y", tilt_deg: float = 0.0) -> FloatArray:
+    """``(4, 4)`` TCP pose at ``start (3,)`` with tool z straight down and tool ``face`` ("y": the
+    closed fingers' broad faces push, the palm's long side along ``u``; "x": their narrow sides,
+    the palm turned across ``u``) along ``u``; ``tilt_deg``: the hand then turned about the
+    horizontal axis across ``u`` through the TCP so the palm leans toward ``u`` (the fingertips
+    reach back, e.g. into a corner, while the palm stays clear of the wall behind)."""
+    d = np.asarray(u, dtype=np.float64)
     z = np.array([0.0, 0.0, -1.0])
     T = np.eye(4)
-    T[:3, :3] = np.column_stack([np.cross(y, z), y, z])
+    T[:3, :3] = np.column_stack([np.cross(d, z), d, z] if face == "y" else [d, np.cross(z, d), z])
+    if tilt_deg:
+        lean = Rotation.from_rotvec(np.radians(tilt_deg) * np.cross([0.0, 0.0, 1.0], d)).as_matrix()
+        T[:3, :3] = lean @ T[:3, :3]
     T[:3, 3] = start
     return T
 
@@ -145,6 +158,19 @@ def _own_points(points: FloatArray, part: Part, h: ObjectHypothesis,
     return np.asarray(np.all((local >= lo - margin) & (local <= hi + margin), axis=1))
 
 
+def _drag_starts(V: FloatArray, c: FloatArray, z: float) -> list[FloatArray]:
+    """Where a drag's fingertips may press (world, m, at height ``z``): the part's centre ``c``, and
+    half-way and all the way (less :data:`DRAG_EDGE`) toward the bin's centre across its top face
+    (the vertices of ``V (N, 3)`` within 3 mm of its top): a part in a corner leaves the hand room
+    only on its inner end."""
+    top = V[V[:, 2] > V[:, 2].max() - 0.003]
+    w = -np.array([c[0], c[1], 0.0])
+    n = float(np.linalg.norm(w))
+    reach = float(((top - c) @ (w / n)).max()) - DRAG_EDGE if n > 1e-9 else 0.0
+    steps = (0.0, 0.5, 1.0) if reach > 0 else (0.0,)
+    return [np.array([c[0], c[1], z]) + (k * reach / n * w if n > 1e-9 else 0.0) for k in steps]
+
+
 def push_options(part: Part, h: ObjectHypothesis, points: FloatArray, cfg: Config) -> list[PushChoice]:
     """Every push direction of ``cfg.push`` for the part at ``h`` with enough room before the wall,
     best first (module doc, step 2); the hypothesis index is left -1 and ``why`` empty."""
@@ -156,7 +182,11 @@ def push_options(part: Part, h: ObjectHypothesis, points: FloatArray, cfg: Confi
     P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     others = P[~_own_points(P, part, h)] if len(P) else P
     high = others[others[:, 2] > z_tip]  # what stands above the fingertips' height
-    out: list[tuple[tuple[bool, int, float, int, float], PushChoice]] = []
+    out: list[tuple[tuple[bool, int, float, int, int, float], PushChoice]] = []
+    # the closed fingers' half extent along and across u, per face pushing: (face, along, across)
+    ft, fw2 = hand.finger_thickness, hand.finger_width / 2
+    faces = (("y", ft, fw2), ("x", fw2, ft))
+    drags = _drag_starts(V, c, top - pc.drag_press) if pc.drag_press > 0 else []
     for k in range(pc.directions):
         a = 2 * np.pi * k / pc.directions
         u = np.array([np.cos(a), np.sin(a), 0.0])
@@ -168,29 +198,33 @@ def push_options(part: Part, h: ObjectHypothesis, points: FloatArray, cfg: Confi
         front, back = float(along.max()), float(-along.min())
         half_w = float(np.abs(across).max())
         run = np.inf
-        blocked = 0.0
-        start = c - (back + pc.clearance + hand.finger_thickness) * u
-        start[2] = z_tip
         if len(high):
             d_along, d_across = (high - c) @ u, np.abs((high - c) @ v)
             ahead = (d_along > front) & (d_across < half_w)
             if ahead.any():
                 run = float((d_along[ahead] - front).min())
-            s_along, s_across = (high - start) @ u, np.abs((high - start) @ v)
-            under = ((np.abs(s_along) < hand.finger_thickness + pc.clearance)
-                     & (s_across < hand.finger_width / 2 + pc.clearance))
-            if under.any():
-                blocked = float(high[under, 2].max() - z_tip)
         travel = min(room, run, pc.distance)
         gap = wall_gap(V + travel * u, cfg.bin.inner_size)
         steps, free = -round(travel / TRAVEL_STEP), float(min(run, 1.0))
-        cmd = PushCommand(push_pose(start, u), u, pc.distance, hand.approach_distance)
-        out.append(((blocked > BLOCKED, steps, -gap, 0, blocked),
-                    PushChoice(cmd, -1, "", room, free, blocked, "push")))
-        if pc.drag_press > 0:  # on the part's top, pressed: friction carries it (no room needed behind)
-            on_top = np.array([c[0], c[1], top - pc.drag_press])
-            cmd = PushCommand(push_pose(on_top, u), u, pc.distance, hand.approach_distance)
-            out.append(((False, steps, -gap, 1, 0.0), PushChoice(cmd, -1, "", room, free, 0.0, "drag")))
+        for variant, (face, half_along, half_across) in enumerate(faces):
+            start = c - (back + pc.clearance + half_along) * u
+            start[2] = z_tip
+            blocked = 0.0
+            if len(high):
+                s_along, s_across = (high - start) @ u, np.abs((high - start) @ v)
+                under = ((np.abs(s_along) < half_along + pc.clearance)
+                         & (s_across < half_across + pc.clearance))
+                if under.any():
+                    blocked = float(high[under, 2].max() - z_tip)
+            cmd = PushCommand(push_pose(start, u, face), u, pc.distance, hand.approach_distance)
+            out.append(((blocked > BLOCKED, steps, -gap, 0, variant, blocked),
+                        PushChoice(cmd, -1, "", room, free, blocked, "push")))
+        tilts = (0.0, pc.drag_tilt_deg) if pc.drag_tilt_deg > 0 else (0.0,)
+        drag_poses = ((t, p, f) for t in tilts for p in drags for f in "yx")
+        for variant, (tilt, p_start, face) in enumerate(drag_poses):
+            cmd = PushCommand(push_pose(p_start, u, face, tilt), u, pc.distance, hand.approach_distance)
+            out.append(((False, steps, -gap, 1, variant, 0.0),
+                        PushChoice(cmd, -1, "", room, free, 0.0, "drag")))
     out.sort(key=lambda kc: kc[0])
     return [c for _, c in out]
 
@@ -206,10 +240,11 @@ def choose_push(target: int, hypotheses: Sequence[ObjectHypothesis], parts: Sequ
     options = push_options(parts[who], hypotheses[who], points, cfg)
     if not options:
         return None
-    T = np.stack([p for o in options for p in (o.command.T_world_tcp, o.command.T_world_end)])
-    both = np.asarray(feasible(T, np.full(len(T), CLOSED_OPENING)), dtype=bool).reshape(-1, 2)
-    ok = [bool(both[i].all()) for i in range(len(options))]
-    for o, good in zip(options, ok, strict=True):
-        if good:
-            return PushChoice(o.command, who, why, o.room, o.run, o.blocked, o.mode)
+    for i in range(0, len(options), FEASIBLE_CHUNK):  # best first: most choices end in the first chunk
+        chunk = options[i:i + FEASIBLE_CHUNK]
+        T = np.stack([p for o in chunk for p in (o.command.T_world_tcp, o.command.T_world_end)])
+        both = np.asarray(feasible(T, np.full(len(T), CLOSED_OPENING)), dtype=bool).reshape(-1, 2)
+        for o, good in zip(chunk, [bool(both[k].all()) for k in range(len(chunk))], strict=True):
+            if good:
+                return PushChoice(o.command, who, why, o.room, o.run, o.blocked, o.mode)
     return None
