@@ -925,11 +925,19 @@ class PushConfig(_Section):
         "descent (30 N) stops pressing on it and friction carries it along; 0: pushes only, m (ours, "
         "measured on a part 2 mm from a wall dragged 40 mm away from it: a rect slides 37 mm with the "
         "fingers at 3, 6 or 10 mm, a cyl rolls 20-22 mm)")
-    drag_tilt_deg: float = Field(
-        30.0, ge=0, lt=60, description="a drag may also lean the hand this far (about the horizontal "
-        "axis across the direction, the palm away from the wall behind); 0: upright only, deg (ours, "
-        "measured with the deep bin's arm check: in a corner the upright palm hits a wall wherever the "
-        "fingertips reach the part's top; 15 deg still does, 30 deg fits)")
+    drag_tilts_deg: tuple[float, ...] = Field(
+        (20.0, 30.0, 45.0), description="a drag may also lean the hand this far (about the horizontal "
+        "axis across the direction, the palm away from the wall behind), tried after upright; (): "
+        "upright only, deg (ours, measured with the deep bin's arm check on the four corner parts that "
+        "stopped deep-30 bins, seeds 803 rect and 805 cyl: upright none fits, 20 deg frees 3, 30 deg 3, "
+        "45 deg 2, an upright cyl only 45)")
+
+    @field_validator("drag_tilts_deg")
+    @classmethod
+    def _tilts_in_range(cls, v: tuple[float, ...]) -> tuple[float, ...]:
+        if any(not np.isfinite(t) or not 0 < t < 60 for t in v):
+            raise ValueError(f"drag tilts must lie strictly between 0 and 60 deg (got {v})")
+        return v
 
 
 class Config(_Section):

@@ -90,7 +90,8 @@ def test_feasibility_is_checked_with_the_hand_closed_and_none_when_nothing_passe
 
     assert choose_push(0, [h], [RECT], cloud([h]), CFG, nothing) is None
     options = push_options(RECT, h, cloud([h]), CFG)
-    assert len(options) == 6 * CFG.push.directions  # per direction: 2 pushes, 4 drags (upright, leaning)
+    drags = 2 * (1 + len(CFG.push.drag_tilts_deg))  # two faces, upright and each lean, at the centre
+    assert len(options) == (2 + drags) * CFG.push.directions  # and two pushes per direction
     assert sum(shape[0] for shape, _ in seen) == 2 * len(options)  # each one's start and end, checked
     assert all(np.all(opening <= CLOSED_OPENING) for _, opening in seen)  # with the hand closed
 
@@ -130,8 +131,8 @@ def test_with_the_arms_check_a_part_at_a_wall_is_dragged_off_it(x, y):
 
 def test_in_a_deep_bins_corner_the_drag_leans_away_from_the_walls():
     """A rect in a corner of the deep tote, 2 mm from both walls: the upright hand's palm hits a wall
-    wherever the fingertips reach its top; the drag leans push.drag_tilt_deg, fingertips toward the
-    corner, palm toward the bin's centre, and takes the part out of the corner."""
+    wherever the fingertips reach its top; the drag leans (push.drag_tilts_deg), fingertips toward
+    the corner, palm toward the bin's centre, and takes the part out of the corner."""
     from binpick.config import replace
     from binpick.grasping.candidates import robot_feasibility
     from binpick.robot import shared_robot_model
@@ -144,9 +145,9 @@ def test_in_a_deep_bins_corner_the_drag_leans_away_from_the_walls():
     assert choice is not None and choice.mode == "drag"
     u, z = choice.command.direction, choice.command.T_world_tcp[:3, 2]
     assert u[0] < 0 and u[1] < 0  # out of the corner
-    assert np.degrees(np.arccos(-z[2])) == pytest.approx(deep.push.drag_tilt_deg)
+    assert min(abs(np.degrees(np.arccos(-z[2])) - t) for t in deep.push.drag_tilts_deg) < 1e-6
     assert z[:2] @ u[:2] < 0  # the fingertips reach back toward the corner: the palm leans away
-    upright = replace(deep, **{"push.drag_tilt_deg": 0.0})
+    upright = replace(deep, **{"push.drag_tilts_deg": ()})
     assert choose_push(0, [h], [RECT], cloud([h]), upright, feasible) is None
 
 

@@ -27,7 +27,8 @@ A cell that finds nothing it can grasp disturbs the pile and looks again. :func:
    tried with the fingers' broad faces along ``u`` (the palm's long side along it), then turned a
    quarter (the palm across ``u``: it fits where the other does not, near a wall); a drag presses
    at the part's centre, then nearer the bin's centre on its top (a corner leaves room only there),
-   upright, then leaning ``push.drag_tilt_deg`` (the palm toward ``u``, away from the wall behind).
+   upright, then leaning each of ``push.drag_tilts_deg`` (the palm toward ``u``, away from the wall
+   behind).
 4. **Reach.** The start and end poses (and the poses ``hand.approach_distance`` above them, for the
    descent and the rise) must pass the arm's feasibility check, the one the grasp policy uses (IK
    and collisions, ``feasible(T (N, 4, 4), opening (N,))``) with the fingers closed
@@ -219,7 +220,7 @@ def push_options(part: Part, h: ObjectHypothesis, points: FloatArray, cfg: Confi
             cmd = PushCommand(push_pose(start, u, face), u, pc.distance, hand.approach_distance)
             out.append(((blocked > BLOCKED, steps, -gap, 0, variant, blocked),
                         PushChoice(cmd, -1, "", room, free, blocked, "push")))
-        tilts = (0.0, pc.drag_tilt_deg) if pc.drag_tilt_deg > 0 else (0.0,)
+        tilts = (0.0, *pc.drag_tilts_deg)
         drag_poses = ((t, p, f) for t in tilts for p in drags for f in "yx")
         for variant, (tilt, p_start, face) in enumerate(drag_poses):
             cmd = PushCommand(push_pose(p_start, u, face, tilt), u, pc.distance, hand.approach_distance)
