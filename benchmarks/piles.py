@@ -22,7 +22,8 @@ over the 9-part tray's, same run, same part, K views). ``plan_cpu_s_median`` and
 ``plan_cpu_ratio``: the same from the process's CPU time of each round (wall time on a shared
 machine counts the other processes' load too, which changes while a run goes on). ``failures``
 counts why picks failed or bins stopped; ``pushes`` (with ``views.on_failure = "push"``) the pushes
-made, not counted as attempts, and ``push_followed_by`` what the pushing picks did next;
+made, not counted as attempts, and ``push_followed_by`` what the pushing picks did next (per bin:
+``push_views``, the captures before pushes, not in ``views_per_pick``, and ``pushed``);
 ``failed_picks_truth`` how many failed picks had, in
 truth before they ran, other parts' points inside the fingers' swept volume or a part resting on
 the target (``binpick.sim.diagnose``). ``pose_by_visible``: at each bin's first round (the
