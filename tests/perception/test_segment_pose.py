@@ -75,6 +75,28 @@ def test_flush_box_tops_split_by_area():
     assert no_split.n_segments == 1
 
 
+def test_flush_boxes_standing_on_a_side_split_by_that_face():
+    """Two blocks on their 60 x 20 mm sides, flush: their tops make one 60 x 40 mm segment that is
+    no larger than the block's largest face; high enough for standing blocks, it is split in two
+    (the last two parts of a deep bin were left so, "no part seen")."""
+    part = get_part("rect")
+    R = rotation_from_euler("x", [np.pi / 2])  # the 30 mm extent vertical
+    h = part.dims[1] / 2
+    poses = [make_pose(R, np.array([0.02, y, h])) for y in (-0.01, 0.01)]
+    f = rs.add_noise(rs.render(CFG, part, poses), np.random.default_rng(3))
+    seg = segment_frame(f, CFG.bin, CFG.perception, part)
+    assert seg.n_segments == 2
+    assert segmentation_errors(seg.labels, truth_labels(part, seg.points, poses))["undersegmented"] == 0
+    assert segment_frame(f, CFG.bin, CFG.perception, None).n_segments == 1
+    with Perceiver(CFG, part) as per:
+        m = match_poses(part, per.observe(f).hypotheses, poses)
+    assert sum(x.t_err < 0.003 and np.degrees(x.r_err) < 4 for x in m) == 2
+    # one block lying flat, its 60 x 30 top at 20 mm: not split
+    lying = make_pose(t=np.array([0.0, 0.0, 0.01]))
+    flat = rs.add_noise(rs.render(CFG, part, [lying]), np.random.default_rng(4))
+    assert segment_frame(flat, CFG.bin, CFG.perception, part).n_segments == 1
+
+
 def test_floor_confirmed_by_plane_fit():
     part = get_part("rect")
     poses = rs.make_layout(part, np.random.default_rng(4), count=3)

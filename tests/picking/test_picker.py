@@ -342,3 +342,41 @@ def test_push_is_refused_for_a_robot_that_cannot_push(scene):
         with pytest.raises(BinPickError, match="push"):
             picker.pick_once(cell, cell)
     assert cell.moves == [] and cell.executed == []  # refused before anything moved
+
+
+class VanishCell(PushCell):
+    """Only the first capture of a pick shows the parts (a wall hides them from the others)."""
+
+    def __init__(self, *a, **kw) -> None:
+        super().__init__(*a, **kw)
+        self.captures = 0
+
+    def capture(self, T_world_cam) -> DepthFrame:
+        self.captures += 1
+        if self.captures > 1:
+            return rs.add_noise(rs.render(self.cfg, self.part, [], T_world_cam), self.rng)
+        return super().capture(T_world_cam)
+
+    def push(self, cmd):
+        self.captures = 0  # the pick starts over
+        return super().push(cmd)
+
+
+@pytest.mark.parametrize("on_failure", ["execute", "push"])
+def test_search_views_that_lose_the_parts_do_not_end_the_pick_on_no_part_seen(scene, on_failure):
+    """The first view finds parts but no feasible grasp; the search views that follow see nothing.
+    The pick ends on what the first view saw ("no feasible grasp", not "no part seen"), and with
+    'push' it pushes one of those parts."""
+    cfg, part, poses = scene
+    cfg = replace(cfg, **{"views.max_pushes": 1, "views.max_search_views": 3})
+    cell = VanishCell(cfg, part, poses)
+    with _picker(cfg, part, max_views=3, on_failure=on_failure) as picker:
+        from binpick.grasping.policy import NaivePolicy
+
+        db = picker.policy.db  # type: ignore[attr-defined]
+        picker.policy = NaivePolicy(db, part, cfg, lambda T, o: np.zeros(len(T), dtype=bool))
+        rec = picker.pick_once(cell, cell)
+    assert rec.executed is None and rec.stop == "no feasible grasp"
+    assert len(rec.pushes) == (1 if on_failure == "push" else 0)
+    if rec.pushes:
+        assert len(rec.pushes[0].views) == 3 and rec.pushes[0].trigger == "no feasible grasp"

@@ -282,7 +282,7 @@ def segment_frame(frame: DepthFrame, bin_cfg: BinConfig, pcfg: PerceptionConfig,
     normals = normals.astype(np.float64)
     pixels = np.c_[rr + r0 + roi[0], cc + c0 + roi[2]].astype(np.int64)
     if kinds:
-        labels = split_oversized(points, labels, max(kinds, key=footprint_area), pcfg)
+        labels = split_oversized(points, labels, max(kinds, key=footprint_area), pcfg, offset)
     return Segmentation(points, normals, labels, pixels, offset, gp)
 
 
@@ -397,13 +397,51 @@ def _strip_partitions(xy: FloatArray, k: int) -> list[NDArray[np.int64]]:
     return out
 
 
+def _side_faces(part: Part) -> list[tuple[tuple[float, float], float]]:
+    """A box's faces other than its largest, as ``((long, short) extents, height standing on it)``
+    (m): the tops it shows lying on a side or standing on an end. None for other parts."""
+    if part.kind != "box":
+        return []
+    e = sorted((float(x) for x in part.dims), reverse=True)
+    return [((e[0], e[2]), e[1]), ((e[1], e[2]), e[0])]
+
+
+def _best_partition(xy: FloatArray, k: int, dims: tuple[float, float]) -> tuple[float, NDArray[np.int64]]:
+    """The partition of ``xy (N, 2)`` into ``k`` pieces that best fits footprints of ``dims``, and its
+    cost (:func:`_partition_cost`): candidate partitions (k-means, strips along either principal
+    axis, grids), each refined by alternately assigning points to the nearest fitted footprint and
+    refitting."""
+    best: tuple[float, NDArray[np.int64]] | None = None
+    for a in [_kmeans(xy, k), *_strip_partitions(xy, k)]:
+        for _ in range(6):
+            D = np.stack([_rect_outside(xy, xy[a == j], dims) if np.any(a == j)
+                          else np.full(len(xy), np.inf) for j in range(k)], axis=1)
+            na = np.argmin(D, axis=1)
+            if np.array_equal(na, a):
+                break
+            a = na
+        cost = _partition_cost(xy, a, k, dims)
+        if best is None or cost < best[0]:
+            best = (cost, a)
+    assert best is not None
+    return best
+
+
+#: a box standing on a side face shows a top at least this close to that face's height above the
+#: floor (m; ours: the sensor's noise and the floor fit are a few mm)
+STANDING_TOLERANCE = 0.005
+
+
 def split_oversized(points: FloatArray, labels: NDArray[np.int64], part: Part,
-                    pcfg: PerceptionConfig) -> NDArray[np.int64]:
+                    pcfg: PerceptionConfig, floor: float = 0.0) -> NDArray[np.int64]:
     """Labels with every segment larger than ``split_area_ratio`` part faces split (see module doc).
 
-    Candidate partitions (k-means, strips along either principal axis, grids) are each refined by
-    alternately assigning points to the nearest fitted footprint and refitting; the partition
-    whose pieces best fit the part's footprint wins.
+    The partition whose pieces best fit the part's footprint wins (:func:`_best_partition`). A
+    box's segment that is not oversized for its largest face is also tried against its other
+    faces (parts lying on a side, standing on an end, flush side by side: the last two blocks
+    of a bin stand so against each other), where its top is high enough above the floor (world
+    z ``floor``, m) for a part standing on that face: split when the pieces fit those faces better
+    than the whole segment fits one part lying flat.
     """
     dims = footprint_dims(part)
     face = footprint_area(part)
@@ -412,27 +450,28 @@ def split_oversized(points: FloatArray, labels: NDArray[np.int64], part: Part,
     for s in range(int(labels.max()) + 1 if len(labels) else 0):
         idx = np.nonzero(labels == s)[0]
         area = top_view_area(points[idx])
-        if area <= pcfg.split_area_ratio * face:
+        chosen: tuple[float, NDArray[np.int64], FloatArray, int, tuple[float, float]] | None = None
+        if area > pcfg.split_area_ratio * face:
+            k = max(2, round(area / face))
+            xy = points[idx[::max(1, len(idx) // (600 * k))], :2]
+            chosen = (*_best_partition(xy, k, dims), xy, k, dims)
+        else:
+            top = float(points[idx, 2].max()) - floor if len(idx) else 0.0
+            for f_dims, height in _side_faces(part):
+                f_area = f_dims[0] * f_dims[1]
+                if area <= pcfg.split_area_ratio * f_area or top < height - STANDING_TOLERANCE:
+                    continue
+                k = max(2, round(area / f_area))
+                xy = points[idx[::max(1, len(idx) // (600 * k))], :2]
+                whole = _partition_cost(xy, np.zeros(len(xy), np.int64), 1, dims)
+                cost, a = _best_partition(xy, k, f_dims)
+                if cost < whole and (chosen is None or cost < chosen[0]):
+                    chosen = (cost, a, xy, k, f_dims)
+        if chosen is None:
             continue
-        k = max(2, round(area / face))
-        step = max(1, len(idx) // (600 * k))
-        xy = points[idx[::step], :2]
-        best: tuple[float, NDArray[np.int64]] | None = None
-        for a in [_kmeans(xy, k), *_strip_partitions(xy, k)]:
-            for _ in range(6):
-                D = np.stack([_rect_outside(xy, xy[a == j], dims) if np.any(a == j)
-                              else np.full(len(xy), np.inf) for j in range(k)], axis=1)
-                na = np.argmin(D, axis=1)
-                if np.array_equal(na, a):
-                    break
-                a = na
-            cost = _partition_cost(xy, a, k, dims)
-            if best is None or cost < best[0]:
-                best = (cost, a)
-        assert best is not None
-        a = best[1]
+        _, a, xy, k, dims_s = chosen
         xy_all = points[idx, :2]
-        D = np.stack([_rect_outside(xy_all, xy[a == j], dims) if np.any(a == j)
+        D = np.stack([_rect_outside(xy_all, xy[a == j], dims_s) if np.any(a == j)
                       else np.full(len(xy_all), np.inf) for j in range(k)], axis=1)
         a = np.argmin(D, axis=1)
         for j in range(k):

@@ -238,7 +238,9 @@ class Picker:
         pushes: list[PushRecord] = []
         while True:
             views, rounds, action = self._look_and_plan(sensor, robot, on_round)
-            rnd = rounds[-1]
+            rnd = self.last_seen(rounds)
+            if action == "stop" and rnd is not rounds[-1] and self.on_failure == "push":
+                action = "push"  # the search views lost the parts an earlier view found no grasp for
             if action != "push":
                 break
             choice = self.choose_push(rnd) if len(pushes) < self.max_pushes else None
@@ -302,6 +304,18 @@ class Picker:
         if action == "capture":  # it wanted to look again but no pose was left
             action = self.next_action(rnd, len(views), can_look=False)
         return views, rounds, action
+
+    @staticmethod
+    def last_seen(rounds: Sequence[PlanRound]) -> PlanRound:
+        """The round a pick's verdict rests on: the last, unless it posed no part while an earlier
+        one did (a search view, looking for hidden parts, lost those a view had found no feasible
+        grasp for, a wall hiding them: the pick then ends on what that earlier view saw, not on
+        "no part seen")."""
+        if not rounds[-1].perception.hypotheses:
+            for r in reversed(rounds[:-1]):
+                if r.perception.hypotheses:
+                    return r
+        return rounds[-1]
 
     def choose_push(self, rnd: PlanRound) -> PushChoice | None:
         """The push after round ``rnd`` (:func:`~binpick.grasping.push.choose_push`, from the
