@@ -155,3 +155,18 @@ def test_wall_room():
     V = np.array([[0.14, 0.0, 0.0], [0.10, 0.05, 0.0]])
     assert wall_room(V, np.array([1.0, 0, 0]), CFG.bin.inner_size) == pytest.approx(0.01)
     assert wall_room(V, np.array([0, 1.0, 0]), CFG.bin.inner_size) == pytest.approx(0.07)
+
+
+def test_a_push_made_already_in_this_pick_is_not_repeated():
+    """The part is still where it was after a push (it moved too little): the next push of the pick
+    starts elsewhere or goes another way."""
+    h = hyp(0.15 - 0.030 - 0.002, 0.0)
+    first = choose_push(0, [h], [RECT], cloud([h]), CFG, anywhere)
+    assert first is not None
+    again = choose_push(0, [h], [RECT], cloud([h]), CFG, anywhere, avoid=[first.command])
+    assert again is not None
+    moved = np.linalg.norm(again.command.T_world_tcp[:3, 3] - first.command.T_world_tcp[:3, 3])
+    turned = np.degrees(np.arccos(np.clip(again.command.direction @ first.command.direction, -1, 1)))
+    assert moved >= 0.02 or turned >= 30
+    same = choose_push(0, [h], [RECT], cloud([h]), CFG, anywhere)
+    assert same is not None and np.allclose(same.command.T_world_tcp, first.command.T_world_tcp)

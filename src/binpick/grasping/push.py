@@ -56,6 +56,8 @@ RESTING_GAP = 0.01  # m: a part whose lowest point is within this of the target'
 BLOCKED = 0.005  # m: cloud points this far above the fingertips where they descend block the start (ours)
 DRAG_EDGE = 0.01  # m: a drag's fingertips press at least this far inside the part's top face (ours)
 FEASIBLE_CHUNK = 16  # options checked by the arm at once, best first (ours)
+REPEAT_DISTANCE = 0.02  # m: a push starting this near an earlier one of the pick ... (ours)
+REPEAT_ANGLE_DEG = 30.0  # ... along a direction this close to it repeats it (ours: 45 deg between directions)
 TRAVEL_STEP = 0.005  # m: free travels this close rank alike; the one leaving the part farther off a wall wins
 
 
@@ -81,6 +83,13 @@ class PushChoice:
                 "direction": np.round(c.direction, 6).tolist(), "distance": round(float(c.distance), 5),
                 "hypothesis": self.hypothesis, "why": self.why, "room": round(self.room, 4),
                 "run": round(self.run, 4), "blocked": round(self.blocked, 4), "mode": self.mode}
+
+
+def _repeats(c: PushCommand, done: PushCommand) -> bool:
+    """``c`` is push ``done`` again: its start within :data:`REPEAT_DISTANCE` and its direction
+    within :data:`REPEAT_ANGLE_DEG`."""
+    near = float(np.linalg.norm(c.T_world_tcp[:3, 3] - done.T_world_tcp[:3, 3])) < REPEAT_DISTANCE
+    return near and float(np.dot(c.direction, done.direction)) > np.cos(np.radians(REPEAT_ANGLE_DEG))
 
 
 def posed_vertices(part: Part, h: ObjectHypothesis) -> FloatArray:
@@ -232,13 +241,17 @@ def push_options(part: Part, h: ObjectHypothesis, points: FloatArray, cfg: Confi
 
 def choose_push(target: int, hypotheses: Sequence[ObjectHypothesis], parts: Sequence[Part],
                 points: FloatArray, cfg: Config, feasible: Feasibility, *,
-                follow_resting: bool = True) -> PushChoice | None:
+                follow_resting: bool = True, avoid: Sequence[PushCommand] = ()) -> PushChoice | None:
     """The push for hypothesis ``target`` (module doc): the part resting on it (``follow_resting``)
     or itself, the best direction the arm can make with the fingers closed; None when none can.
-    ``parts``: the part of each hypothesis; ``points (P, 3)``: the merged cloud (world, m)."""
+    ``parts``: the part of each hypothesis; ``points (P, 3)``: the merged cloud (world, m);
+    ``avoid``: pushes already made in this pick, not repeated (an option starting within
+    :data:`REPEAT_DISTANCE` of one along a direction within :data:`REPEAT_ANGLE_DEG` of it: when the
+    part is still there, that push moved it too little)."""
     j = resting_on(target, hypotheses, parts) if follow_resting else None
     who, why = (target, "target") if j is None else (j, "resting on the target")
-    options = push_options(parts[who], hypotheses[who], points, cfg)
+    options = [o for o in push_options(parts[who], hypotheses[who], points, cfg)
+               if not any(_repeats(o.command, a) for a in avoid)]
     if not options:
         return None
     for i in range(0, len(options), FEASIBLE_CHUNK):  # best first: most choices end in the first chunk

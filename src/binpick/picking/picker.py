@@ -71,7 +71,7 @@ from binpick.perception.guard import guard_frame
 from binpick.perception.pipeline import Perceiver, PerceptionResult
 from binpick.picking.records import PickRecord, PlanRound, PushRecord, ViewRecord
 from binpick.robot import RobotModel, shared_robot_model
-from binpick.types import DepthFrame, ObjectHypothesis
+from binpick.types import DepthFrame, ObjectHypothesis, PushCommand
 from binpick.views import ViewChoice, ViewPlanner
 
 
@@ -243,7 +243,8 @@ class Picker:
                 action = "push"  # the search views lost the parts an earlier view found no grasp for
             if action != "push":
                 break
-            choice = self.choose_push(rnd) if len(pushes) < self.max_pushes else None
+            choice = (self.choose_push(rnd, [p.choice.command for p in pushes])
+                      if len(pushes) < self.max_pushes else None)
             if choice is None:  # no push left or none feasible: what "execute" would do
                 action = "execute" if rnd.best is not None else "stop"
                 break
@@ -317,11 +318,11 @@ class Picker:
                     return r
         return rounds[-1]
 
-    def choose_push(self, rnd: PlanRound) -> PushChoice | None:
+    def choose_push(self, rnd: PlanRound, avoid: Sequence[PushCommand] = ()) -> PushChoice | None:
         """The push after round ``rnd`` (:func:`~binpick.grasping.push.choose_push`, from the
         planner's hypotheses and merged cloud): on the best grasp's part (or the part resting on
         it); with no grasp at all, on the first of the :data:`PUSH_PARTS` top-most parts that can be
-        pushed. None when none can."""
+        pushed; not one of the ``avoid`` pushes made already in this pick. None when none can."""
         hyps = rnd.perception.hypotheses
         if not hyps:
             return None
@@ -336,7 +337,7 @@ class Picker:
             tops = np.array([top_height(parts[i], h) for i, h in enumerate(hyps)])
             order = [int(i) for i in np.argsort(-tops, kind="stable")[:PUSH_PARTS]]
         for j in order:
-            choice = choose_push(j, hyps, parts, rnd.perception.points, self.cfg, self._feasible)
+            choice = choose_push(j, hyps, parts, rnd.perception.points, self.cfg, self._feasible, avoid=avoid)
             if choice is not None:
                 return choice
         return None
