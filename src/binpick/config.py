@@ -835,18 +835,22 @@ class ViewsConfig(_Section):
                                "spaced in azimuth from -x (ours)")
     max_views: int = Field(3, ge=1, description="captures per pick at most (paper: 3)")
     on_failure: Literal["execute", "skip", "attention", "push"] = Field(
-        "execute", description="what the Picker does when the best grasp is still a predicted failure "
+        "push", description="what the Picker does when the best grasp is still a predicted failure "
         "after the last useful view: execute it anyway and record it as a predicted failure (the "
         "paper's confusion tables need those picks), skip it and execute nothing, stop and "
         "report 'bin needs attention' with the best grasp's figures, or 'push': disturb the pile "
         "(push the target part, or the part resting on it, toward free space; section push), forget "
         "the merged memory and look again, at most max_pushes times a pick, then execute; 'push' "
         "also pushes a part off a wall when no grasp is feasible (needs a robot that can push, "
-        "binpick.faces.Pusher) (ours: in 30-part deep piles 48 of 67 forced predicted failures "
-        "failed)")
+        "binpick.faces.Pusher) (ours, the default: in 30-part deep piles 48 of 67 forced predicted "
+        "failures failed; on tuning seeds 810-815 'push' picked rect 95.1 % of attempts against 83.3 % "
+        "with 'execute', 1 predicted failure executed against 41, cyl 91.8 against 89.7 %, 5 of 6 bins "
+        "cleared against 2; the paper's 'execute' for its confusion tables, binpick reproduce uses it)")
     max_pushes: int = Field(
-        1, ge=0, description="pushes a pick may make with on_failure 'push' before it executes the best "
-        "predicted failure (or, with no feasible grasp, stops) (ours)")
+        2, ge=0, description="pushes a pick may make with on_failure 'push' before it executes the best "
+        "predicted failure (or, with no feasible grasp, stops); a later push of the pick does not "
+        "repeat an earlier one (ours: with 1, 2 of 12 tuning bins stopped at a wall part that one push "
+        "had moved 1 mm)")
     confident_margin: float = Field(
         0.0, ge=0, le=0.5, description="a pick with views left also looks again when its best grasp is "
         "a predicted success by less than this (score < success_threshold + margin) and some unused "

@@ -57,7 +57,7 @@ class FixedForest:
 
 @pytest.fixture(scope="module")
 def scene():
-    cfg = replace(Config(), **{"scene.count": 4, "grasping.alpha": 0.0})
+    cfg = replace(Config(), **{"scene.count": 4, "grasping.alpha": 0.0, "views.on_failure": "execute"})
     part = get_part("rect")
     poses = rs.make_layout(part, np.random.default_rng(3), count=4)
     return cfg, part, poses
@@ -313,7 +313,7 @@ def test_push_instead_of_executing_a_predicted_failure(scene):
     import json
 
     json.dumps(d)  # picks.json can hold it
-    with _picker(cfg, part, FixedForest([0.2]), max_views=3) as picker:  # the default: no push
+    with _picker(cfg, part, FixedForest([0.2]), max_views=3) as picker:  # "execute": no push
         cell = PushCell(cfg, part, poses)
         rec = picker.pick_once(cell, cell)
     assert cell.pushed == [] and rec.pushes == () and rec.executed is not None
