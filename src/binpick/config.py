@@ -583,6 +583,11 @@ class PerceptionConfig(_Section):
     top_face_centre: bool = Field(True, description="general path: a part resting on the floor takes "
                                   "its horizontal position from the middle of its top face's measured "
                                   "extents (ours, measured)")
+    outline_yaw: bool = Field(True, description="general path: a part whose top face is in view takes "
+                              "its turn about that face's normal from the face's measured outline "
+                              "(support functions of the seen model and the segment), which "
+                              "point-to-plane ICP leaves free (ours, measured: hexagonal prisms on the "
+                              "simulated sensor XXX)")
     rest_snap_deg: float = Field(6.0, ge=0, description="general path: a pose on the floor tilted less than "
                                  "this from a stable resting pose is tilted onto it, deg (ours; 0 = off)")
     identify_accept: float = Field(0.9, ge=0, le=2, description="mixed bins: once a segment's pose of "

@@ -22,6 +22,12 @@ than its shaft's end. ``tee``: a T-bracket (a 50 x 12 x 6 mm flange on a 40 mm h
 web, 12 mm wide; C2). ``gear``: a gear blank with 8 teeth (root radius 18 mm, tip 24 mm, 10 mm
 thick; D8).
 
+Prisms of several-fold symmetry whose yaw the top face's outline must fix (:data:`PRISM_SHAPES`,
+issue 20): ``pentprism``, a pentagonal prism (corner radius 20 mm, 16 mm high, D5) standing on its
+end; ``hexbar``, a hexagonal bar (corner radius 12 mm, 50 mm long, D6) lying on a rectangular side
+face; ``tribar``, a triangular bar (24 mm sides, 50 mm long, D3) lying on a rectangular side face,
+its ridge up.
+
 :func:`example_mesh` builds one; :func:`write_example` writes it as STL for the CLI.
 """
 
@@ -36,6 +42,13 @@ from binpick.errors import PartError
 
 EXAMPLE_SHAPES = ("bracket", "triprism", "ring", "tall")
 MORE_SHAPES = ("hexprism", "pin", "tee", "gear")
+PRISM_SHAPES = ("pentprism", "hexbar", "tribar")
+
+
+def _regular_prism(n: int, radius: float, height: float) -> trimesh.Trimesh:
+    """A right prism over the regular ``n``-gon of corner ``radius`` (m), ``height`` along z."""
+    ang = np.arange(n) * 2 * np.pi / n
+    return _prism(radius * np.c_[np.cos(ang), np.sin(ang)], height)
 
 
 def _prism(polygon: np.ndarray, height: float) -> trimesh.Trimesh:
@@ -68,8 +81,13 @@ def example_mesh(name: str) -> trimesh.Trimesh:
         b.apply_translation((0.003, 0.0, 0.015))
         m = trimesh.boolean.union([a, b], engine="manifold")
     elif name == "hexprism":
-        ang = np.arange(6) * np.pi / 3
-        m = _prism(0.020 * np.c_[np.cos(ang), np.sin(ang)], 0.016)
+        m = _regular_prism(6, 0.020, 0.016)
+    elif name == "pentprism":
+        m = _regular_prism(5, 0.020, 0.016)
+    elif name in ("hexbar", "tribar"):  # long bars: the axis along x, lying on a side face
+        sides, radius = (6, 0.012) if name == "hexbar" else (3, 0.024 / np.sqrt(3))
+        m = _regular_prism(sides, radius, 0.050)
+        m.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
     elif name == "triprism":
         ang = np.pi / 2 + np.arange(3) * 2 * np.pi / 3
         tri = 0.050 / np.sqrt(3) * np.c_[np.cos(ang), np.sin(ang)]
@@ -102,7 +120,7 @@ def example_mesh(name: str) -> trimesh.Trimesh:
         m.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
     else:
         raise PartError(f"unknown example shape {name!r}: use one of "
-                        f"{', '.join(EXAMPLE_SHAPES + MORE_SHAPES)}")
+                        f"{', '.join(EXAMPLE_SHAPES + MORE_SHAPES + PRISM_SHAPES)}")
     m = trimesh.Trimesh(m.vertices, m.faces, process=True)
     trimesh.repair.fix_normals(m)
     m.apply_translation(-m.center_mass)

@@ -23,10 +23,13 @@ Candidates are ranked by fitness minus this violation (and minus the
 share of model points below the floor); the best ``verify_finalists`` distinct ones within
 ``FINALIST_MARGIN`` are each refined: polished (the model's visible points registered
 point-to-point onto the segment, against ICP's slide along flat faces; kept when it costs
-nothing, since in a pile it can tilt a part), and, lying on the floor within ``rest_snap_deg``
+nothing, since in a pile it can tilt a part); lying on the floor within ``rest_snap_deg``
 of a resting pose (modulo the part's symmetry: a ring on its mantle rests so at any turn),
-tilted onto it and placed horizontally by the middle of its top face's measured extents
-(``top_face_centre``: point-to-plane ICP lets a flat top slide by 1-3 mm); the refinement's own
+tilted onto it; with its top face in view, turned about that face's normal to fit the face's
+measured outline (``outline_yaw``: point-to-plane ICP leaves a flat top free to turn, a prism
+standing on its end face by 3-14 deg); and, on the floor, placed horizontally by the middle of
+its top face's measured extents (``top_face_centre``: point-to-plane ICP lets a flat top slide by
+1-3 mm); the refinement's own
 test allows one pixel of slack (``REFINE_SLACK_PX``). The best refined finalist wins. FPFH +
 RANSAC is the fallback. A box or cylinder segment that fails its gate but
 is no larger than the part (a part on its end) is re-tried on this path.
@@ -75,8 +78,30 @@ FINE_SHIFT_FACTOR = 6
 #: resting pose when each resting pose's best is verified without ICP (``verify_unrefined``), deg (ours)
 REST_CLASS_DEG = 5.0
 
+#: general path, the outline yaw (``perception.outline_yaw``): the top face is the largest flat face
+#: whose normal lies within this of the camera ray, deg (ours)
+OUTLINE_FACE_DEG = 40.0
+#: the outline yaw's support-function directions, and the segment's largest extents averaged in
+#: each (ours: 72 directions or the single largest extent left 1.2-1.3 deg median on the hexagonal
+#: prism's flat scenes, 144 and 3 left 0.7)
+OUTLINE_DIRECTIONS = 144
+OUTLINE_TOP_K = 3
+#: the turns the outline yaw tries (either way, at most half the symmetry period), and their step, deg
+#: (ours: ICP left the hexagonal prism 0-14 deg off)
+OUTLINE_WINDOW_DEG = 15.0
+OUTLINE_STEP_DEG = 0.25
+#: the outline yaw is not used when the outlines' residual exceeds this, m (ours: the right fits of
+#: pose_timing's prisms left 0.3-1.2 mm; partly hidden ones in piles 1.5-3.5 mm, some turned by 5-15 deg)
+OUTLINE_MAX_RMS = 0.0015
+#: the outline yaw is not used when the other seen faces hold the turn against ICP by more than this
+#: share of the top face (``GeneralPath._turn_hold``; ours: a squat hexagonal prism lying on its side
+#: scored 0.2-0.5 and its yaw error went 1.3-3.7 -> 0.1-1.8 deg with it, a 50 mm hexagonal bar 0.6-1.1
+#: and its error went 0.29 -> 0.59 deg median)
+OUTLINE_HOLD_RATIO = 0.55
+
 _TOP_BAND = 0.002  # the top face of a resting part: points this far below its top, m (ours)
 _COS75 = float(np.cos(np.radians(75.0)))
+_COS10 = float(np.cos(np.radians(10.0)))
 _SDF_CELL = 0.001  # distance-field grid of the general path's pre-scores, m (ours)
 
 
@@ -329,18 +354,25 @@ class GeneralPath(Verification):
             v2 = value(Q)
             if v2[0] >= val:  # the polish may tilt a part off the floor: it must not cost anything
                 T, (val, fit, rmse) = Q, v2
+        snapped = False
         if view is not None and view.floor_z is not None and pc.rest_snap_deg > 0:
             Q2 = self._rest_snap(T, view.floor_z)
             if Q2 is not None:
                 v2 = value(Q2)
                 if v2[0] >= val - 0.03:
                     T, (val, fit, rmse) = Q2, v2
-                    if pc.top_face_centre:
-                        Q3 = self._centre_on_top_face(T, P, cam)
-                        if Q3 is not None:
-                            v3 = value(Q3)
-                            if v3[0] >= val - 0.03:
-                                T, (val, fit, rmse) = Q3, v3
+                    snapped = True
+        steps: list[Callable[[FloatArray], FloatArray | None]] = []
+        if pc.outline_yaw:
+            steps.append(lambda Q: self._outline_yaw(Q, P, cam))
+        if snapped and pc.top_face_centre:
+            steps.append(lambda Q: self._centre_on_top_face(Q, P, cam))
+        for step in steps:  # each kept when fitness minus violation drops by at most 0.03
+            Q3 = step(T)
+            if Q3 is not None:
+                v3 = value(Q3)
+                if v3[0] >= val - 0.03:
+                    T, (val, fit, rmse) = Q3, v3
         return T, fit, rmse
 
     @cached_property
@@ -390,6 +422,115 @@ class GeneralPath(Verification):
         out = T.copy()
         out[:2, 3] += shift
         return out
+
+    @cached_property
+    def _top_facets(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The part's flat faces (trimesh's coplanar facets and its single triangles, part frame):
+        ``(k, 3)`` unit normals, ``(k,)`` areas (m^2) and ``(k,)`` the order of the part's symmetry
+        about each normal."""
+        mesh = self.part.mesh
+        in_facet = np.zeros(len(mesh.faces), bool)
+        for f in mesh.facets:
+            in_facet[f] = True
+        normals = np.vstack([np.reshape(mesh.facets_normal, (-1, 3)), mesh.face_normals[~in_facet]])
+        areas = np.r_[np.reshape(mesh.facets_area, -1), mesh.area_faces[~in_facet]]
+        orders = np.array([self.order_about(n) for n in normals])
+        return normals, areas, orders
+
+    def _outline_yaw(self, T: FloatArray, P: FloatArray, cam: FloatArray) -> FloatArray | None:
+        """The turn about the normal of the posed part's top face (its largest flat face within
+        ``OUTLINE_FACE_DEG`` of the camera ray) that fits the segment's outline: point-to-plane ICP
+        leaves a flat top free to turn about its normal (a prism standing on its end face: 3-14 deg
+        off), and only its outline holds it.
+
+        Seen along that normal, the outline of the model's surface that the camera sees within
+        75 deg (its convex hull) and that of the segment's points are compared by their support
+        functions ``h(phi)`` (the largest extent along each of ``OUTLINE_DIRECTIONS`` directions,
+        the segment's as the mean of its ``OUTLINE_TOP_K`` largest against noise): for each turn
+        within ``OUTLINE_WINDOW_DEG`` (at most half the part's symmetry period about the normal) in
+        ``OUTLINE_STEP_DEG`` steps the difference is fitted by least squares with an offset and a
+        shift (the sensor loses a band of the outline at the depth edge, and not quite the same on
+        every side), and the turn leaving the least residual wins (interpolated between steps). The
+        pose turned so about the normal through its origin (position kept), or None: no top face
+        in view, a face of a body of revolution's axis, a turn the faces around the top hold already
+        (:meth:`_turn_hold` over ``OUTLINE_HOLD_RATIO``), or a residual over ``OUTLINE_MAX_RMS`` (a
+        partly hidden part, a neighbour's points)."""
+        from scipy.spatial import ConvexHull, QhullError
+
+        R, t = T[:3, :3], T[:3, 3]
+        view = cam - t
+        view /= np.linalg.norm(view)
+        normals, areas, orders = self._top_facets
+        up = (normals @ R.T) @ view > np.cos(np.radians(OUTLINE_FACE_DEG))
+        if not up.any():
+            return None
+        k = np.flatnonzero(up)[int(np.argmax(areas[up]))]
+        if not np.isfinite(orders[k]):
+            return None  # the end face of a body of revolution: turning it changes nothing
+        a = R @ normals[k]
+        if self._turn_hold(R, cam - t, a) > OUTLINE_HOLD_RATIO:
+            return None  # the faces around the top hold its turn already
+        E = rotation_about(a)[:, 1:]  # (3, 2): a right-handed basis of the plane across a
+        mesh = self.part.mesh
+        V = np.asarray(mesh.vertices) @ R.T  # relative to the part's origin
+        centres = V[mesh.faces].mean(1)
+        d = cam - t - centres
+        n = np.asarray(mesh.face_normals) @ R.T
+        seen = np.einsum("ij,ij->i", n, d) > _COS75 * np.linalg.norm(d, axis=1)
+        if not seen.any():
+            return None
+        model = V[np.unique(mesh.faces[seen])] @ E
+        try:
+            model = model[ConvexHull(model).vertices]
+        except QhullError:
+            return None
+        phi = np.arange(OUTLINE_DIRECTIONS) * (2 * np.pi / OUTLINE_DIRECTIONS)
+        U = np.c_[np.cos(phi), np.sin(phi)]
+        proj = ((P - t) @ E) @ U.T  # (n, D)
+        if len(proj) < OUTLINE_TOP_K:
+            return None
+        h_seg = -np.partition(-proj, OUTLINE_TOP_K - 1, axis=0)[:OUTLINE_TOP_K].mean(0)
+        half = min(OUTLINE_WINDOW_DEG, 180.0 / orders[k])
+        step = np.radians(OUTLINE_STEP_DEG)
+        turns = np.arange(-np.floor(half / OUTLINE_STEP_DEG), np.floor(half / OUTLINE_STEP_DEG) + 1) * step
+        # the model turned by th: h(phi) = max_j (R_th m_j) . u(phi) = max_j m_j . u(phi - th)
+        back = phi[None] - turns[:, None]
+        h_model = np.einsum("jd,kfd->kfj", model, np.stack([np.cos(back), np.sin(back)], -1)).max(-1)
+        Q, _r = np.linalg.qr(np.c_[np.ones(len(phi)), U])  # the offset and the shift
+        res = h_seg[None] - h_model
+        res -= (res @ Q) @ Q.T
+        cost = (res ** 2).mean(1)
+        i = int(np.argmin(cost))
+        if cost[i] > OUTLINE_MAX_RMS ** 2:
+            return None
+        turn = float(turns[i])
+        if 0 < i < len(turns) - 1:
+            den = cost[i - 1] - 2 * cost[i] + cost[i + 1]
+            if den > 0:
+                turn += 0.5 * float(cost[i - 1] - cost[i + 1]) / float(den) * step
+        out = T.copy()
+        out[:3, :3] = axis_angle(a, turn) @ R
+        return out
+
+    def _turn_hold(self, R: FloatArray, cam_rel: FloatArray, a: FloatArray) -> float:
+        """How firmly the seen faces other than the top face (normal ``a``, world) hold a turn about
+        ``a`` against ICP, relative to the top face: over the model points seen within 75 deg from
+        ``cam_rel`` (the camera relative to the part's origin; each weighted by the cosine of its
+        incidence, the density of the sensor's points), the sum of ``(n . (a x p))^2`` (how far a
+        small turn moves a point along its normal) of the points off the top, over the sum of
+        ``|p|^2`` across ``a`` of the points on it. 0 for a prism standing on its end (walls out of
+        sight), 0.2-0.5 for a squat hexagonal prism lying on its side, 0.6-1.1 for a long
+        hexagonal bar on its side, whose sloped faces give ICP the turn."""
+        p = self.model_points @ R.T
+        n = self.model_normals @ R.T
+        d = cam_rel - p
+        cos_inc = np.einsum("ij,ij->i", n, d) / np.linalg.norm(d, axis=1)
+        seen = cos_inc > _COS75
+        top = seen & (n @ a > _COS10)
+        off = seen & ~top
+        hold = float(np.sum(cos_inc[off] * np.einsum("ij,ij->i", n[off], np.cross(a, p[off])) ** 2))
+        face = float(np.sum(cos_inc[top] * (np.einsum("ij,ij->i", p[top], p[top]) - (p[top] @ a) ** 2)))
+        return hold / face if face > 0 else np.inf
 
     def _rest_snap(self, T: FloatArray, floor_z: float) -> FloatArray | None:
         """A pose on the floor lies in a stable resting pose: when ``T`` tilts less than
