@@ -480,22 +480,34 @@ class GeneralPath(Verification):
         if not seen.any():
             return None
         model = V[np.unique(mesh.faces[seen])] @ E
+        q = (P - t) @ E
         try:
             model = model[ConvexHull(model).vertices]
-        except QhullError:
+            rim = q[ConvexHull(q).vertices]
+        except QhullError:  # fewer than 3 points, or all on a line
             return None
-        phi = np.arange(OUTLINE_DIRECTIONS) * (2 * np.pi / OUTLINE_DIRECTIONS)
+        # the model's support function on the turns' fine grid of directions, once: turned by th
+        # it is h(phi - th), an index shift (OUTLINE_DIRECTIONS divides the fine grid)
+        fine = round(360.0 / OUTLINE_STEP_DEG)
+        step = 2 * np.pi / fine
+        psi = np.arange(fine) * step
+        h_fine = (model @ np.stack([np.cos(psi), np.sin(psi)])).max(0)
+        every = fine // OUTLINE_DIRECTIONS
+        phi = psi[::every]
         U = np.c_[np.cos(phi), np.sin(phi)]
-        proj = ((P - t) @ E) @ U.T  # (n, D)
-        if len(proj) < OUTLINE_TOP_K:
+        # a segment point among the OUTLINE_TOP_K largest along some direction lies beyond the
+        # least extent of the segment's hull (less the spread of a few points): the rest are left out
+        reach = max(float((rim @ U.T).max(0).min()) - 0.003, 0.0)
+        q = q[np.einsum("ij,ij->i", q, q) >= reach ** 2]
+        if len(q) < OUTLINE_TOP_K:
             return None
+        proj = q @ U.T  # (n, D)
         h_seg = -np.partition(-proj, OUTLINE_TOP_K - 1, axis=0)[:OUTLINE_TOP_K].mean(0)
         half = min(OUTLINE_WINDOW_DEG, 180.0 / orders[k])
-        step = np.radians(OUTLINE_STEP_DEG)
-        turns = np.arange(-np.floor(half / OUTLINE_STEP_DEG), np.floor(half / OUTLINE_STEP_DEG) + 1) * step
-        # the model turned by th: h(phi) = max_j (R_th m_j) . u(phi) = max_j m_j . u(phi - th)
-        back = phi[None] - turns[:, None]
-        h_model = np.einsum("jd,kfd->kfj", model, np.stack([np.cos(back), np.sin(back)], -1)).max(-1)
+        n_half = int(np.floor(half / OUTLINE_STEP_DEG + 1e-9))
+        shift = np.arange(-n_half, n_half + 1)
+        turns = shift * step
+        h_model = h_fine[(np.arange(len(phi))[None] * every - shift[:, None]) % fine]  # (K, D)
         Q, _r = np.linalg.qr(np.c_[np.ones(len(phi)), U])  # the offset and the shift
         res = h_seg[None] - h_model
         res -= (res @ Q) @ Q.T
