@@ -17,7 +17,9 @@ the machine is shared. The process CPU time is reported beside the wall time.
   10 mm / 10 degrees), and the under-segmented fraction of segments.
 * **User meshes**: the four example shapes of :mod:`binpick.shapes` (a non-convex bracket, a
   triangular prism, a ring, a tall trapezoidal prism) and the four of issue 20 (``ISSUE_SHAPES``: a
-  T-bracket, a gear blank, a hexagonal prism, a stepped pin), or ``--shapes a,b``, ``--scenes``
+  T-bracket, a gear blank, a hexagonal prism, a stepped pin) and its symmetric prisms
+  (``binpick.shapes.PRISM_SHAPES``: a pentagonal prism on its end, a hexagonal and a triangular
+  bar on a side face), or ``--shapes a,b``, ``--scenes``
   seeded scenes each, ``flat`` and ``pile`` (``--meshes-only``: these rows alone): detected, errors
   modulo symmetry and time, beside the built-ins' flat figures. Scenes are 9 parts as built by the
   simulator (a pile may hold fewer when parts fall out).
@@ -146,7 +148,7 @@ def _user_meshes(cfg, n_scenes: int, repeats: int, all_cpus, b_t, b_r, b_det, b_
         visible_fractions,
     )
     from binpick.perception.pipeline import Perceiver
-    from binpick.shapes import EXAMPLE_SHAPES, write_example
+    from binpick.shapes import EXAMPLE_SHAPES, PRISM_SHAPES, write_example
 
     def med(x):
         return round(float(np.median(x)), 3) if len(x) else None
@@ -163,7 +165,7 @@ def _user_meshes(cfg, n_scenes: int, repeats: int, all_cpus, b_t, b_r, b_det, b_
                                  "median_ms": round(float(np.median(b_time)) * 1e3, 1),
                                  "median_cpu_ms": round(float(np.median(b_cpu)) * 1e3, 1)}
     with tempfile.TemporaryDirectory() as d:
-        for name in shapes or EXAMPLE_SHAPES + ISSUE_SHAPES:
+        for name in shapes or EXAMPLE_SHAPES + ISSUE_SHAPES + PRISM_SHAPES:
             part = get_part(write_example(name, d))
             for layout in ("flat", "pile"):
                 te, re, det, tm, cpu, parts = [], [], [], [], [], []
@@ -248,7 +250,8 @@ def main() -> None:
                 smoke="1 rect scene per layout, table rows 1 and 9, the bracket alone")
     ap.add_argument("--scenes", type=int, default=None, help="scenes per part and layout (default 10)")
     ap.add_argument("--shapes", default=None, help="comma-separated mesh shapes of binpick.shapes for the "
-                    "user-mesh rows (default: the four examples and the issue's tee, gear, hexprism, pin)")
+                    "user-mesh rows (default: the four examples, the issue's tee, gear, hexprism, pin and "
+                    "the prisms pentprism, hexbar, tribar)")
     ap.add_argument("--meshes-only", action="store_true", help="only the user-mesh rows (no built-in "
                     "table, accuracy or reuse figures)")
     args = ap.parse_args()
