@@ -1,5 +1,6 @@
 """The general path on parts that show little: stepped pins standing on their collars, on the
-simulated sensor (issue 20: 0 of 9 found before)."""
+simulated sensor (issue 20: 0 of 9 found before), and prisms standing on an end face, whose top
+face leaves their turn to its outline (issue 20: 3.2-5.4 deg of pure yaw before)."""
 
 import numpy as np
 import pytest
@@ -88,21 +89,39 @@ def test_a_standing_prism_takes_its_yaw_from_its_top_face_outline(standing_hexpr
     assert np.median(r_off) > 2.0 and np.median(r_off) > np.median(r) + 1.0, (r_off.round(2), r.round(2))
 
 
-def test_the_outline_yaw_leaves_a_turn_that_the_side_faces_hold(tmp_path):
-    # a prism on its end shows ICP nothing but its top face; a long hexagonal bar on its side shows
-    # two sloped faces that hold its turn better than the outline does (0.29 -> 0.59 deg median)
+def _top_face_segment(part, T, rng, erosion=0.0015, spacing=0.0015, sigma=0.0008):
+    """Points (world) of the posed part's top face, about ``spacing`` apart at random, its outline
+    eroded by ``erosion`` (the sensor's depth-edge band), with axial noise."""
+    from scipy.spatial import Delaunay
+
+    R, t = T[:3, :3], T[:3, 3]
+    V = np.asarray(part.mesh.vertices) @ R.T + t
+    top = V[V[:, 2] > V[:, 2].max() - 1e-6]
+    c = top[:, :2].mean(0)
+    shrunk = c + (top[:, :2] - c) * (1 - erosion / np.linalg.norm(top[:, :2] - c, axis=1).min())
+    xy = c + rng.uniform(-0.03, 0.03, (int((0.06 / spacing) ** 2), 2))
+    xy = xy[Delaunay(shrunk).find_simplex(xy) >= 0]
+    return np.c_[xy, top[0, 2] + rng.normal(0, sigma, len(xy))]
+
+
+def test_the_outline_yaw_turns_a_standing_prism_onto_its_outline_only(tmp_path):
     from binpick.perception.pose import PoseEstimator
-    from binpick.perception.pose.general import OUTLINE_HOLD_RATIO
 
     cam = np.array([0.05, 0.02, 0.45])
-    holds = {}
-    for name in ("hexprism", "hexbar"):
-        part = get_part(write_example(name, tmp_path))
-        est = PoseEstimator(part, CFG.perception)
-        R = part.stable_poses[0][0][:3, :3]  # the most probable: on its end, on its side
-        holds[name] = est._turn_hold(R, cam, np.array([0.0, 0.0, 1.0]))
-        T = make_pose(R, np.array([0.0, 0.0, 0.01]))
-        P = np.random.default_rng(0).normal(0, 0.01, (200, 3))
-        if name == "hexbar":
-            assert est._outline_yaw(T, P, cam) is None
-    assert holds["hexprism"] < 0.05 and holds["hexbar"] > OUTLINE_HOLD_RATIO, holds
+    rng = np.random.default_rng(0)
+    hexprism = get_part(write_example("hexprism", tmp_path))
+    est = PoseEstimator(hexprism, CFG.perception)
+    R0 = hexprism.stable_poses[0][0][:3, :3]  # on its end face
+    T = make_pose(rotation_from_euler("z", [0.3]) @ R0, np.array([0.0, 0.0, 0.008]))
+    P = _top_face_segment(hexprism, T, rng)
+    off = make_pose(rotation_from_euler("z", [np.radians(7.0)])) @ T  # turned as ICP left it
+    off[:3, 3] = T[:3, 3]
+    Q = est._outline_yaw(off, P, cam)
+    assert Q is not None
+    assert np.degrees(hexprism.symmetry.rotation_error(Q[:3, :3], T[:3, :3])) < 1.5
+    # an elongated outline (a 50 mm hexagonal bar on its side) keeps the turn ICP gave it: its
+    # principal axis and sloped faces hold it
+    hexbar = get_part(write_example("hexbar", tmp_path))
+    T = make_pose(hexbar.stable_poses[0][0][:3, :3], np.array([0.0, 0.0, 0.0104]))
+    P = _top_face_segment(hexbar, T, rng)
+    assert PoseEstimator(hexbar, CFG.perception)._outline_yaw(T, P, cam) is None

@@ -93,16 +93,22 @@ OUTLINE_STEP_DEG = 0.25
 #: the outline yaw is not used when the outlines' residual exceeds this, m (ours: the right fits of
 #: pose_timing's prisms left 0.3-1.2 mm; partly hidden ones in piles 1.5-3.5 mm, some turned by 5-15 deg)
 OUTLINE_MAX_RMS = 0.0015
-#: the outline yaw is not used when the other seen faces hold the turn against ICP by more than this
-#: share of the top face (``GeneralPath._turn_hold``; ours: a squat hexagonal prism lying on its side
-#: scored 0.2-0.5 and its yaw error went 1.3-3.7 -> 0.1-1.8 deg with it, a 50 mm hexagonal bar 0.6-1.1
-#: and its error went 0.29 -> 0.59 deg median)
-OUTLINE_HOLD_RATIO = 0.55
+#: the outline yaw is used only where the seen model's outline has no principal axis across the top
+#: face's normal (the second moments' ratio at least this, the hypotheses' rule too): a regular prism
+#: on its end, a gear blank. An elongated outline's axis holds the turn for ICP and the polish
+#: (ours: with the outline yaw the tall trapezoid went 0.26 -> 0.71 deg median, a 50 mm hexagonal bar
+#: on its side 0.29 -> 0.59)
+OUTLINE_ISOTROPY = 0.75
 
 _TOP_BAND = 0.002  # the top face of a resting part: points this far below its top, m (ours)
 _COS75 = float(np.cos(np.radians(75.0)))
-_COS10 = float(np.cos(np.radians(10.0)))
 _SDF_CELL = 0.001  # distance-field grid of the general path's pre-scores, m (ours)
+
+
+def _seen_within_75(normals: FloatArray, to_camera: FloatArray) -> NDArray[np.bool_]:
+    """``(n,)`` whether surface elements of unit ``normals (n, 3)`` face the camera within 75 deg of
+    their normal (the sensor's incidence limit) along ``to_camera (n, 3)`` (element to camera)."""
+    return np.asarray(np.einsum("ij,ij->i", normals, to_camera) > _COS75 * np.linalg.norm(to_camera, axis=1))
 
 
 class GeneralPath(Verification):
@@ -400,7 +406,7 @@ class GeneralPath(Verification):
         band = _TOP_BAND
         # what the sensor sees of the model within the band: surfaces within 75 deg of the camera ray
         d = cam - mp
-        seen = np.einsum("ij,ij->i", mn, d) > _COS75 * np.linalg.norm(d, axis=1)
+        seen = _seen_within_75(mn, d)
         face = mp[(mp[:, 2] > z_top - band) & seen]
         meas = P[(P[:, 2] > z_top - band) & (P[:, 2] < z_top + 0.002)]
         if len(face) < 30 or len(meas) < 30:
@@ -452,9 +458,9 @@ class GeneralPath(Verification):
         shift (the sensor loses a band of the outline at the depth edge, and not quite the same on
         every side), and the turn leaving the least residual wins (interpolated between steps). The
         pose turned so about the normal through its origin (position kept), or None: no top face
-        in view, a face of a body of revolution's axis, a turn the faces around the top hold already
-        (:meth:`_turn_hold` over ``OUTLINE_HOLD_RATIO``), or a residual over ``OUTLINE_MAX_RMS`` (a
-        partly hidden part, a neighbour's points)."""
+        in view, a face of a body of revolution's axis, an outline with a principal axis (the seen
+        model's second moments across the normal in a ratio under ``OUTLINE_ISOTROPY``), or a
+        residual over ``OUTLINE_MAX_RMS`` (a partly hidden part, a neighbour's points)."""
         from scipy.spatial import ConvexHull, QhullError
 
         R, t = T[:3, :3], T[:3, 3]
@@ -468,15 +474,20 @@ class GeneralPath(Verification):
         if not np.isfinite(orders[k]):
             return None  # the end face of a body of revolution: turning it changes nothing
         a = R @ normals[k]
-        if self._turn_hold(R, cam - t, a) > OUTLINE_HOLD_RATIO:
-            return None  # the faces around the top hold its turn already
         E = rotation_about(a)[:, 1:]  # (3, 2): a right-handed basis of the plane across a
+        p = self.model_points @ R.T
+        d = cam - t - p
+        seen_pts = _seen_within_75(self.model_normals @ R.T, d)
+        if seen_pts.sum() < 10:
+            return None
+        w = np.linalg.eigvalsh(np.cov((p[seen_pts] @ E).T))
+        if w[0] < OUTLINE_ISOTROPY * w[1]:
+            return None  # an elongated outline: its principal axis holds the turn
         mesh = self.part.mesh
         V = np.asarray(mesh.vertices) @ R.T  # relative to the part's origin
         centres = V[mesh.faces].mean(1)
         d = cam - t - centres
-        n = np.asarray(mesh.face_normals) @ R.T
-        seen = np.einsum("ij,ij->i", n, d) > _COS75 * np.linalg.norm(d, axis=1)
+        seen = _seen_within_75(np.asarray(mesh.face_normals) @ R.T, d)
         if not seen.any():
             return None
         model = V[np.unique(mesh.faces[seen])] @ E
@@ -523,26 +534,6 @@ class GeneralPath(Verification):
         out = T.copy()
         out[:3, :3] = axis_angle(a, turn) @ R
         return out
-
-    def _turn_hold(self, R: FloatArray, cam_rel: FloatArray, a: FloatArray) -> float:
-        """How firmly the seen faces other than the top face (normal ``a``, world) hold a turn about
-        ``a`` against ICP, relative to the top face: over the model points seen within 75 deg from
-        ``cam_rel`` (the camera relative to the part's origin; each weighted by the cosine of its
-        incidence, the density of the sensor's points), the sum of ``(n . (a x p))^2`` (how far a
-        small turn moves a point along its normal) of the points off the top, over the sum of
-        ``|p|^2`` across ``a`` of the points on it. 0 for a prism standing on its end (walls out of
-        sight), 0.2-0.5 for a squat hexagonal prism lying on its side, 0.6-1.1 for a long
-        hexagonal bar on its side, whose sloped faces give ICP the turn."""
-        p = self.model_points @ R.T
-        n = self.model_normals @ R.T
-        d = cam_rel - p
-        cos_inc = np.einsum("ij,ij->i", n, d) / np.linalg.norm(d, axis=1)
-        seen = cos_inc > _COS75
-        top = seen & (n @ a > _COS10)
-        off = seen & ~top
-        hold = float(np.sum(cos_inc[off] * np.einsum("ij,ij->i", n[off], np.cross(a, p[off])) ** 2))
-        face = float(np.sum(cos_inc[top] * (np.einsum("ij,ij->i", p[top], p[top]) - (p[top] @ a) ** 2)))
-        return hold / face if face > 0 else np.inf
 
     def _rest_snap(self, T: FloatArray, floor_z: float) -> FloatArray | None:
         """A pose on the floor lies in a stable resting pose: when ``T`` tilts less than
