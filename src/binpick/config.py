@@ -586,10 +586,15 @@ class PerceptionConfig(_Section):
     outline_yaw: bool = Field(True, description="general path: a part whose top face is in view takes "
                               "its turn about that face's normal from the face's measured outline "
                               "(support functions of the seen model and the segment), which "
-                              "point-to-plane ICP leaves free (ours, measured: hexagonal prisms on the "
-                              "simulated sensor XXX)")
-    rest_snap_deg: float = Field(6.0, ge=0, description="general path: a pose on the floor tilted less than "
-                                 "this from a stable resting pose is tilted onto it, deg (ours; 0 = off)")
+                              "point-to-plane ICP leaves free; only where the seen outline has no "
+                              "principal axis, which holds it otherwise (ours, measured on the simulated "
+                              "sensor: hexagonal prisms 2.7 -> 0.7 deg median flat, pentagonal 1.9 -> "
+                              "0.7, gear blanks 1.35 -> 0.4)")
+    rest_snap_deg: float = Field(12.0, ge=0, description="general path: a pose on the floor tilted less than "
+                                 "this from a stable resting pose is tilted onto it, deg (ours; 0 = off; "
+                                 "measured on 3-5 seeded flat and pile scenes of 11 user shapes: at 6 a "
+                                 "hexagonal bar on its side was left rolled 8-19 deg, p90 5.1 flat and 6.7 "
+                                 "deg in piles, at 12 0.7 and 3.1, no shape worse)")
     identify_accept: float = Field(0.9, ge=0, le=2, description="mixed bins: once a segment's pose of "
                                    "some kind verifies this well (fast paths first, then meshes), the kinds "
                                    "only the general path could still pose are not tried on it (ours: right "
