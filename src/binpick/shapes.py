@@ -13,9 +13,8 @@ Four shapes a user might bring, each a watertight mesh in metres, sized for the 
   can rest on its long faces or stand on its end; one 2-fold flip.
 
 Also available (:data:`MORE_SHAPES`): ``hexprism``, a hexagonal prism (corner radius 20 mm, 16 mm
-high, D6). Measured on the simulated sensor its yaw is barely observable from above (the top
-face's corners are lost to the edge dropout, an outline turned by 25 degrees fits as well), so it
-is not one of the benchmark's shapes. ``pin``: a stepped pin, a body of revolution (collar radius
+high, D6): standing on its end face it shows the sensor little but its top face, whose outline
+alone holds its yaw (``perception.outline_yaw``). ``pin``: a stepped pin, a body of revolution (collar radius
 10 mm, 5 mm high, on a shaft of radius 5 mm, 40 mm long in all) that stands on its collar in 8 % of
 trimesh's resting estimate and lies on its side otherwise: standing, the sensor sees little more
 than its shaft's end. ``tee``: a T-bracket (a 50 x 12 x 6 mm flange on a 40 mm high, 6 mm thick
