@@ -430,18 +430,16 @@ class GeneralPath(Verification):
         return out
 
     @cached_property
-    def _top_facets(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+    def _top_facets(self) -> tuple[FloatArray, FloatArray]:
         """The part's flat faces (trimesh's coplanar facets and its single triangles, part frame):
-        ``(k, 3)`` unit normals, ``(k,)`` areas (m^2) and ``(k,)`` the order of the part's symmetry
-        about each normal."""
+        ``(k, 3)`` unit normals and ``(k,)`` areas (m^2)."""
         mesh = self.part.mesh
         in_facet = np.zeros(len(mesh.faces), bool)
         for f in mesh.facets:
             in_facet[f] = True
         normals = np.vstack([np.reshape(mesh.facets_normal, (-1, 3)), mesh.face_normals[~in_facet]])
         areas = np.r_[np.reshape(mesh.facets_area, -1), mesh.area_faces[~in_facet]]
-        orders = np.array([self.order_about(n) for n in normals])
-        return normals, areas, orders
+        return normals, areas
 
     def _outline_yaw(self, T: FloatArray, P: FloatArray, cam: FloatArray) -> FloatArray | None:
         """The turn about the normal of the posed part's top face (its largest flat face within
@@ -466,12 +464,13 @@ class GeneralPath(Verification):
         R, t = T[:3, :3], T[:3, 3]
         view = cam - t
         view /= np.linalg.norm(view)
-        normals, areas, orders = self._top_facets
+        normals, areas = self._top_facets
         up = (normals @ R.T) @ view > np.cos(np.radians(OUTLINE_FACE_DEG))
         if not up.any():
             return None
         k = np.flatnonzero(up)[int(np.argmax(areas[up]))]
-        if not np.isfinite(orders[k]):
+        order = self.order_about(normals[k])
+        if not np.isfinite(order):
             return None  # the end face of a body of revolution: turning it changes nothing
         a = R @ normals[k]
         E = rotation_about(a)[:, 1:]  # (3, 2): a right-handed basis of the plane across a
@@ -514,7 +513,7 @@ class GeneralPath(Verification):
             return None
         proj = q @ U.T  # (n, D)
         h_seg = -np.partition(-proj, OUTLINE_TOP_K - 1, axis=0)[:OUTLINE_TOP_K].mean(0)
-        half = min(OUTLINE_WINDOW_DEG, 180.0 / orders[k])
+        half = min(OUTLINE_WINDOW_DEG, 180.0 / order)
         n_half = int(np.floor(half / OUTLINE_STEP_DEG + 1e-9))
         shift = np.arange(-n_half, n_half + 1)
         turns = shift * step
