@@ -23,10 +23,13 @@ Candidates are ranked by fitness minus this violation (and minus the
 share of model points below the floor); the best ``verify_finalists`` distinct ones within
 ``FINALIST_MARGIN`` are each refined: polished (the model's visible points registered
 point-to-point onto the segment, against ICP's slide along flat faces; kept when it costs
-nothing, since in a pile it can tilt a part), and, lying on the floor within ``rest_snap_deg``
+nothing, since in a pile it can tilt a part); lying on the floor within ``rest_snap_deg``
 of a resting pose (modulo the part's symmetry: a ring on its mantle rests so at any turn),
-tilted onto it and placed horizontally by the middle of its top face's measured extents
-(``top_face_centre``: point-to-plane ICP lets a flat top slide by 1-3 mm); the refinement's own
+tilted onto it; with its top face in view, turned about that face's normal to fit the face's
+measured outline (``outline_yaw``: point-to-plane ICP leaves a flat top free to turn, a prism
+standing on its end face by 3-14 deg); and, on the floor, placed horizontally by the middle of
+its top face's measured extents (``top_face_centre``: point-to-plane ICP lets a flat top slide by
+1-3 mm); the refinement's own
 test allows one pixel of slack (``REFINE_SLACK_PX``). The best refined finalist wins. FPFH +
 RANSAC is the fallback. A box or cylinder segment that fails its gate but
 is no larger than the part (a part on its end) is re-tried on this path.
@@ -75,9 +78,37 @@ FINE_SHIFT_FACTOR = 6
 #: resting pose when each resting pose's best is verified without ICP (``verify_unrefined``), deg (ours)
 REST_CLASS_DEG = 5.0
 
+#: general path, the outline yaw (``perception.outline_yaw``): the top face is the largest flat face
+#: whose normal lies within this of the camera ray, deg (ours)
+OUTLINE_FACE_DEG = 40.0
+#: the outline yaw's support-function directions, and the segment's largest extents averaged in
+#: each (ours: 72 directions or the single largest extent left 1.2-1.3 deg median on the hexagonal
+#: prism's flat scenes, 144 and 3 left 0.7)
+OUTLINE_DIRECTIONS = 144
+OUTLINE_TOP_K = 3
+#: the turns the outline yaw tries (either way, at most half the symmetry period), and their step, deg
+#: (ours: ICP left the hexagonal prism 0-14 deg off)
+OUTLINE_WINDOW_DEG = 15.0
+OUTLINE_STEP_DEG = 0.25
+#: the outline yaw is not used when the outlines' residual exceeds this, m (ours: the right fits of
+#: pose_timing's prisms left 0.3-1.2 mm; partly hidden ones in piles 1.5-3.5 mm, some turned by 5-15 deg)
+OUTLINE_MAX_RMS = 0.0015
+#: the outline yaw is used only where the seen model's outline has no principal axis across the top
+#: face's normal (the second moments' ratio at least this, the hypotheses' rule too): a regular prism
+#: on its end, a gear blank. An elongated outline's axis holds the turn for ICP and the polish
+#: (ours: with the outline yaw the tall trapezoid went 0.26 -> 0.71 deg median, a 50 mm hexagonal bar
+#: on its side 0.29 -> 0.59)
+OUTLINE_ISOTROPY = 0.75
+
 _TOP_BAND = 0.002  # the top face of a resting part: points this far below its top, m (ours)
 _COS75 = float(np.cos(np.radians(75.0)))
 _SDF_CELL = 0.001  # distance-field grid of the general path's pre-scores, m (ours)
+
+
+def _seen_within_75(normals: FloatArray, to_camera: FloatArray) -> NDArray[np.bool_]:
+    """``(n,)`` whether surface elements of unit ``normals (n, 3)`` face the camera within 75 deg of
+    their normal (the sensor's incidence limit) along ``to_camera (n, 3)`` (element to camera)."""
+    return np.asarray(np.einsum("ij,ij->i", normals, to_camera) > _COS75 * np.linalg.norm(to_camera, axis=1))
 
 
 class GeneralPath(Verification):
@@ -329,18 +360,25 @@ class GeneralPath(Verification):
             v2 = value(Q)
             if v2[0] >= val:  # the polish may tilt a part off the floor: it must not cost anything
                 T, (val, fit, rmse) = Q, v2
+        snapped = False
         if view is not None and view.floor_z is not None and pc.rest_snap_deg > 0:
             Q2 = self._rest_snap(T, view.floor_z)
             if Q2 is not None:
                 v2 = value(Q2)
                 if v2[0] >= val - 0.03:
                     T, (val, fit, rmse) = Q2, v2
-                    if pc.top_face_centre:
-                        Q3 = self._centre_on_top_face(T, P, cam)
-                        if Q3 is not None:
-                            v3 = value(Q3)
-                            if v3[0] >= val - 0.03:
-                                T, (val, fit, rmse) = Q3, v3
+                    snapped = True
+        steps: list[Callable[[FloatArray], FloatArray | None]] = []
+        if pc.outline_yaw:
+            steps.append(lambda Q: self._outline_yaw(Q, P, cam))
+        if snapped and pc.top_face_centre:
+            steps.append(lambda Q: self._centre_on_top_face(Q, P, cam))
+        for step in steps:  # each kept when fitness minus violation drops by at most 0.03
+            Q3 = step(T)
+            if Q3 is not None:
+                v3 = value(Q3)
+                if v3[0] >= val - 0.03:
+                    T, (val, fit, rmse) = Q3, v3
         return T, fit, rmse
 
     @cached_property
@@ -368,7 +406,7 @@ class GeneralPath(Verification):
         band = _TOP_BAND
         # what the sensor sees of the model within the band: surfaces within 75 deg of the camera ray
         d = cam - mp
-        seen = np.einsum("ij,ij->i", mn, d) > _COS75 * np.linalg.norm(d, axis=1)
+        seen = _seen_within_75(mn, d)
         face = mp[(mp[:, 2] > z_top - band) & seen]
         meas = P[(P[:, 2] > z_top - band) & (P[:, 2] < z_top + 0.002)]
         if len(face) < 30 or len(meas) < 30:
@@ -389,6 +427,111 @@ class GeneralPath(Verification):
             return None
         out = T.copy()
         out[:2, 3] += shift
+        return out
+
+    @cached_property
+    def _top_facets(self) -> tuple[FloatArray, FloatArray]:
+        """The part's flat faces (trimesh's coplanar facets and its single triangles, part frame):
+        ``(k, 3)`` unit normals and ``(k,)`` areas (m^2)."""
+        mesh = self.part.mesh
+        in_facet = np.zeros(len(mesh.faces), bool)
+        for f in mesh.facets:
+            in_facet[f] = True
+        normals = np.vstack([np.reshape(mesh.facets_normal, (-1, 3)), mesh.face_normals[~in_facet]])
+        areas = np.r_[np.reshape(mesh.facets_area, -1), mesh.area_faces[~in_facet]]
+        return normals, areas
+
+    def _outline_yaw(self, T: FloatArray, P: FloatArray, cam: FloatArray) -> FloatArray | None:
+        """The turn about the normal of the posed part's top face (its largest flat face within
+        ``OUTLINE_FACE_DEG`` of the camera ray) that fits the segment's outline: point-to-plane ICP
+        leaves a flat top free to turn about its normal (a prism standing on its end face: 3-14 deg
+        off), and only its outline holds it.
+
+        Seen along that normal, the outline of the model's surface that the camera sees within
+        75 deg (its convex hull) and that of the segment's points are compared by their support
+        functions ``h(phi)`` (the largest extent along each of ``OUTLINE_DIRECTIONS`` directions,
+        the segment's as the mean of its ``OUTLINE_TOP_K`` largest against noise): for each turn
+        within ``OUTLINE_WINDOW_DEG`` (at most half the part's symmetry period about the normal) in
+        ``OUTLINE_STEP_DEG`` steps the difference is fitted by least squares with an offset and a
+        shift (the sensor loses a band of the outline at the depth edge, and not quite the same on
+        every side), and the turn leaving the least residual wins (interpolated between steps). The
+        pose turned so about the normal through its origin (position kept), or None: no top face
+        in view, a face of a body of revolution's axis, an outline with a principal axis (the seen
+        model's second moments across the normal in a ratio under ``OUTLINE_ISOTROPY``), or a
+        residual over ``OUTLINE_MAX_RMS`` (a partly hidden part, a neighbour's points)."""
+        from scipy.spatial import ConvexHull, QhullError
+
+        R, t = T[:3, :3], T[:3, 3]
+        view = cam - t
+        view /= np.linalg.norm(view)
+        normals, areas = self._top_facets
+        up = (normals @ R.T) @ view > np.cos(np.radians(OUTLINE_FACE_DEG))
+        if not up.any():
+            return None
+        k = np.flatnonzero(up)[int(np.argmax(areas[up]))]
+        order = self.order_about(normals[k])
+        if not np.isfinite(order):
+            return None  # the end face of a body of revolution: turning it changes nothing
+        a = R @ normals[k]
+        E = rotation_about(a)[:, 1:]  # (3, 2): a right-handed basis of the plane across a
+        p = self.model_points @ R.T
+        d = cam - t - p
+        seen_pts = _seen_within_75(self.model_normals @ R.T, d)
+        if seen_pts.sum() < 10:
+            return None
+        w = np.linalg.eigvalsh(np.cov((p[seen_pts] @ E).T))
+        if w[0] < OUTLINE_ISOTROPY * w[1]:
+            return None  # an elongated outline: its principal axis holds the turn
+        mesh = self.part.mesh
+        V = np.asarray(mesh.vertices) @ R.T  # relative to the part's origin
+        centres = V[mesh.faces].mean(1)
+        d = cam - t - centres
+        seen = _seen_within_75(np.asarray(mesh.face_normals) @ R.T, d)
+        if not seen.any():
+            return None
+        model = V[np.unique(mesh.faces[seen])] @ E
+        q = (P - t) @ E
+        try:
+            model = model[ConvexHull(model).vertices]
+            rim = q[ConvexHull(q).vertices]
+        except QhullError:  # fewer than 3 points, or all on a line
+            return None
+        # the model's support function on the turns' fine grid of directions, once: turned by th
+        # it is h(phi - th), an index shift (OUTLINE_DIRECTIONS divides the fine grid)
+        fine = round(360.0 / OUTLINE_STEP_DEG)
+        step = 2 * np.pi / fine
+        psi = np.arange(fine) * step
+        h_fine = (model @ np.stack([np.cos(psi), np.sin(psi)])).max(0)
+        every = fine // OUTLINE_DIRECTIONS
+        phi = psi[::every]
+        U = np.c_[np.cos(phi), np.sin(phi)]
+        # a segment point among the OUTLINE_TOP_K largest along some direction lies beyond the
+        # least extent of the segment's hull (less the spread of a few points): the rest are left out
+        reach = max(float((rim @ U.T).max(0).min()) - 0.003, 0.0)
+        q = q[np.einsum("ij,ij->i", q, q) >= reach ** 2]
+        if len(q) < OUTLINE_TOP_K:
+            return None
+        proj = q @ U.T  # (n, D)
+        h_seg = -np.partition(-proj, OUTLINE_TOP_K - 1, axis=0)[:OUTLINE_TOP_K].mean(0)
+        half = min(OUTLINE_WINDOW_DEG, 180.0 / order)
+        n_half = int(np.floor(half / OUTLINE_STEP_DEG + 1e-9))
+        shift = np.arange(-n_half, n_half + 1)
+        turns = shift * step
+        h_model = h_fine[(np.arange(len(phi))[None] * every - shift[:, None]) % fine]  # (K, D)
+        Q, _r = np.linalg.qr(np.c_[np.ones(len(phi)), U])  # the offset and the shift
+        res = h_seg[None] - h_model
+        res -= (res @ Q) @ Q.T
+        cost = (res ** 2).mean(1)
+        i = int(np.argmin(cost))
+        if cost[i] > OUTLINE_MAX_RMS ** 2:
+            return None
+        turn = float(turns[i])
+        if 0 < i < len(turns) - 1:
+            den = cost[i - 1] - 2 * cost[i] + cost[i + 1]
+            if den > 0:
+                turn += 0.5 * float(cost[i - 1] - cost[i + 1]) / float(den) * step
+        out = T.copy()
+        out[:3, :3] = axis_angle(a, turn) @ R
         return out
 
     def _rest_snap(self, T: FloatArray, floor_z: float) -> FloatArray | None:
