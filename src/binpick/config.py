@@ -853,9 +853,10 @@ class ViewsConfig(_Section):
         "the merged memory and look again, at most max_pushes times a pick, then execute; 'push' "
         "also pushes a part off a wall when no grasp is feasible (needs a robot that can push, "
         "binpick.faces.Pusher) (ours, the default: in 30-part deep piles 48 of 67 forced predicted "
-        "failures failed; on tuning seeds 810-815 'push' picked rect 95.1 % of attempts against 83.3 % "
-        "with 'execute', 1 predicted failure executed against 41, cyl 91.8 against 89.7 %, 5 of 6 bins "
-        "cleared against 2; the paper's 'execute' for its confusion tables, binpick reproduce uses it)")
+        "failures failed; on tuning seeds 810-819, 30-part deep piles, 3 views, 'push' picked rect 93.0 % "
+        "of attempts against 86.8 % with 'execute', 7 of 10 bins cleared against 5, 6 predicted "
+        "failures executed against 53; cyl 90.8 against 89.2 %, 7 of 9 bins against 4, 2 against 13; "
+        "the paper's 'execute' for its confusion tables: binpick reproduce uses it)")
     max_pushes: int = Field(
         2, ge=0, description="pushes a pick may make with on_failure 'push' before it executes the best "
         "predicted failure (or, with no feasible grasp, stops); a later push of the pick does not "
