@@ -704,12 +704,10 @@ def serve_cmd(
             raise BinPickError(f"TLS file not found: {tls}")
     token = read_token_file(token_file if token_file is not None else state_dir / "token")
     cfg = one_kind_config("binpick serve", config)
-    from binpick.serve.cells import private_dir, refuse_push
-
-    refuse_push(cfg)
     import uvicorn
 
     from binpick.serve.app import ServeSettings, create_app
+    from binpick.serve.cells import private_dir
     from binpick.serve.security import plain_http_warning
 
     os.umask(0o077)  # every file the service writes is its owner's only (state 0600, folders 0700)

@@ -3,9 +3,12 @@
 Frames come in order (several merge as iterative recognition does): frame folders, a ROS 2 bag
 or one BOP image. With a state file the Picker first restores what it kept from earlier calls
 and saves it again afterwards, so a real cell calls this once per pick. The result is one JSON
-document (:func:`round_json`) and, with an output folder, ``plan.json`` and the figures of the
-chosen grasp (``grasp_swept.png``: grasp, swept volume and the cloud's points inside it in red;
-``grasp_feature.png``; ``grasp_cloud.png``: a top view of the merged cloud with the fingers).
+document (:func:`round_json`, with the Picker's ``action`` and ``push``, :func:`decide`: the
+same decision as ``binpick serve``; after a push the state holds the push and has forgotten the
+pile, so the next call is the same pick's fresh look) and, with an output folder, ``plan.json``
+and the figures of the chosen grasp (``grasp_swept.png``: grasp, swept volume and the cloud's
+points inside it in red; ``grasp_feature.png``; ``grasp_cloud.png``: a top view of the merged
+cloud with the fingers).
 """
 
 from __future__ import annotations
@@ -13,8 +16,9 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -22,6 +26,10 @@ from binpick.config import Config
 from binpick.errors import DataError
 from binpick.parts import Part
 from binpick.types import DepthFrame, FloatArray, GraspCommand
+
+if TYPE_CHECKING:
+    from binpick.grasping.push import PushChoice
+    from binpick.views import ViewChoice
 
 
 def _mat(T: FloatArray | None) -> list[list[float]] | None:
@@ -39,6 +47,63 @@ def base_frame_grasp(cfg: Config, cmd: GraspCommand) -> dict[str, Any]:
     from binpick.robot.frames import grasp_in_base
 
     return grasp_in_base(shared_robot_model(cfg), cmd.T_world_tcp, cmd.opening, cmd.approach_distance)
+
+
+def push_json(cfg: Config, choice: PushChoice, trigger: str) -> dict[str, Any]:
+    """The JSON view of a chosen push (:class:`~binpick.grasping.push.PushChoice`): its command in
+    the bin's frame (``T_world_tcp``: the stroke's start, the fingers closed; ``T_world_approach``,
+    ``T_world_end``, ``direction``, ``distance``, ``approach_distance``), what is pushed and why
+    (``hypothesis``, ``why``, ``mode``: "push" or "drag", ``room``, ``run``, ``blocked``, ``trigger``:
+    "predicted failure" or "no feasible grasp") and ``base``: the same in the robot's base frame
+    (:func:`binpick.robot.frames.push_in_base`)."""
+    from binpick.robot import shared_robot_model
+    from binpick.robot.frames import push_in_base
+
+    c = choice.command
+    return {**choice.as_dict(), "approach_distance": float(c.approach_distance),
+            "T_world_approach": _mat(c.T_world_approach), "T_world_end": _mat(c.T_world_end),
+            "trigger": trigger,
+            "base": push_in_base(shared_robot_model(cfg), c.T_world_tcp, c.direction, c.distance,
+                                 c.approach_distance)}
+
+
+@dataclass(frozen=True)
+class Decision:
+    """What a pick does after its planning rounds (:func:`decide`): ``action`` (:data:`binpick.
+    picking.picker.Action`), the round the verdict rests on, the push when ``action`` is "push",
+    and where the next capture should be made (a "capture", or the pick's first view again after
+    a push; None otherwise)."""
+
+    action: str
+    round: Any
+    push: PushChoice | None = None
+    next_view: ViewChoice | None = None
+
+    def json(self, cfg: Config) -> dict[str, Any]:
+        """``{"action", "push"}`` for a plan document (``push``: :func:`push_json`, or None)."""
+        from binpick.picking import Picker
+
+        push = None if self.push is None else push_json(cfg, self.push, Picker.push_trigger(self.round))
+        return {"action": self.action, "push": push}
+
+
+def decide(picker: Any, rounds: Sequence[Any], captures: int) -> Decision:
+    """The Picker's decision after ``rounds`` (this pick's since it started or since its last push),
+    ``captures`` of them made: :meth:`~binpick.picking.Picker.next_action` (a "capture" with no
+    sensor pose left decides without looking), then :meth:`~binpick.picking.Picker.decide` (push,
+    or what to do without one). A push is counted and the pile's memory forgotten
+    (:meth:`~binpick.picking.Picker.after_push`): the next capture is the pick's first view again.
+    ``binpick plan`` and ``binpick serve`` decide with it."""
+    last = rounds[-1]
+    nxt: ViewChoice | None = None
+    action = picker.next_action(last, captures)
+    if action == "capture" and (nxt := picker.choose_view(last)) is None:
+        action = picker.next_action(last, captures, can_look=False)
+    action, rnd, choice = picker.decide(rounds, action)
+    if choice is not None:
+        picker.after_push(choice.command)
+        nxt = picker.choose_view(None)
+    return Decision(action, rnd, choice, nxt)
 
 
 def round_json(rnd: Any, cfg: Config) -> dict[str, Any]:
@@ -129,13 +194,16 @@ def plan_rounds(picker: Any, frames: Sequence[DepthFrame]) -> list[Any]:
 
 
 def plan_document(rounds: Sequence[Any], cfg: Config, part: Part, policy: str, pick: int,
-                  state: str | None = None) -> dict[str, Any]:
+                  state: str | None = None, decision: Decision | None = None) -> dict[str, Any]:
     """The JSON document ``binpick plan`` prints (and ``binpick serve`` returns) for ``rounds``: the
-    last round's :func:`round_json`, the part, the policy ("learned" or "naive"), the frame count,
-    the pick number, the state file, one summary per round and ``timings`` (s) summed over the
-    rounds (each round's own are in ``rounds``)."""
-    rnd = rounds[-1]
+    :func:`round_json` of the round the decision rests on (the last without one), the part, the
+    policy ("learned" or "naive"), the frame count, the pick number, the state file, one summary per
+    round, ``timings`` (s) summed over the rounds (each round's own are in ``rounds``) and, with
+    ``decision`` (:func:`decide`), ``action`` and ``push``."""
+    rnd = rounds[-1] if decision is None else decision.round
     doc = round_json(rnd, cfg)
+    if decision is not None:
+        doc.update(decision.json(cfg))
     doc.update({"part": part.name, "policy": policy, "frames": len(rounds), "pick": int(pick),
                 "state": state,
                 "rounds": [{"predicted_success": bool(r.predicted_success),
@@ -188,8 +256,11 @@ def run_plan(cfg: Config, part: Part, frames: Sequence[DepthFrame], model: Path 
             picks = int(load_state(state, picker, cfg, part).get("picks", 0))
         t1 = time.perf_counter()
         rounds = plan_rounds(picker, frames)
+        decision = decide(picker, rounds, len(rounds))  # a push: counted, the memory forgotten
         t2 = time.perf_counter()
-        best = rounds[-1].best
+        best = decision.round.best if decision.action != "push" else None  # the grasp to report on
+        if decision.action not in ("capture", "push"):
+            picker.pushes_made = []  # the pick ends: its pushes are done with
         info: dict[str, Any] = {}
         if best is not None:
             info = {"feature": [float(x) for x in np.asarray(best.feature).ravel()], "S": _num(best.S)}
@@ -204,7 +275,8 @@ def run_plan(cfg: Config, part: Part, frames: Sequence[DepthFrame], model: Path 
             save_state(state, picker, cfg, part, picks + 1,
                        None if best is None else best.candidate.T_world_tcp, info)
     policy = "online" if learn is not None else "learned" if forest is not None else "naive"
-    doc = plan_document(rounds, cfg, part, policy, picks + 1, None if state is None else str(state))
+    doc = plan_document(rounds, cfg, part, policy, picks + 1, None if state is None else str(state),
+                        decision)
     if learning is not None:
         doc["learning"] = learning
     timings = {"setup_s": round(t1 - t0, 4), "plan_s": round(t2 - t1, 4)}

@@ -4,9 +4,10 @@ A real cell can then call ``binpick plan`` once per pick: the merged cloud (Algo
 downsampled per segment), its segment labels and the frame that last saw each point (a segment
 not seen since the last executed pick is not posed), the pose hypotheses (reused when a segment still
 lies on them), the occupancy grid, and how many captures this bin has had and which view was
-last (the view candidates not to choose again), the grasps that failed in this bin (not to be
-tried again) and the grasp proposed last, until its outcome is reported (:func:`record_outcome`,
-``binpick outcome``). No pickle: numpy arrays plus one JSON header.
+last (the view candidates not to choose again), the pushes the pick in progress made
+(``views.on_failure = "push"``: counted against ``views.max_pushes``, not repeated), the grasps
+that failed in this bin (not to be tried again) and the grasp proposed last, until its outcome
+is reported (:func:`record_outcome`, ``binpick outcome``). No pickle: numpy arrays plus one JSON header.
 
 A state file is tied to its part (name and mesh fingerprint), its config (hash without the seed)
 and the binpick version and state format; any other is refused with a message that names the
@@ -27,7 +28,7 @@ from numpy.typing import NDArray
 from binpick.config import Config, config_hash
 from binpick.errors import DataError
 from binpick.parts import Part
-from binpick.types import ObjectHypothesis, OccupancyGrid
+from binpick.types import ObjectHypothesis, OccupancyGrid, PushCommand
 
 STATE_FORMAT = "binpick-state/1"
 
@@ -56,7 +57,8 @@ def save_state(path: str | Path, picker: Any, cfg: Config, part: Part, picks: in
     hyps = tuple(per.hypotheses)
     meta = _meta(cfg, part) | {"captures": int(picker.captures), "picks": int(picks),
                                "used_views": [int(i) for i in picker.used_views],
-                               "frames": int(per.frames), "executed_at": int(per.executed_at)}
+                               "frames": int(per.frames), "executed_at": int(per.executed_at),
+                               "pushes": [push_to_json(c) for c in picker.pushes_made]}
     arrays = {
         "meta": np.array(json.dumps(meta, sort_keys=True)),
         "grid_states": per.grid.states, "grid_origin": per.grid.origin, "grid_cell": np.array(per.grid.cell),
@@ -74,6 +76,19 @@ def save_state(path: str | Path, picker: Any, cfg: Config, part: Part, picks: in
                                             sort_keys=True)),
     }
     return _write(p, arrays)
+
+
+def push_to_json(c: PushCommand) -> dict[str, Any]:
+    """A push command as JSON (:func:`push_from_json` reads it back)."""
+    return {"T_world_tcp": np.asarray(c.T_world_tcp, dtype=float).tolist(),
+            "direction": np.asarray(c.direction, dtype=float).tolist(), "distance": float(c.distance),
+            "approach_distance": float(c.approach_distance)}
+
+
+def push_from_json(d: dict[str, Any]) -> PushCommand:
+    return PushCommand(np.asarray(d["T_world_tcp"], dtype=np.float64).reshape(4, 4),
+                       np.asarray(d["direction"], dtype=np.float64).reshape(3), float(d["distance"]),
+                       float(d["approach_distance"]))
 
 
 def _write(p: Path, arrays: dict[str, NDArray[Any]]) -> Path:
@@ -169,6 +184,7 @@ def load_state(path: str | Path, picker: Any, cfg: Config, part: Part) -> dict[s
                                                   z["hyp_segment"], z["hyp_reused"], strict=True))
             failed = z["failed_grasps"].astype(np.float64) if "failed_grasps" in z else np.zeros((0, 4, 4))
             seen_at = z["seen_at"].astype(np.int64) if "seen_at" in z else np.zeros(len(points), np.int64)
+        pushes = [push_from_json(d) for d in meta.get("pushes", [])]
     except (KeyError, ValueError, TypeError) as exc:
         raise DataError(f"state {p} is damaged: {exc}") from None
     per = picker.perceiver
@@ -182,4 +198,5 @@ def load_state(path: str | Path, picker: Any, cfg: Config, part: Part) -> dict[s
     picker.captures = int(meta.get("captures", 0))
     picker.used_views = [int(i) for i in meta.get("used_views", [])]  # not to be chosen again
     picker.failed_grasps = [T for T in failed.reshape(-1, 4, 4)]  # not to be tried again
+    picker.pushes_made = pushes  # the pick in progress: not repeated, counted (views.max_pushes)
     return meta

@@ -163,6 +163,7 @@ class Picker:
         self.pick_captures = 0  # captures made in this pick
         self.failed_grasps: list[FloatArray] = []  # (4, 4) TCP poses of the grasps that failed here
         self._used: list[int] = []  # view candidates not to choose again: this pick's, and the last one
+        self.pushes_made: list[PushCommand] = []  # this pick's pushes (not repeated; views.max_pushes)
 
     def close(self) -> None:
         self.perceiver.close()
@@ -238,25 +239,18 @@ class Picker:
         pushes: list[PushRecord] = []
         while True:
             views, rounds, action = self._look_and_plan(sensor, robot, on_round)
-            rnd = self.last_seen(rounds)
-            if action == "stop" and rnd is not rounds[-1] and self.on_failure == "push":
-                action = "push"  # the search views lost the parts an earlier view found no grasp for
-            if action != "push":
-                break
-            choice = (self.choose_push(rnd, [p.choice.command for p in pushes])
-                      if len(pushes) < self.max_pushes else None)
-            if choice is None:  # no push left or none feasible: what "execute" would do
-                action = "execute" if rnd.best is not None else "stop"
+            action, rnd, choice = self.decide(rounds, action)
+            if choice is None:
                 break
             assert isinstance(robot, Pusher)
             tp = time.perf_counter()
             outcome = robot.push(choice.command)
-            trigger = "predicted failure" if rnd.best is not None else "no feasible grasp"
-            pushes.append(PushRecord(tuple(views), choice, outcome, trigger, time.perf_counter() - tp))
+            pushes.append(PushRecord(tuple(views), choice, outcome, self.push_trigger(rnd),
+                                     time.perf_counter() - tp))
             if not outcome.valid:  # nothing was pushed: decide on what was seen
-                action = "execute" if rnd.best is not None else "stop"
+                action = self.without_push(rnd)
                 break
-            self.after_push()
+            self.after_push(choice.command)
             robot.park()
         best = rnd.best
         kind = self.kind_of(rnd, best)
@@ -342,10 +336,44 @@ class Picker:
                 return choice
         return None
 
-    def after_push(self) -> None:
-        """The pile was pushed: everything kept of it may have moved, so the merged cloud, segments,
-        poses and grid are forgotten, and the pick starts over with the first-trial view (any pose
-        may be used again)."""
+    def decide(self, rounds: Sequence[PlanRound], action: Action
+               ) -> tuple[Action, PlanRound, PushChoice | None]:
+        """The pick's decision after its ``rounds`` (those since it started or since its last push)
+        ended on :meth:`next_action`'s ``action`` (steps 5-6 of the module doc; :meth:`pick_once`
+        and ``binpick serve``/``binpick plan`` decide with it): ``(action, round, push)``, the round
+        the verdict rests on (:meth:`last_seen`) and, when ``action`` is "push", the push chosen
+        (:meth:`choose_push`, not one of :attr:`pushes_made`). With ``on_failure`` "push" a pick whose
+        search views lost the parts an earlier round found no grasp for pushes too; with no push
+        left (``views.max_pushes`` made) or none feasible, :meth:`without_push` decides."""
+        rnd = self.last_seen(rounds)
+        if action == "stop" and rnd is not rounds[-1] and self.on_failure == "push":
+            action = "push"  # the search views lost the parts an earlier view found no grasp for
+        if action != "push":
+            return action, rnd, None
+        choice = (self.choose_push(rnd, self.pushes_made) if len(self.pushes_made) < self.max_pushes
+                  else None)
+        if choice is None:
+            return self.without_push(rnd), rnd, None
+        return "push", rnd, choice
+
+    @staticmethod
+    def without_push(rnd: PlanRound) -> Action:
+        """What a pick that cannot push after ``rnd`` does: "execute" its best grasp (a predicted
+        failure), or "stop" when it has none."""
+        return "execute" if rnd.best is not None else "stop"
+
+    @staticmethod
+    def push_trigger(rnd: PlanRound) -> str:
+        """Why a pick pushes after ``rnd``: "predicted failure" or "no feasible grasp"."""
+        return "predicted failure" if rnd.best is not None else "no feasible grasp"
+
+    def after_push(self, command: PushCommand | None = None) -> None:
+        """The pile was pushed (by ``command``: counted in :attr:`pushes_made`, not repeated in this
+        pick): everything kept of it may have moved, so the merged cloud, segments, poses and grid
+        are forgotten, and the pick starts over with the first-trial view (any pose may be used
+        again)."""
+        if command is not None:
+            self.pushes_made.append(command)
         self.perceiver.reset()
         self._used = []
         self.pick_captures = 0
@@ -427,6 +455,7 @@ class Picker:
         cameras: to any, each pick captures from them again)."""
         self._used = [] if self.cfg.sensor.mount == "fixed" else self._used[-1:]
         self.pick_captures = 0
+        self.pushes_made = []
 
     def choose_view(self, last: PlanRound | None = None) -> ViewChoice | None:
         """Where the next capture should be made (the rule of :meth:`look`): ``last``'s suggestion

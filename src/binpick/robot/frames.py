@@ -8,6 +8,8 @@ collision-free joints at both (the pre-grasp solved from the grasp's joints, so 
 IK branch). A parallel two-finger hand turned 180 deg about its approach axis makes the same
 grasp; when only the turned pose is feasible, that is the pose given (``turned_180``) so that the
 joints reach exactly the stated pose (forward kinematics). :func:`grasp_from_base` goes back.
+:func:`push_in_base` gives a push (``views.on_failure = "push"``) the same way: its start as a
+grasp with the fingers closed, plus the stroke's direction and end pose in the base frame.
 """
 
 from __future__ import annotations
@@ -60,6 +62,22 @@ def grasp_in_base(robot: RobotModel, T_world_tcp: NDArray[np.floating], opening:
             "pre_grasp": _pose_json(_approach(Tb, approach_distance)),
             "joint_names": list(robot.description.arms["left"].joints), "joints": joints,
             "joints_pre_grasp": joints_pre, "reachable": bool(ok[0]), "turned_180": bool(turned)}
+
+
+def push_in_base(robot: RobotModel, T_world_tcp: NDArray[np.floating], direction: NDArray[np.floating],
+                 distance: float, approach_distance: float) -> dict[str, Any]:
+    """A push (:class:`binpick.types.PushCommand`: start ``T_world_tcp (4, 4)``, unit ``direction
+    (3,)``, stroke ``distance`` m) for a controller, in the base frame: :func:`grasp_in_base` of the
+    start with the fingers closed (``tcp``: the stroke's start, ``pre_grasp``: the pose the descent
+    starts from, the joints at both), plus ``direction`` (base frame, unit) and ``end``, the TCP
+    pose at the end of the stroke."""
+    from binpick.hand import CLOSED_OPENING
+
+    out = grasp_in_base(robot, T_world_tcp, CLOSED_OPENING, approach_distance)
+    d = robot.T_base_world[:3, :3] @ np.asarray(direction, dtype=np.float64)
+    end = np.asarray(out["tcp"]["matrix"], dtype=np.float64)
+    end[:3, 3] += float(distance) * d
+    return {**out, "direction": [round(float(v), 8) for v in d], "end": _pose_json(end)}
 
 
 def grasp_from_base(robot: RobotModel, pose: Any) -> FloatArray:

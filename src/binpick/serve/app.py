@@ -49,7 +49,6 @@ from binpick.serve.cells import (
     LimitError,
     brief_of,
     frame_from_upload,
-    refuse_push,
     remove_cell_files,
 )
 from binpick.serve.security import digest, new_cell_id, new_token, same_digest, same_token
@@ -325,7 +324,6 @@ class Service:
 
         cfg = self.cell_config(overrides)
         require_one_kind(cfg, "a binpick serve cell")
-        refuse_push(cfg)
         part = get_part(part_name)
         check_part(part, cfg.bin)
         policy = self.resolve_policy(policy)

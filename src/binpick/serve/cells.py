@@ -10,8 +10,17 @@ and says what to do (``action``), the controller executes and reports the outcom
 ``views.on_failure = "execute"``); ``"capture"`` when another view could change the verdict, or
 when there is no grasp and search views remain (``next_view`` says where); ``"skip"``,
 ``"attention"`` (``on_failure``: "bin needs attention") and ``"stop"`` (no grasp at all) end the
-pick without an outcome. The service has no push action for a controller: a config with
-``views.on_failure = "push"`` is refused (:func:`refuse_push`).
+pick without an outcome. ``"push"`` (``views.on_failure = "push"``, the default: a predicted
+failure after the last useful view, or no feasible grasp for the parts seen): the plan's ``push``
+says the push to make with the fingers closed (:func:`binpick.io.plan.push_json`, world and base
+frame); the cell has counted it and forgotten the pile (it moved), the pick goes on from its first
+view again (``next_view``); after ``views.max_pushes`` pushes in one pick, or with none feasible,
+the action is what the Picker does then ("execute" the best predicted failure, or "stop"). The
+decision is the Picker's own, one helper for both (:func:`binpick.io.plan.decide`). A pick's
+pushes are kept with the Picker's state (``picker-g.npz``: counted and not repeated after a
+restart) and in ``cell.json`` (``pick_pushes``, written to the pick's history entry); the rounds
+since the last push, which decide whether the search views lost the parts an earlier round saw
+(:meth:`~binpick.picking.Picker.last_seen`), are kept in memory only.
 
 Files: ``DIR/<id>/cell.json`` names the generations of ``picker-g.npz`` (the Picker's kept state,
 :mod:`binpick.io.state`) and ``frames-g.npz`` (the frames posted but not planned yet, or the latest
@@ -42,7 +51,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 
 from binpick.config import Config
-from binpick.errors import BinPickError, ConfigError, DataError, DepthError
+from binpick.errors import BinPickError, DataError, DepthError
 from binpick.types import DepthFrame
 from binpick.views import ViewChoice
 
@@ -59,13 +68,6 @@ POSE_MATCH_RAD = 0.05  # 0.05 rad of a view candidate counts as captured from it
 # a save's files are flushed to the disk in parallel, so their waits for the device overlap (ours:
 # a plan's three fsyncs, 20 ms one after the other on the development machine, 8 ms at once)
 _FLUSH = ThreadPoolExecutor(max_workers=4, thread_name_prefix="binpick-fsync")
-
-
-def refuse_push(cfg: Config) -> None:
-    """ConfigError for ``views.on_failure = "push"``: a controller cannot be told to push yet."""
-    if cfg.views.on_failure == "push":
-        raise ConfigError("binpick serve has no push action for a cell controller: views.on_failure 'push' "
-                          "is not supported here (use 'execute', 'skip' or 'attention')")
 
 
 class ConflictError(BinPickError):
@@ -209,6 +211,8 @@ class Cell:
     files: dict[str, int] = field(default_factory=dict)  # the generation of each array file
     history_file: dict[str, int] = field(default_factory=lambda: {"lines": 0, "bytes": 0})  # history.jsonl
     dirty: set[str] = field(default_factory=lambda: {"picker", "frames"})  # files to write at the next save
+    pick_pushes: list[dict[str, Any]] = field(default_factory=list)  # the pick in progress's pushes (JSON)
+    rounds: list[Any] = field(default_factory=list)  # its rounds since its last push (in memory only)
 
     # ---------------------------------------------------------------------------- the pick
     def start(self) -> None:
@@ -237,7 +241,7 @@ class Cell:
         While a grasp waits for its outcome nothing in the cell has changed since that plan, so a
         plan request (its reply was lost, or the controller restarted) gets that plan again, marked
         ``"repeated": true``: the cell never answers 409 for a grasp it is waiting on."""
-        from binpick.io.plan import plan_document, plan_rounds
+        from binpick.io.plan import decide, plan_document, plan_rounds
 
         if self.phase == "outcome":
             if self.last_doc is None:
@@ -252,17 +256,21 @@ class Cell:
         self.dirty.add("picker")
         self.pending = []
         self.pick_views += len(rounds)
+        self.rounds += rounds
         rnd = rounds[-1]
         budget = self.picker.max_views if rnd.best is not None else self.picker.search_views
         views_left = max(budget - self.pick_views, 0)
-        nxt: ViewChoice | None = None
-        action = self.picker.next_action(rnd, self.pick_views)  # the Picker's own decision
-        if action == "capture" and (nxt := self.picker.choose_view(rnd)) is None:
-            action = self.picker.next_action(rnd, self.pick_views, can_look=False)
-        doc = plan_document(rounds, self.cfg, self.part, self.policy, self.picks + 1)
+        decision = decide(self.picker, self.rounds, self.pick_views)  # the Picker's own decision
+        action, nxt = decision.action, decision.next_view
+        doc = plan_document(rounds, self.cfg, self.part, self.policy, self.picks + 1, decision=decision)
         doc["timings"]["plan_s"] = round(plan_s, 4)
-        doc.update({"cell": self.id, "action": action, "views_used": self.pick_views,
-                    "views_left": views_left, "next_view": _view_json(nxt)})
+        doc.update({"cell": self.id, "views_used": self.pick_views, "views_left": views_left,
+                    "next_view": _view_json(nxt)})
+        if action == "push":  # counted (the Picker's pushes_made) and the pile forgotten by decide
+            self.pick_pushes.append({**doc["push"], "views": self.pick_views})
+            self.pick_views, self.rounds = 0, []
+        doc.update({"pushes": len(self.picker.pushes_made),
+                    "pushes_left": max(self.picker.max_pushes - len(self.picker.pushes_made), 0)})
         learner = self.picker.learner
         if learner is not None:  # online: the version and mode that chose this grasp
             ch = learner.chosen
@@ -273,8 +281,8 @@ class Cell:
         self.next_view = nxt
         if action == "execute":
             self.phase = "outcome"
-        elif action != "capture":  # skip, attention, stop: the pick ends, nothing executed
-            self._end_pick(None, self.picker.stop_reason(rnd, self.pick_views))
+        elif action not in ("capture", "push"):  # skip, attention, stop: the pick ends, nothing executed
+            self._end_pick(None, self.picker.stop_reason(decision.round, self.pick_views))
         return doc
 
     def outcome(self, success: bool, valid: bool, reason: str, finger_contact: bool | None) -> None:
@@ -304,9 +312,11 @@ class Cell:
             "pick": self.picks + 1, "views": self.pick_views, "action": doc.get("action"), "stop": stop,
             "grasp": None if g is None else {k: g.get(k) for k in ("T_world_tcp", "opening", "S", "n_b",
                                                                     "score", "predicted_success", "base")},
-            "detected": doc.get("detected"), "outcome": outcome, "time": round(time.time(), 3)})
+            "detected": doc.get("detected"), "outcome": outcome, "pushes": self.pick_pushes,
+            "time": round(time.time(), 3)})
         self.picks += 1
         self.pick_views = 0
+        self.pick_pushes, self.rounds = [], []
         self.phase = "capture"
         self.picker.begin_pick()
         self.next_view = self.picker.choose_view(None)
@@ -320,6 +330,7 @@ class Cell:
         return {"id": self.id, "name": self.name, "part": self.part.name, "policy": self.policy,
                 "overrides": self.overrides, "failed_grasps": len(self.picker.failed_grasps),
                 "phase": self.phase, "picks": self.picks, "pick_views": self.pick_views,
+                "pick_pushes": len(self.pick_pushes),
                 "max_views": self.picker.max_views, "captures": int(self.picker.captures),
                 "pending_frames": len(self.pending), "next_view": _view_json(self.next_view),
                 "last_plan": self.last_doc, "hypotheses": hyps, "history": self.history[-HISTORY_SHOWN:],
@@ -343,7 +354,8 @@ class Cell:
                 "config": self.cfg_json, "model": self.model,
                 "created": self.created, "used": self.used,
                 "picks": self.picks, "pick_views": self.pick_views, "phase": self.phase,
-                "used_views": list(self.picker.used_views), "next_view": _view_json(self.next_view),
+                "pick_pushes": self.pick_pushes, "used_views": list(self.picker.used_views),
+                "next_view": _view_json(self.next_view),
                 "last_doc": self.last_doc, "history_tail": self.history[-HISTORY_SHOWN:],
                 "history_file": self.history_file, "outcomes": outcome_counts(self.history),
                 "replies": self.replies,
@@ -447,6 +459,7 @@ class Cell:
             self.pending, self.last_frame = frames[start:], (frames[-1] if frames else None)
         self.files, self.dirty = files, set()
         self.picks, self.pick_views = int(meta["picks"]), int(meta["pick_views"])
+        self.pick_pushes, self.rounds = list(meta.get("pick_pushes", [])), []
         self.phase = "outcome" if meta.get("phase") == "outcome" else "capture"
         self.next_view = _view_from_json(meta.get("next_view"))
         self.last_doc = meta.get("last_doc")
