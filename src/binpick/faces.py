@@ -9,7 +9,8 @@ A robot that can also push (:class:`Pusher`: ``push(cmd) -> PushOutcome``) lets 
 pile where nothing can be grasped (``views.on_failure = "push"``); pushing is optional: a Robot without
 it works with every other setting, and the Picker refuses ``"push"`` for it with a clear error.
 The simulated robot and the replay robot (:class:`binpick.io.recorded.DryRunRobot`) push;
-``binpick serve`` has no push action for a controller and refuses ``"push"``.
+``binpick serve`` (and ``binpick plan``) tell a controller to push with ``"action": "push"`` and the
+push command (:func:`binpick.io.plan.push_json`).
 """
 
 from __future__ import annotations

@@ -312,3 +312,50 @@ def test_plan_and_outcome_with_learn_on_a_user_mesh(tmp_path, run_cli):
     bad = run_cli("plan", "--frame", str(tmp_path / "f"), "--part", str(edited), "--state",
                   str(tmp_path / "s2.npz"), *common)
     assert bad.returncode == 2 and "another part named 'hexprism'" in bad.stderr, bad.stderr
+
+
+class _Failing:
+    """A discriminator stand-in predicting failure (S 0.2) for every candidate."""
+
+    def success_probability(self, X):
+        return np.full(len(X), 0.2)
+
+
+def test_a_push_decision_is_in_the_plan_document_and_kept_in_the_state(tmp_path):
+    """binpick plan decides as binpick serve does (binpick.io.plan.decide): a predicted failure on the
+    last view gives action 'push' with the push (world and base frame); the push is counted, the pile
+    forgotten, and both survive the state file (the next call is the same pick's fresh look)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "perception"))
+    import raycast_scenes as rs
+
+    from binpick.grasping.policy import LearnedPolicy
+    from binpick.io.plan import decide, plan_document, plan_rounds
+    from binpick.io.state import load_state, save_state
+
+    cfg = replace(Config(), **{"grasping.alpha": 0.0, "views.max_views": 1, "views.max_pushes": 1})
+    part = get_part("rect")
+    poses = rs.make_layout(part, np.random.default_rng(3), count=4)
+    with Picker.from_config(cfg, part) as picker:
+        naive = picker.policy
+        picker.policy = LearnedPolicy(naive.db, part, cfg, naive.feasible, _Failing())  # type: ignore[attr-defined]
+        frame = rs.add_noise(rs.render(cfg, part, poses, picker.views.first_view().T_world_cam),
+                             np.random.default_rng(0))
+        rounds = plan_rounds(picker, [frame])
+        d = decide(picker, rounds, 1)
+        doc = plan_document(rounds, cfg, part, "learned", 1, decision=d)
+        assert doc["action"] == "push" and doc["push"]["trigger"] == "predicted failure"
+        assert doc["push"]["base"]["reachable"] and len(doc["push"]["base"]["direction"]) == 3
+        assert len(picker.pushes_made) == 1 and picker.perceiver.hypotheses == ()  # counted, forgotten
+        assert d.next_view is not None and d.next_view.index == picker.views.first_view().index
+        save_state(tmp_path / "s.npz", picker, cfg, part, 1)
+    with Picker.from_config(cfg, part) as again:
+        load_state(tmp_path / "s.npz", again, cfg, part)
+        assert len(again.pushes_made) == 1
+        np.testing.assert_allclose(again.pushes_made[0].T_world_tcp, doc["push"]["T_world_tcp"], atol=1e-6)
+        naive = again.policy
+        again.policy = LearnedPolicy(naive.db, part, cfg, naive.feasible, _Failing())  # type: ignore[attr-defined]
+        rounds = plan_rounds(again, [frame])
+        assert decide(again, rounds, 1).action == "execute"  # views.max_pushes 1 made: the fallback

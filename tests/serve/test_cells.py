@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from serve_helpers import TOKEN, auth, free_port, token_file
 
@@ -209,10 +210,123 @@ def test_a_save_switches_cell_json_only_after_every_file_it_names_is_on_the_disk
         prev = i + 1
 
 
-def test_a_cell_that_would_push_is_refused(make_client):
-    """binpick serve has no push action for a controller: views.on_failure 'push' is refused with a
-    clear 4xx, never a plan the controller cannot act on."""
+class _Failing:
+    """A discriminator stand-in predicting failure (S 0.2) for every candidate."""
+
+    def success_probability(self, X):
+        return np.full(len(X), 0.2)
+
+
+@pytest.fixture(scope="module")
+def bin_frame():
+    """A ray-cast frame (no simulator) of four rect parts, from the first-trial pose."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "perception"))
+    import raycast_scenes as rs
+
+    from binpick.parts import get_part
+    from binpick.picking.picker import shared_view_planner
+
+    cfg = _push_cfg()
+    part = get_part("rect")
+    poses = rs.make_layout(part, np.random.default_rng(3), count=4)
+    T = shared_view_planner(cfg).first_view().T_world_cam
+    return rs.add_noise(rs.render(cfg, part, poses, T), np.random.default_rng(0))
+
+
+def _push_cfg() -> Config:
+    return replace(Config(), **{"scene.count": 4, "grasping.alpha": 0.0, "views.max_views": 1,
+                                "views.max_pushes": 2})
+
+
+def _failing(c, cid: str) -> None:
+    """The cell's Picker with the learned policy and a discriminator predicting failure everywhere."""
+    from binpick.grasping.policy import LearnedPolicy
+
+    c.get(f"/cells/{cid}", headers=auth())  # a stored cell loads at its first request
+    picker = c.app.state.service.cells[cid].picker
+    naive = picker.policy
+    picker.policy = LearnedPolicy(naive.db, naive.part, picker.cfg, naive.feasible, _Failing())
+
+
+def _frame_and_plan(c, cid: str, frame) -> dict:
+    from serve_helpers import upload
+
+    assert c.post(f"/cells/{cid}/frames", files=upload(frame), headers=auth()).status_code == 200
+    r = c.post(f"/cells/{cid}/plan", headers=auth())
+    assert r.status_code == 200, r.text
+    return r.json()
+
+
+def test_a_predicted_failure_is_answered_with_a_push_then_executed_after_max_pushes(make_client, bin_frame):
+    """views.on_failure 'push' (the default) is served: a predicted failure after the last view is
+    answered with action 'push' and the push (world and base frame); the pile is forgotten and the
+    pick goes on from its first view; the next push is another one; after views.max_pushes pushes
+    the best predicted failure is executed, and the pick's history entry lists its pushes."""
+    cfg = _push_cfg()
+    assert cfg.views.on_failure == "push"
+    c = make_client(cfg=cfg)
+    created = _cell(c)
+    cid, first = created["id"], created["cell"]["next_view"]
+    _failing(c, cid)
+    pushes = []
+    for k in range(2):
+        doc = _frame_and_plan(c, cid, bin_frame)
+        assert doc["action"] == "push" and doc["pushes"] == k + 1 and doc["pushes_left"] == 1 - k
+        push = doc["push"]
+        assert push["trigger"] == "predicted failure" and push["mode"] in ("push", "drag")
+        assert np.asarray(push["T_world_tcp"]).shape == (4, 4) and push["distance"] > 0
+        assert abs(np.linalg.norm(push["direction"]) - 1) < 1e-6
+        base = push["base"]
+        assert {"tcp", "pre_grasp", "end", "direction", "joints"} <= set(base) and base["reachable"]
+        moved = np.asarray(base["end"]["position"]) - np.asarray(base["tcp"]["position"])
+        np.testing.assert_allclose(moved, push["distance"] * np.asarray(base["direction"]), atol=1e-6)
+        assert doc["grasp"] is not None and not doc["grasp"]["predicted_success"]  # what it gave up on
+        assert doc["next_view"]["index"] == first["index"]  # the pick's first view again
+        got = c.get(f"/cells/{cid}", headers=auth()).json()
+        assert got["phase"] == "capture" and got["picks"] == 0 and got["pick_pushes"] == k + 1
+        assert got["hypotheses"] == []  # the pile moved: its memory is forgotten
+        pushes.append(push)
+    assert not np.allclose(pushes[0]["T_world_tcp"], pushes[1]["T_world_tcp"]) or \
+        not np.allclose(pushes[0]["direction"], pushes[1]["direction"])  # not the same push again
+    doc = _frame_and_plan(c, cid, bin_frame)
+    assert doc["action"] == "execute" and doc["push"] is None and doc["pushes_left"] == 0
+    r = c.post(f"/cells/{cid}/outcome", json={"success": False, "valid": True}, headers=auth())
+    assert r.status_code == 200
+    hist = c.get(f"/cells/{cid}/history", headers=auth()).json()["items"]
+    assert len(hist) == 1 and hist[0]["action"] == "execute" and len(hist[0]["pushes"]) == 2
+    assert hist[0]["pushes"][0]["T_world_tcp"] == pushes[0]["T_world_tcp"]
+    doc = _frame_and_plan(c, cid, bin_frame)  # the next pick may push again
+    assert doc["action"] == "push" and doc["pushes"] == 1
+
+
+def test_a_restart_between_a_push_and_the_next_plan_keeps_the_push_count(make_client, bin_frame, tmp_path):
+    state = tmp_path / "state"
+    cfg = _push_cfg()
+    c = make_client(cfg=cfg, state_dir=state)
+    cid = _cell(c)["id"]
+    _failing(c, cid)
+    first = _frame_and_plan(c, cid, bin_frame)
+    assert first["action"] == "push"
+    c2 = make_client(cfg=cfg, state_dir=state)  # the service starts again on the same folder
+    _failing(c2, cid)
+    cell = c2.app.state.service.cells[cid]
+    assert len(cell.picker.pushes_made) == 1 and len(cell.pick_pushes) == 1
+    kept = cell.picker.pushes_made[0].T_world_tcp
+    np.testing.assert_allclose(kept, first["push"]["T_world_tcp"], atol=1e-6)
+    doc = _frame_and_plan(c2, cid, bin_frame)
+    assert doc["action"] == "push" and doc["pushes"] == 2  # the second, not the first again
+    assert not (np.allclose(doc["push"]["T_world_tcp"], first["push"]["T_world_tcp"])
+                and np.allclose(doc["push"]["direction"], first["push"]["direction"]))
+    assert _frame_and_plan(c2, cid, bin_frame)["action"] == "execute"  # max_pushes 2 reached
+
+
+def test_a_cell_that_pushes_is_accepted(make_client):
+    """views.on_failure 'push' (the default) makes a cell like any other (it was refused before
+    binpick serve had a push action)."""
     c = make_client()
     r = c.post("/cells", json={"part": "rect", "policy": "naive", "config": {"views.on_failure": "push"}},
                headers=auth())
-    assert r.status_code == 422 and "push" in r.json()["detail"]
+    assert r.status_code == 201, r.text
+    assert r.json()["cell"]["phase"] == "capture"

@@ -568,10 +568,47 @@ class FrameAck(BaseModel):
     height: int
 
 
+class PushBase(_Open):
+    frame: str = Field(description="the robot's base link")
+    tcp: dict[str, Any] = Field(description="the stroke's start T_base_tcp: position, quat_xyzw, matrix")
+    pre_grasp: dict[str, Any] = Field(description="approach_distance above the start: the descent "
+                                      "starts here")
+    end: dict[str, Any] = Field(description="the TCP pose at the end of the stroke")
+    direction: list[float] = Field(description="the stroke's unit direction in the base frame")
+    joints: list[float] | None = Field(description="the picking arm's joints at the start (rad), None: "
+                                       "not reachable without collision")
+
+
+class Push(_Open):
+    """The push a controller makes for ``action: "push"``: the fingers closed, the hand descends along
+    its tool z from ``T_world_approach`` to ``T_world_tcp`` (it may stop early on a part), moves
+    ``distance`` along ``direction`` keeping its orientation (to ``T_world_end``), then rises back;
+    then the controller captures again (``next_view``). Poses in the bin's frame; ``base``: in the
+    robot's base frame."""
+
+    T_world_tcp: list[list[float]]
+    T_world_approach: list[list[float]]
+    T_world_end: list[list[float]]
+    direction: list[float] = Field(description="unit horizontal vector (world)")
+    distance: float = Field(description="the stroke, m")
+    approach_distance: float = Field(description="m above the start along -tool z")
+    mode: Literal["push", "drag"] = Field(description="push: from beside the part; drag: pressed on its top")
+    why: str = Field(description="'target' or 'resting on the target'")
+    hypothesis: int = Field(description="the pose hypothesis pushed")
+    trigger: Literal["predicted failure", "no feasible grasp"]
+    base: PushBase
+
+
 class Plan(_Open):
     cell: str
-    action: Literal["execute", "capture", "skip", "attention", "stop"]
+    action: Literal["execute", "capture", "push", "skip", "attention", "stop"] = Field(
+        description="execute the grasp; capture at next_view; push (views.on_failure 'push'): make the "
+        "push, fingers closed, then capture at next_view (the pick's first view again); skip, attention, "
+        "stop: the pick ends, nothing to execute")
     grasp: dict[str, Any] | None
+    push: Push | None = Field(None, description="with action 'push': the push to make")
+    pushes: int = Field(0, description="pushes made in this pick (views.max_pushes at most)")
+    pushes_left: int = Field(0, description="pushes this pick may still make")
     views_used: int
     views_left: int
     next_view: View | None = None
@@ -821,8 +858,8 @@ def create_app(settings: ServeSettings, restore: bool = True) -> FastAPI:
 
     @app.post("/cells/{cell_id}/plan", responses=ERRORS, response_model=Plan,
               summary="Plan on the posted frames: the best grasp (binpick plan's JSON) and the action: "
-              "execute, capture (next_view), skip or stop. While a grasp waits for its outcome: that plan "
-              "again")
+              "execute, capture (next_view), push (the push, then capture at next_view), skip, attention "
+              "or stop. While a grasp waits for its outcome: that plan again")
     async def plan(cell: Cell = CellDep, key: str | None = Key) -> dict[str, Any]:
         def run() -> dict[str, Any]:
             if (got := cell.replay(key, "plan")) is not None:
