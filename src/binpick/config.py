@@ -691,6 +691,13 @@ class IOConfig(_Section):
                               "/tf at 50-500 Hz)")
 
 
+def _angles_between(v: tuple[float, ...], upper: float, what: str) -> tuple[float, ...]:
+    """``v`` when every angle in it lies strictly between 0 and ``upper`` deg, else ValueError."""
+    if any(not np.isfinite(t) or not 0 < t < upper for t in v):
+        raise ValueError(f"{what} must lie strictly between 0 and {upper:g} deg (got {v})")
+    return v
+
+
 class GraspingConfig(_Section):
     """Grasp database, candidate subsets, swept-volume feature and occlusion penalty."""
 
@@ -895,9 +902,7 @@ class ViewsConfig(_Section):
     @field_validator("ring_tilts_deg")
     @classmethod
     def _tilts_in_range(cls, v: tuple[float, ...]) -> tuple[float, ...]:
-        if any(not np.isfinite(t) or not 0 < t < 90 for t in v):
-            raise ValueError(f"ring tilts must lie strictly between 0 and 90 deg (got {v})")
-        return v
+        return _angles_between(v, 90.0, "ring tilts")
 
     @field_validator("distances")
     @classmethod
@@ -952,9 +957,7 @@ class PushConfig(_Section):
     @field_validator("drag_tilts_deg")
     @classmethod
     def _tilts_in_range(cls, v: tuple[float, ...]) -> tuple[float, ...]:
-        if any(not np.isfinite(t) or not 0 < t < 60 for t in v):
-            raise ValueError(f"drag tilts must lie strictly between 0 and 60 deg (got {v})")
-        return v
+        return _angles_between(v, 60.0, "drag tilts")
 
 
 class Config(_Section):

@@ -43,6 +43,14 @@ def invert(T: NDArray[np.floating]) -> FloatArray:
     return out
 
 
+def backed_off(T: NDArray[np.floating], distance: float) -> FloatArray:
+    """``(4, 4)`` copy of pose ``T`` moved ``distance`` (m) back along its own z axis: where a tool
+    approaching along z starts (a grasp's or a push's approach pose, the rise after a stroke)."""
+    A = np.array(T, dtype=np.float64)
+    A[:3, 3] -= distance * A[:3, 2]
+    return A
+
+
 def transform_points(T: NDArray[np.floating], points: NDArray[np.floating]) -> FloatArray:
     """Apply pose ``T (4, 4)`` to ``points (N, 3)``; returns ``(N, 3)``."""
     P = np.asarray(points, dtype=np.float64)

@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from binpick.geometry import backed_off
+
 FloatArray = NDArray[np.float64]
 
 
@@ -81,9 +83,7 @@ class GraspCommand:
     @property
     def T_world_approach(self) -> FloatArray:
         """``(4, 4)`` TCP pose at the start of the approach phase."""
-        T = self.T_world_tcp.copy()
-        T[:3, 3] -= self.approach_distance * T[:3, 2]
-        return T
+        return backed_off(self.T_world_tcp, self.approach_distance)
 
 
 @dataclass(frozen=True)
@@ -141,9 +141,7 @@ class PushCommand:
     @property
     def T_world_approach(self) -> FloatArray:
         """``(4, 4)`` TCP pose the descent starts from."""
-        T = np.asarray(self.T_world_tcp, dtype=np.float64).copy()
-        T[:3, 3] -= self.approach_distance * T[:3, 2]
-        return T
+        return backed_off(self.T_world_tcp, self.approach_distance)
 
     @property
     def T_world_end(self) -> FloatArray:

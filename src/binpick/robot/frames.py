@@ -20,16 +20,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from binpick.errors import KinematicsError
-from binpick.geometry import FloatArray, make_pose, pose_xyz_quat, rigid_pose, rotation_from_euler
+from binpick.geometry import FloatArray, backed_off, make_pose, pose_xyz_quat, rigid_pose, rotation_from_euler
 from binpick.robot.model import RobotModel
 
 _FLIP = make_pose(rotation_from_euler("z", [np.pi]))
-
-
-def _approach(T: FloatArray, distance: float) -> FloatArray:
-    A = np.array(T, dtype=np.float64)
-    A[:3, 3] -= distance * A[:3, 2]
-    return A
 
 
 def _pose_json(T: FloatArray) -> dict[str, Any]:
@@ -53,13 +47,13 @@ def grasp_in_base(robot: RobotModel, T_world_tcp: NDArray[np.floating], opening:
         reached = robot.fk("left", q[0])
         turned = not np.allclose(reached[:3, :3], T[:3, :3], atol=1e-2)
         used = T @ _FLIP if turned else T
-        qa, oka = robot.feasible_ik("left", _approach(used, approach_distance)[None], opening=opening,
+        qa, oka = robot.feasible_ik("left", backed_off(used, approach_distance)[None], opening=opening,
                                     q_seed=q[0])
         joints = [round(float(v), 8) for v in q[0]]
         joints_pre = [round(float(v), 8) for v in qa[0]] if oka[0] else None
     Tb = robot.T_base_world @ used
     return {"frame": robot.description.base_link, "tcp": _pose_json(Tb),
-            "pre_grasp": _pose_json(_approach(Tb, approach_distance)),
+            "pre_grasp": _pose_json(backed_off(Tb, approach_distance)),
             "joint_names": list(robot.description.arms["left"].joints), "joints": joints,
             "joints_pre_grasp": joints_pre, "reachable": bool(ok[0]), "turned_180": bool(turned)}
 

@@ -89,7 +89,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from binpick.errors import SimulationError
-from binpick.geometry import FloatArray, invert
+from binpick.geometry import FloatArray, backed_off, invert
 from binpick.hand import CLOSED_OPENING
 from binpick.sim.cell import SimCell, captured_mujoco_warnings, hand_joint_targets
 from binpick.types import GraspCommand, PickOutcome, PushCommand, PushOutcome
@@ -553,8 +553,7 @@ def _push(cell: SimCell, cmd: PushCommand) -> SimPushOutcome:
     T0 = np.asarray(cmd.T_world_tcp, dtype=np.float64)
     u = np.asarray(cmd.direction, dtype=np.float64)
     Te = cmd.T_world_end
-    Tr = Te.copy()
-    Tr[:3, 3] -= cmd.approach_distance * Te[:3, 2]
+    Tr = backed_off(Te, cmd.approach_distance)
     target = nearest_part(cell, T0[:3, 3] + hc.finger_width * u)
     cell.set_hand(cmd.T_world_approach, 0.0)
     cell.carry(cmd.T_world_approach)

@@ -15,25 +15,30 @@ from binpick.shapes import write_example
 CFG = replace(Config(), **{"perception.max_objects": 9})
 
 
-@pytest.fixture(scope="module")
-def standing_pins(tmp_path_factory):
-    """A pin part and a simulated capture (default view) of nine pins standing on their collars."""
+def _grid_capture(part, T0, pitch, seed):
+    """Nine copies of ``part`` in resting pose ``T0``, a 3 x 3 grid ``pitch`` m apart at seeded
+    random yaws, and a simulated capture of them from the default view: (part, frame, poses)."""
     from binpick.sim.cell import build_cell
     from binpick.sim.sensor import SimDepthSensor, default_sensor_pose
 
-    part = get_part(write_example("pin", tmp_path_factory.mktemp("pin")))
-    rng = np.random.default_rng(0)
-    T0 = part.stable_poses[0][0]
+    rng = np.random.default_rng(seed)
     poses = []
     for k in range(9):
         r, c = divmod(k, 3)
         T = make_pose(rotation_from_euler("z", [rng.uniform(0, 2 * np.pi)])) @ T0
-        T[:2, 3] += [(c - 1) * 0.048, (r - 1) * 0.048]
+        T[:2, 3] += [(c - 1) * pitch, (r - 1) * pitch]
         poses.append(T)
     cell = build_cell(CFG, part, np.asarray(poses))
-    sensor = SimDepthSensor(cell.model, cell.data, CFG, np.random.default_rng(0))
+    sensor = SimDepthSensor(cell.model, cell.data, CFG, np.random.default_rng(seed))
     frame = sensor.capture(cell.move_sensor(default_sensor_pose(CFG)))
     return part, frame, poses
+
+
+@pytest.fixture(scope="module")
+def standing_pins(tmp_path_factory):
+    """A pin part and a simulated capture (default view) of nine pins standing on their collars."""
+    part = get_part(write_example("pin", tmp_path_factory.mktemp("pin")))
+    return _grid_capture(part, part.stable_poses[0][0], 0.048, 0)
 
 
 def _found(part, frame, truth, cfg):
@@ -56,23 +61,10 @@ def test_pins_standing_on_their_collars_are_found(standing_pins):
 def standing_hexprisms(tmp_path_factory):
     """A hexagonal prism part and a simulated capture (default view) of nine standing on an end
     face at seeded random yaws, 46 mm apart."""
-    from binpick.sim.cell import build_cell
-    from binpick.sim.sensor import SimDepthSensor, default_sensor_pose
-
     part = get_part(write_example("hexprism", tmp_path_factory.mktemp("hexprism")))
-    rng = np.random.default_rng(4)
     Ts, _probs = part.stable_poses
     T0 = next(T for T in Ts if abs(T[:3, :3] @ np.array([0.0, 0.0, 1.0]))[2] > 0.99)  # on an end face
-    poses = []
-    for k in range(9):
-        r, c = divmod(k, 3)
-        T = make_pose(rotation_from_euler("z", [rng.uniform(0, 2 * np.pi)])) @ T0
-        T[:2, 3] += [(c - 1) * 0.046, (r - 1) * 0.046]
-        poses.append(T)
-    cell = build_cell(CFG, part, np.asarray(poses))
-    sensor = SimDepthSensor(cell.model, cell.data, CFG, np.random.default_rng(4))
-    frame = sensor.capture(cell.move_sensor(default_sensor_pose(CFG)))
-    return part, frame, poses
+    return _grid_capture(part, T0, 0.046, 4)
 
 
 def test_a_standing_prism_takes_its_yaw_from_its_top_face_outline(standing_hexprisms):
